@@ -1,0 +1,189 @@
+//! Controllers: whatever turns a drone's local [`Observation`] into a velocity
+//! setpoint. Rule-based flocking baselines live here; the learned policy
+//! implements the same [`Controller`] trait in the policy crate.
+//!
+//! Every controller sees only what the drone itself observes (its own state,
+//! the neighbours the communication model let through, its rays, the goal
+//! direction and its corridor offsets) plus the mission parameters in
+//! [`Mission`]; none reads the world directly.
+
+use nalgebra::Vector3;
+
+use crate::obs::Observation;
+use crate::scenario::Scenario;
+
+mod olfati_saber;
+mod reynolds;
+mod vasarhelyi;
+
+pub use olfati_saber::OlfatiSaber;
+pub use reynolds::Reynolds;
+pub use vasarhelyi::Vasarhelyi;
+
+/// One drone's decision: a velocity setpoint (ENU, m/s); the environment clips its
+/// norm to v_max.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Action {
+    /// Commanded velocity (ENU, m/s).
+    pub velocity_enu: Vector3<f64>,
+}
+
+/// Decides for a batch of drones (one environment's swarm, or one drone).
+pub trait Controller: Send {
+    /// Name used in reports.
+    fn name(&self) -> &str;
+    /// Writes one action per observation; entries for inactive drones may be left as
+    /// they are.
+    fn act(&mut self, obs: &[Observation], actions: &mut [Action]);
+}
+
+/// Mission parameters a drone knows before take-off (from the scenario), shared by
+/// all rule-based controllers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mission {
+    /// Speed bound (m/s).
+    pub v_max_m_s: f64,
+    /// Communication range (m).
+    pub d_com_m: f64,
+    /// Perception range (m).
+    pub d_scan_m: f64,
+    /// Field of view (rad).
+    pub fov_rad: f64,
+    /// Number of rays.
+    pub rays: usize,
+    /// Minimum separation (m).
+    pub d_min_separation_m: f64,
+    /// Minimum obstacle distance (m).
+    pub d_min_obstacle_m: f64,
+    /// Corridor on.
+    pub corridor: bool,
+    /// Corridor half-width (m).
+    pub half_width_m: f64,
+    /// Corridor half-height (m).
+    pub half_height_m: f64,
+    /// Horizontal unit vector of the corridor axis (start → goal).
+    pub axis_xy: [f64; 2],
+    /// Arrival radius (m).
+    pub goal_radius_m: f64,
+    /// Collision radius of the airframe (m).
+    pub body_radius_m: f64,
+}
+
+impl Mission {
+    /// The mission of a scenario.
+    pub fn of(s: &Scenario) -> Self {
+        let c = &s.config;
+        let (sx, sy) = (c.start.center_enu_m[0], c.start.center_enu_m[1]);
+        let (gx, gy) = (c.goal.position_enu_m[0], c.goal.position_enu_m[1]);
+        let l = ((gx - sx).powi(2) + (gy - sy).powi(2)).sqrt();
+        Self {
+            v_max_m_s: c.v_max_m_s,
+            d_com_m: c.sensing.d_com_m,
+            d_scan_m: c.sensing.d_scan_m,
+            fov_rad: c.sensing.theta_scan_deg.to_radians(),
+            rays: c.sensing.rays,
+            d_min_separation_m: c.reward.d_min_separation_m,
+            d_min_obstacle_m: c.reward.d_min_obstacle_m,
+            corridor: c.corridor.enabled,
+            half_width_m: c.corridor.half_width_m,
+            half_height_m: c.corridor.half_height_m,
+            axis_xy: [(gx - sx) / l, (gy - sy) / l],
+            goal_radius_m: c.goal.radius_m,
+            body_radius_m: s.airframe.collision_radius_m(),
+        }
+    }
+
+    /// Unit vector to the left of the corridor axis (ENU).
+    pub fn left(&self) -> Vector3<f64> {
+        Vector3::new(-self.axis_xy[1], self.axis_xy[0], 0.0)
+    }
+
+    /// World-frame unit direction of ray `k` for a drone with heading `yaw_rad`.
+    pub fn ray_direction(&self, yaw_rad: f64, k: usize) -> Vector3<f64> {
+        let a = crate::obs::ray_angle(yaw_rad, self.fov_rad, self.rays, k);
+        Vector3::new(a.cos(), a.sin(), 0.0)
+    }
+}
+
+/// Names accepted by [`by_name`].
+pub const NAMES: [&str; 3] = ["reynolds", "olfati-saber", "vasarhelyi"];
+
+/// An unknown controller name.
+#[derive(Debug, thiserror::Error)]
+#[error("unknown controller `{0}`: expected one of reynolds, olfati-saber, vasarhelyi")]
+pub struct UnknownController(pub String);
+
+/// Builds a rule-based controller by name for a scenario.
+pub fn by_name(name: &str, scenario: &Scenario) -> Result<Box<dyn Controller>, UnknownController> {
+    let m = Mission::of(scenario);
+    Ok(match name {
+        "reynolds" => Box::new(Reynolds::new(m)),
+        "olfati-saber" => Box::new(OlfatiSaber::new(m)),
+        "vasarhelyi" => Box::new(Vasarhelyi::new(m)),
+        other => return Err(UnknownController(other.to_string())),
+    })
+}
+
+/// Clips the norm of `v` to `max`.
+#[inline]
+pub(crate) fn clip_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
+    let n = v.norm();
+    if n > max && n > 0.0 {
+        v * (max / n)
+    } else {
+        v
+    }
+}
+
+/// Corridor-keeping velocity shared by the baselines: zero inside `margin` of the
+/// walls, growing linearly (gain `k`, 1/s) with the depth beyond it, pointing back in.
+pub(crate) fn corridor_push(m: &Mission, o: &Observation, margin: f64, k: f64) -> Vector3<f64> {
+    if !m.corridor {
+        return Vector3::zeros();
+    }
+    let mut v = Vector3::zeros();
+    let lat_lim = (m.half_width_m - margin).max(0.0);
+    let over = o.corridor_lateral_m.abs() - lat_lim;
+    if over > 0.0 {
+        v -= m.left() * (o.corridor_lateral_m.signum() * k * over);
+    }
+    let ver_lim = (m.half_height_m - margin.min(m.half_height_m * 0.5)).max(0.0);
+    let over = o.corridor_vertical_m.abs() - ver_lim;
+    if over > 0.0 {
+        v.z -= o.corridor_vertical_m.signum() * k * over;
+    }
+    v
+}
+
+/// The obstacle points a drone perceives: the rays whose range is a local minimum
+/// of the scan (each ≈ the closest point of one obstacle), as (range, unit
+/// direction ENU). Pushes into `out` (cleared first).
+pub(crate) fn obstacle_points(m: &Mission, o: &Observation, out: &mut Vec<(f64, Vector3<f64>)>) {
+    out.clear();
+    let r = &o.rays_m;
+    let n = r.len();
+    for k in 0..n {
+        let rho = r[k];
+        if rho >= m.d_scan_m {
+            continue;
+        }
+        let wrap = m.fov_rad >= std::f64::consts::TAU - 1e-9;
+        let prev = if k > 0 {
+            r[k - 1]
+        } else if wrap {
+            r[n - 1]
+        } else {
+            f64::INFINITY
+        };
+        let next = if k + 1 < n {
+            r[k + 1]
+        } else if wrap {
+            r[0]
+        } else {
+            f64::INFINITY
+        };
+        if rho <= prev && rho < next {
+            out.push((rho, m.ray_direction(o.yaw_rad, k)));
+        }
+    }
+}

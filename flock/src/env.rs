@@ -1,0 +1,570 @@
+//! The swarm environment: one episode of N drones in a [`World`], stepped at the
+//! control rate with the physics sub-stepped at the physics rate.
+//!
+//! `Env` owns every drone's rigid-body state and cascade controller, the sensing
+//! model (communication range, K nearest, packet loss, delay; rays over the field of
+//! view), the reward and the episode statistics. It is pure: no threads, no clock,
+//! no I/O. The same seed gives the same episode, bit for bit.
+//!
+//! One control tick ([`Env::step`]):
+//! 1. each flying drone's action (a velocity setpoint, norm clipped to v_max;
+//!    non-finite actions become a hover) is handed to its cascade controller, which
+//!    runs with the rigid-body dynamics for `physics_hz / control_hz` sub-steps; the
+//!    yaw setpoint follows the commanded horizontal velocity (held below 0.3 m/s);
+//! 2. collisions (obstacle, drone–drone at 2 × collision radius, ground, ceiling),
+//!    arrivals (within d_max^g of the goal), losses of separation and corridor exits
+//!    are detected on true positions; drones that arrive or collide stop flying and
+//!    leave the world (they are no longer neighbours or obstacles);
+//! 3. new observations are built and the reward terms computed.
+//!
+//! ```
+//! use flock::{env::Env, scenario::Scenario, controllers};
+//! let s = Scenario::load(std::path::Path::new("../configs/scenarios/demo.toml")).unwrap();
+//! let mut env = Env::new(&s, 7);
+//! let mut c = controllers::by_name("reynolds", &s).unwrap();
+//! let mut actions = vec![controllers::Action::default(); s.config.agents];
+//! while !env.done() {
+//!     c.act(env.observations(), &mut actions);
+//!     env.step(&actions);
+//! }
+//! let m = env.metrics();
+//! assert!(m.success_rate >= 0.0);
+//! ```
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use nalgebra::{Vector2, Vector3};
+
+use crate::control::{CascadeController, Setpoint, YawCommand};
+use crate::controllers::Action;
+use crate::dynamics::{self, QuadState};
+use crate::grid::{ObstacleGrid, PointGrid};
+use crate::metrics::{EpisodeMetrics, EpisodeStats, Event, EventKind};
+use crate::obs::{ray_angle, NeighbourObs, Observation};
+use crate::reward::{self, RewardInputs, RewardTerms};
+use crate::rng::{derive_seed, hash_uniform};
+use crate::scenario::Scenario;
+use crate::world::World;
+
+/// Whether a drone is still flying.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// Flying.
+    Flying,
+    /// Reached the goal at this tick.
+    Arrived(u64),
+    /// Collided at this tick.
+    Crashed(u64),
+}
+
+/// Seed label for world generation.
+const WORLD_STREAM: u64 = 1;
+/// Seed label for packet loss.
+const LOSS_STREAM: u64 = 2;
+
+/// One episode of the swarm.
+#[derive(Debug, Clone)]
+pub struct Env {
+    scenario: Arc<Scenario>,
+    world: World,
+    obstacle_grid: ObstacleGrid,
+    seed: u64,
+    tick: u64,
+    states: Vec<QuadState>,
+    controllers: Vec<CascadeController>,
+    yaw_ref: Vec<f64>,
+    status: Vec<Status>,
+    positions: Vec<Vector3<f64>>,
+    /// Past (position, velocity) snapshots for delayed communication, newest last.
+    history: VecDeque<Vec<(Vector3<f64>, Vector3<f64>)>>,
+    grid: PointGrid,
+    delayed_grid: PointGrid,
+    delayed_positions: Vec<Vector3<f64>>,
+    obs: Vec<Observation>,
+    rewards: Vec<RewardTerms>,
+    nearest_obstacle: Vec<f64>,
+    goal_distance: Vec<f64>,
+    stats: EpisodeStats,
+    events: Vec<Event>,
+    scratch: Vec<u32>,
+    candidates: Vec<(f64, usize)>,
+}
+
+impl Env {
+    /// A new episode of `scenario` with episode seed `seed` (derive it from the root
+    /// seed with [`crate::rng::derive_seed`]).
+    pub fn new(scenario: &Scenario, seed: u64) -> Self {
+        Self::with_shared(Arc::new(scenario.clone()), seed)
+    }
+
+    /// Like [`Env::new`] but shares the scenario (cheap for many episodes).
+    pub fn with_shared(scenario: Arc<Scenario>, seed: u64) -> Self {
+        let world = World::generate(&scenario, derive_seed(seed, &[WORLD_STREAM]));
+        let cell = scenario.config.sensing.d_scan_m.max(1.0);
+        let obstacle_grid = ObstacleGrid::new(&world.obstacles, cell);
+        let n = world.starts.len();
+        let yaw0 = world.corridor.axis_xy.y.atan2(world.corridor.axis_xy.x);
+        let states: Vec<QuadState> = world
+            .starts
+            .iter()
+            .map(|p| QuadState::hover(*p, yaw0, &scenario.airframe))
+            .collect();
+        let positions = world.starts.clone();
+        let goal_distance = positions.iter().map(|p| (world.goal - p).norm()).collect();
+        let stats = EpisodeStats::new(&world.starts);
+        let mut env = Env {
+            obstacle_grid,
+            seed,
+            tick: 0,
+            controllers: vec![CascadeController::new(); n],
+            yaw_ref: vec![yaw0; n],
+            status: vec![Status::Flying; n],
+            history: VecDeque::new(),
+            grid: PointGrid::default(),
+            delayed_grid: PointGrid::default(),
+            delayed_positions: Vec::new(),
+            obs: vec![Observation::default(); n],
+            rewards: vec![RewardTerms::default(); n],
+            nearest_obstacle: vec![f64::INFINITY; n],
+            goal_distance,
+            stats,
+            events: Vec::new(),
+            scratch: Vec::new(),
+            candidates: Vec::new(),
+            states,
+            positions,
+            world,
+            scenario,
+        };
+        env.push_history();
+        env.sense(&vec![false; n], &vec![false; n]);
+        env
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+    /// The world.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+    /// Control ticks elapsed.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+    /// Simulated time (s).
+    pub fn time_s(&self) -> f64 {
+        self.tick as f64 * self.scenario.control_dt_s()
+    }
+    /// The episode seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// Rigid-body states (index = drone id).
+    pub fn states(&self) -> &[QuadState] {
+        &self.states
+    }
+    /// Status of each drone.
+    pub fn status(&self) -> &[Status] {
+        &self.status
+    }
+    /// Observations of the current tick.
+    pub fn observations(&self) -> &[Observation] {
+        &self.obs
+    }
+    /// Reward terms of the last step.
+    pub fn rewards(&self) -> &[RewardTerms] {
+        &self.rewards
+    }
+    /// Events so far.
+    pub fn events(&self) -> &[Event] {
+        &self.events
+    }
+    /// Statistics so far.
+    pub fn stats(&self) -> &EpisodeStats {
+        &self.stats
+    }
+    /// Number of drones still flying.
+    pub fn flying(&self) -> usize {
+        self.status.iter().filter(|s| **s == Status::Flying).count()
+    }
+    /// The episode is over: every drone arrived or crashed, or the timeout passed.
+    pub fn done(&self) -> bool {
+        self.tick >= self.scenario.max_ticks() || self.status.iter().all(|s| *s != Status::Flying)
+    }
+    /// Metrics of the episode so far.
+    pub fn metrics(&self) -> EpisodeMetrics {
+        self.stats.finish(self.scenario.control_dt_s(), self.tick)
+    }
+
+    fn push_history(&mut self) {
+        let d = self.scenario.config.sensing.delay_ticks;
+        if d == 0 {
+            return;
+        }
+        let snap: Vec<_> = self
+            .states
+            .iter()
+            .map(|s| (s.position_enu, s.velocity_enu))
+            .collect();
+        self.history.push_back(snap);
+        while self.history.len() > d + 1 {
+            self.history.pop_front();
+        }
+    }
+
+    /// Advances one control tick with one action per drone (actions of drones that
+    /// no longer fly are ignored).
+    ///
+    /// # Panics
+    /// If `actions.len()` differs from the number of drones.
+    pub fn step(&mut self, actions: &[Action]) {
+        assert_eq!(actions.len(), self.states.len(), "one action per drone");
+        if self.done() {
+            return;
+        }
+        let sc = Arc::clone(&self.scenario);
+        let cfg = &sc.config;
+        let af = &sc.airframe;
+        let dt = sc.physics_dt_s();
+        let sub = sc.substeps();
+        let v_max = cfg.v_max_m_s;
+        let n = self.states.len();
+        let mut ground = vec![false; n];
+        for i in 0..n {
+            if self.status[i] != Status::Flying {
+                continue;
+            }
+            let mut v = actions[i].velocity_enu;
+            if !v.iter().all(|x| x.is_finite()) {
+                v = Vector3::zeros();
+            }
+            let speed = v.norm();
+            if speed > v_max {
+                v *= v_max / speed;
+            }
+            if v.x * v.x + v.y * v.y > 0.09 {
+                self.yaw_ref[i] = v.y.atan2(v.x);
+            }
+            let sp = Setpoint::Velocity {
+                velocity_enu: v,
+                yaw: YawCommand::Angle(self.yaw_ref[i]),
+            };
+            let s = &mut self.states[i];
+            let c = &mut self.controllers[i];
+            let before = s.position_enu;
+            for _ in 0..sub {
+                let cmd = c.update(af, s, &sp, dt);
+                let out = dynamics::step(af, s, &cmd, dt);
+                ground[i] |= out.ground_contact;
+            }
+            self.stats.agents[i].path_length_m += (s.position_enu - before).norm();
+            self.positions[i] = s.position_enu;
+        }
+        self.tick += 1;
+        self.push_history();
+        self.detect_and_sense(&ground);
+    }
+
+    fn detect_and_sense(&mut self, ground: &[bool]) {
+        let sc = Arc::clone(&self.scenario);
+        let cfg = &sc.config;
+        let n = self.states.len();
+        let r_body = sc.airframe.collision_radius_m();
+        let d_sep = cfg.reward.d_min_separation_m;
+        let d_com = cfg.sensing.d_com_m;
+        let status = &self.status;
+        self.grid
+            .rebuild(d_com, &self.positions, |i| status[i] == Status::Flying);
+
+        // Collisions, separation, arrivals on true positions.
+        let mut collided = vec![false; n];
+        let mut arrived = vec![false; n];
+        let mut kinds: Vec<Option<EventKind>> = vec![None; n];
+        let mut velocities = Vec::with_capacity(n);
+        for i in 0..n {
+            if self.status[i] != Status::Flying {
+                continue;
+            }
+            let p = self.positions[i];
+            self.stats.agent_steps += 1;
+            velocities.push(self.states[i].velocity_enu);
+            // nearest flying neighbour (within d_com)
+            let mut nn = f64::INFINITY;
+            let mut nn_id = usize::MAX;
+            let positions = &self.positions;
+            self.grid.for_each_candidate(&p, d_com, |j| {
+                if j != i {
+                    let d = (positions[j] - p).norm_squared();
+                    if d < nn {
+                        nn = d;
+                        nn_id = j;
+                    }
+                }
+            });
+            let nn = nn.sqrt();
+            if nn <= d_com {
+                self.stats.nn_sum_m += nn;
+                self.stats.nn_count += 1;
+                self.stats.min_separation_m = self.stats.min_separation_m.min(nn);
+            }
+            let rec = &mut self.stats.agents[i];
+            if nn < d_sep {
+                self.stats.los_agent_steps += 1;
+                rec.lost_separation = true;
+                if !rec.in_los {
+                    rec.in_los = true;
+                    self.events.push(Event {
+                        tick: self.tick,
+                        agent: i,
+                        kind: EventKind::LossOfSeparation(nn_id),
+                        position_enu: [p.x, p.y, p.z],
+                    });
+                }
+            } else {
+                rec.in_los = false;
+            }
+            if nn < 2.0 * r_body {
+                kinds[i] = Some(EventKind::CollisionDrone(nn_id));
+                collided[i] = true;
+            }
+            // obstacles
+            self.obstacle_grid.candidates(
+                Vector2::new(p.x, p.y),
+                cfg.sensing.d_scan_m.max(cfg.reward.d_min_obstacle_m),
+                &mut self.scratch,
+            );
+            let mut d_obs = f64::INFINITY;
+            for &k in &self.scratch {
+                d_obs =
+                    d_obs.min(self.world.obstacles[k as usize].distance(Vector2::new(p.x, p.y)));
+            }
+            self.nearest_obstacle[i] = d_obs;
+            if kinds[i].is_none() {
+                if d_obs < r_body {
+                    kinds[i] = Some(EventKind::CollisionObstacle);
+                } else if ground[i] || p.z < r_body {
+                    kinds[i] = Some(EventKind::CollisionGround);
+                } else if p.z > self.world.ceiling_m - r_body {
+                    kinds[i] = Some(EventKind::CollisionCeiling);
+                }
+                collided[i] = kinds[i].is_some();
+            }
+            // corridor
+            if self.world.corridor.enabled {
+                let inside = self.world.corridor.contains(&p);
+                if inside {
+                    self.stats.inside_corridor_steps += 1;
+                    rec.outside_corridor = false;
+                } else if !rec.outside_corridor {
+                    rec.outside_corridor = true;
+                    self.events.push(Event {
+                        tick: self.tick,
+                        agent: i,
+                        kind: EventKind::CorridorExit,
+                        position_enu: [p.x, p.y, p.z],
+                    });
+                }
+            } else {
+                self.stats.inside_corridor_steps += 1;
+            }
+            let gd = (self.world.goal - p).norm();
+            if !collided[i] && gd <= self.world.goal_radius_m {
+                arrived[i] = true;
+            }
+        }
+        if let Some(op) = EpisodeStats::order_parameter(velocities.iter()) {
+            self.stats.order_sum += op;
+            self.stats.order_count += 1;
+        }
+        // The partner of a drone–drone collision collides too (symmetric by distance,
+        // but make it explicit).
+        for i in 0..n {
+            if let Some(EventKind::CollisionDrone(j)) = kinds[i] {
+                if !collided[j] && self.status[j] == Status::Flying {
+                    collided[j] = true;
+                    arrived[j] = false;
+                    kinds[j] = Some(EventKind::CollisionDrone(i));
+                }
+            }
+        }
+        for i in 0..n {
+            let p = self.positions[i];
+            let pos = [p.x, p.y, p.z];
+            if let Some(k) = kinds[i] {
+                self.status[i] = Status::Crashed(self.tick);
+                self.stats.agents[i].collided = true;
+                self.stats.collision_events += 1;
+                self.events.push(Event {
+                    tick: self.tick,
+                    agent: i,
+                    kind: k,
+                    position_enu: pos,
+                });
+            } else if arrived[i] {
+                self.status[i] = Status::Arrived(self.tick);
+                let rec = &mut self.stats.agents[i];
+                rec.arrived_tick = Some(self.tick);
+                rec.arrival_enu = pos;
+                self.events.push(Event {
+                    tick: self.tick,
+                    agent: i,
+                    kind: EventKind::Arrival,
+                    position_enu: pos,
+                });
+            }
+        }
+        if self.tick >= sc.max_ticks() {
+            for i in 0..n {
+                if self.status[i] == Status::Flying {
+                    let p = self.positions[i];
+                    self.events.push(Event {
+                        tick: self.tick,
+                        agent: i,
+                        kind: EventKind::Timeout,
+                        position_enu: [p.x, p.y, p.z],
+                    });
+                }
+            }
+        }
+        self.sense(&collided, &arrived);
+    }
+
+    /// Builds observations (and rewards) for the current tick. `collided` and
+    /// `arrived` flag what happened during the step that led here.
+    fn sense(&mut self, collided: &[bool], arrived: &[bool]) {
+        let sc = Arc::clone(&self.scenario);
+        let cfg = &sc.config;
+        let se = &cfg.sensing;
+        let n = self.states.len();
+        let delayed = se.delay_ticks > 0;
+        if delayed {
+            let snap = &self.history[0];
+            self.delayed_positions.clear();
+            self.delayed_positions.extend(snap.iter().map(|x| x.0));
+            let status = &self.status;
+            self.delayed_grid
+                .rebuild(se.d_com_m, &self.delayed_positions, |i| {
+                    status[i] == Status::Flying
+                });
+        } else {
+            let status = &self.status;
+            self.grid
+                .rebuild(se.d_com_m, &self.positions, |i| status[i] == Status::Flying);
+        }
+        let fov = se.theta_scan_deg.to_radians();
+        let loss_seed = derive_seed(self.seed, &[LOSS_STREAM]);
+        let dt = sc.control_dt_s();
+        for i in 0..n {
+            let flying = self.status[i] == Status::Flying;
+            let st = self.states[i];
+            let p = st.position_enu;
+            let o = &mut self.obs[i];
+            o.id = i;
+            o.active = flying;
+            o.neighbours.clear();
+            o.rays_m.clear();
+            o.velocity_enu = st.velocity_enu;
+            let (roll, pitch) = st.roll_pitch_rad();
+            o.roll_pitch_rad = [roll, pitch];
+            o.yaw_rad = st.yaw_rad();
+            let (_, lat, ver) = self.world.corridor.offsets(&p);
+            o.corridor_lateral_m = lat;
+            o.corridor_vertical_m = ver;
+            let to_goal = self.world.goal - p;
+            let gd = to_goal.norm();
+            o.goal_distance_m = gd;
+            o.goal_direction_enu = if gd > 1e-9 {
+                to_goal / gd
+            } else {
+                Vector3::zeros()
+            };
+            if !flying && !collided[i] && !arrived[i] {
+                self.rewards[i] = RewardTerms::default();
+                continue;
+            }
+            if flying {
+                // Neighbours through the communication model.
+                self.candidates.clear();
+                let (grid, pos) = if delayed {
+                    (&self.delayed_grid, &self.delayed_positions)
+                } else {
+                    (&self.grid, &self.positions)
+                };
+                let r2 = se.d_com_m * se.d_com_m;
+                let cands = &mut self.candidates;
+                grid.for_each_candidate(&p, se.d_com_m, |j| {
+                    if j != i {
+                        let d2 = (pos[j] - p).norm_squared();
+                        if d2 <= r2 {
+                            cands.push((d2, j));
+                        }
+                    }
+                });
+                if se.packet_loss > 0.0 {
+                    let t = self.tick;
+                    cands.retain(|&(_, j)| {
+                        hash_uniform(loss_seed, t, i as u64, j as u64) >= se.packet_loss
+                    });
+                }
+                cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                cands.truncate(se.max_neighbours);
+                for &(d2, j) in cands.iter() {
+                    let vj = if delayed {
+                        self.history[0][j].1
+                    } else {
+                        self.states[j].velocity_enu
+                    };
+                    o.neighbours.push(NeighbourObs {
+                        id: j,
+                        rel_position_enu: pos[j] - p,
+                        rel_velocity_enu: vj - st.velocity_enu,
+                        distance_m: d2.sqrt(),
+                    });
+                }
+                // Rays (horizontal, around the heading) against obstacles.
+                let p2 = Vector2::new(p.x, p.y);
+                self.obstacle_grid
+                    .candidates(p2, se.d_scan_m, &mut self.scratch);
+                for k in 0..se.rays {
+                    let a = ray_angle(o.yaw_rad, fov, se.rays, k);
+                    let dir = Vector2::new(a.cos(), a.sin());
+                    let mut best = se.d_scan_m;
+                    for &c in &self.scratch {
+                        if let Some(t) = self.world.obstacles[c as usize].ray_hit(p2, dir, best) {
+                            best = best.min(t);
+                        }
+                    }
+                    o.rays_m.push(best);
+                }
+            }
+            let prev = self.goal_distance[i];
+            self.goal_distance[i] = gd;
+            if self.tick == 0 {
+                self.rewards[i] = RewardTerms::default();
+                continue;
+            }
+            let terms = reward::compute(
+                &cfg.reward,
+                &cfg.corridor,
+                &RewardInputs {
+                    prev_goal_distance_m: prev,
+                    goal_distance_m: gd,
+                    arrived: arrived[i],
+                    collided: collided[i],
+                    obstacle_distance_m: self.nearest_obstacle[i],
+                    neighbours: &o.neighbours,
+                    velocity_enu: st.velocity_enu,
+                    corridor_lateral_m: lat,
+                    corridor_vertical_m: ver,
+                    dt_s: dt,
+                    v_max_m_s: cfg.v_max_m_s,
+                },
+            );
+            self.stats.return_sum += terms.total;
+            self.rewards[i] = terms;
+        }
+    }
+}

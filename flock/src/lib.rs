@@ -1,0 +1,37 @@
+//! # flock — Starling's simulation model
+//!
+//! Pure model code (no I/O besides config loading, no threads, no wall clock):
+//! airframe dynamics, cascaded control, world generation, sensing, observation,
+//! reward, events and metrics, and rule-based flocking controllers.
+//!
+//! | module | owns |
+//! |---|---|
+//! | [`airframe`] | airframe parameters and presets (`sih-quadx`, `cf2x`) |
+//! | [`dynamics`] | Newton–Euler rigid body with rotors, motor lag, drag, ground |
+//! | [`control`] | cascaded velocity → geometric attitude → mixer controller |
+//! | [`scenario`] | strict scenario configs |
+//! | [`world`] | obstacles, corridor, goal, start positions (seeded) |
+//! | [`grid`] | spatial grids for neighbour and obstacle queries |
+//! | [`obs`] | the observation and its versioned flat layout |
+//! | [`reward`] | reward terms |
+//! | [`metrics`] | events, per-episode metrics, summaries |
+//! | [`env`] | one episode: physics, sensing, events, reward |
+//! | [`controllers`] | the controller trait and rule-based flocking |
+//! | [`rng`] | seeded random streams |
+
+pub mod airframe;
+pub mod control;
+pub mod controllers;
+pub mod dynamics;
+pub mod env;
+pub mod episode;
+pub mod error;
+pub mod grid;
+pub mod metrics;
+pub mod obs;
+pub mod reward;
+pub mod rng;
+pub mod scenario;
+pub mod world;
+
+pub use error::ConfigError;

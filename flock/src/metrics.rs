@@ -1,0 +1,455 @@
+//! Events and metrics: one definition, used by the trainer, the sim-server and
+//! every report (DESIGN.md §6).
+//!
+//! Per-agent rates (the thesis' figures):
+//! - `success_rate` = agents that came within d_max^g of the goal before the timeout / agents;
+//! - `collision_rate` = agents with ≥ 1 collision (obstacle, drone, ground, ceiling) / agents;
+//! - `deconfliction_rate` = agents with ≥ 1 loss of separation (true distance to another
+//!   flying drone < d_min^sep) / agents.
+//!
+//! Per-step rates beside them: collisions per agent-step and agent-steps in loss of
+//! separation per agent-step. Flock quality: `min_separation_m` (smallest
+//! nearest-neighbour distance of the episode), `mean_separation_m` (mean
+//! nearest-neighbour distance over agent-steps, neighbours within d_com),
+//! `order_parameter` (mean over ticks of |Σv| / Σ|v| over flying drones),
+//! `corridor_conformance` (share of agent-steps inside the corridor),
+//! `mean_time_to_goal_s` (over arrived agents) and `path_efficiency` (straight
+//! distance start → arrival point / flown distance, over arrived agents).
+//! All distances are ground truth, not what the drones observe.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+/// What happened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "other")]
+pub enum EventKind {
+    /// Reached the goal region.
+    Arrival,
+    /// Hit an obstacle.
+    CollisionObstacle,
+    /// Hit another drone (its id).
+    CollisionDrone(usize),
+    /// Hit the ground.
+    CollisionGround,
+    /// Hit the ceiling.
+    CollisionCeiling,
+    /// Came closer than d_min^sep to another drone (its id); logged at onset.
+    LossOfSeparation(usize),
+    /// Left the corridor (onset).
+    CorridorExit,
+    /// Still flying at the timeout.
+    Timeout,
+}
+
+impl EventKind {
+    /// Short name for CSV and plots.
+    pub fn name(&self) -> &'static str {
+        match self {
+            EventKind::Arrival => "arrival",
+            EventKind::CollisionObstacle => "collision_obstacle",
+            EventKind::CollisionDrone(_) => "collision_drone",
+            EventKind::CollisionGround => "collision_ground",
+            EventKind::CollisionCeiling => "collision_ceiling",
+            EventKind::LossOfSeparation(_) => "loss_of_separation",
+            EventKind::CorridorExit => "corridor_exit",
+            EventKind::Timeout => "timeout",
+        }
+    }
+
+    /// The other drone involved, if any.
+    pub fn other(&self) -> Option<usize> {
+        match *self {
+            EventKind::CollisionDrone(j) | EventKind::LossOfSeparation(j) => Some(j),
+            _ => None,
+        }
+    }
+
+    /// Whether this is a collision.
+    pub fn is_collision(&self) -> bool {
+        matches!(
+            self,
+            EventKind::CollisionObstacle
+                | EventKind::CollisionDrone(_)
+                | EventKind::CollisionGround
+                | EventKind::CollisionCeiling
+        )
+    }
+}
+
+/// One event.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Event {
+    /// Control tick at which it was detected.
+    pub tick: u64,
+    /// Drone id.
+    pub agent: usize,
+    /// What.
+    pub kind: EventKind,
+    /// Where (ENU, m).
+    pub position_enu: [f64; 3],
+}
+
+/// Per-agent record of an episode.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AgentRecord {
+    /// Tick of arrival.
+    pub arrived_tick: Option<u64>,
+    /// Had at least one collision.
+    pub collided: bool,
+    /// Had at least one loss of separation.
+    pub lost_separation: bool,
+    /// Currently in loss of separation (for onset detection).
+    pub in_los: bool,
+    /// Currently outside the corridor (for onset detection).
+    pub outside_corridor: bool,
+    /// Flown distance (m).
+    pub path_length_m: f64,
+    /// Start position.
+    pub start_enu: [f64; 3],
+    /// Arrival position.
+    pub arrival_enu: [f64; 3],
+}
+
+/// Running sums over an episode; [`EpisodeStats::finish`] turns them into metrics.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct EpisodeStats {
+    /// One record per agent.
+    pub agents: Vec<AgentRecord>,
+    /// Flying agent-steps.
+    pub agent_steps: u64,
+    /// Collision events.
+    pub collision_events: u64,
+    /// Agent-steps in loss of separation.
+    pub los_agent_steps: u64,
+    /// Agent-steps inside the corridor.
+    pub inside_corridor_steps: u64,
+    /// Sum of nearest-neighbour distances and their count.
+    pub nn_sum_m: f64,
+    /// Count for `nn_sum_m`.
+    pub nn_count: u64,
+    /// Smallest nearest-neighbour distance seen.
+    pub min_separation_m: f64,
+    /// Sum of the order parameter over ticks with ≥ 2 flying drones, and their count.
+    pub order_sum: f64,
+    /// Count for `order_sum`.
+    pub order_count: u64,
+    /// Sum of total rewards over agents and ticks.
+    pub return_sum: f64,
+}
+
+impl EpisodeStats {
+    /// Fresh statistics for drones starting at `starts`.
+    pub fn new(starts: &[Vector3<f64>]) -> Self {
+        Self {
+            agents: starts
+                .iter()
+                .map(|p| AgentRecord {
+                    start_enu: [p.x, p.y, p.z],
+                    ..AgentRecord::default()
+                })
+                .collect(),
+            min_separation_m: f64::INFINITY,
+            ..Self::default()
+        }
+    }
+
+    /// Order parameter of a set of velocities: |Σv| / Σ|v| (None if all are still).
+    pub fn order_parameter<'a>(velocities: impl Iterator<Item = &'a Vector3<f64>>) -> Option<f64> {
+        let mut sum = Vector3::zeros();
+        let mut norms = 0.0;
+        let mut n = 0;
+        for v in velocities {
+            sum += v;
+            norms += v.norm();
+            n += 1;
+        }
+        (n >= 2 && norms > 1e-9).then(|| sum.norm() / norms)
+    }
+
+    /// The episode's metrics; `control_dt_s` converts ticks to seconds.
+    pub fn finish(&self, control_dt_s: f64, ticks: u64) -> EpisodeMetrics {
+        let n = self.agents.len().max(1) as f64;
+        let arrived: Vec<&AgentRecord> = self
+            .agents
+            .iter()
+            .filter(|a| a.arrived_tick.is_some())
+            .collect();
+        let ratio = |num: u64, den: u64| {
+            if den == 0 {
+                0.0
+            } else {
+                num as f64 / den as f64
+            }
+        };
+        let mean_time = (!arrived.is_empty()).then(|| {
+            arrived
+                .iter()
+                .filter_map(|a| a.arrived_tick)
+                .map(|t| t as f64 * control_dt_s)
+                .sum::<f64>()
+                / arrived.len() as f64
+        });
+        let eff: Vec<f64> = arrived
+            .iter()
+            .filter(|a| a.path_length_m > 1e-9)
+            .map(|a| {
+                (Vector3::from(a.arrival_enu) - Vector3::from(a.start_enu)).norm() / a.path_length_m
+            })
+            .collect();
+        EpisodeMetrics {
+            success_rate: arrived.len() as f64 / n,
+            collision_rate: self.agents.iter().filter(|a| a.collided).count() as f64 / n,
+            deconfliction_rate: self.agents.iter().filter(|a| a.lost_separation).count() as f64 / n,
+            collision_step_rate: ratio(self.collision_events, self.agent_steps),
+            deconfliction_step_rate: ratio(self.los_agent_steps, self.agent_steps),
+            min_separation_m: self
+                .min_separation_m
+                .is_finite()
+                .then_some(self.min_separation_m),
+            mean_separation_m: (self.nn_count > 0).then(|| self.nn_sum_m / self.nn_count as f64),
+            order_parameter: (self.order_count > 0)
+                .then(|| self.order_sum / self.order_count as f64),
+            corridor_conformance: ratio(self.inside_corridor_steps, self.agent_steps),
+            mean_time_to_goal_s: mean_time,
+            path_efficiency: (!eff.is_empty()).then(|| eff.iter().sum::<f64>() / eff.len() as f64),
+            mean_return: self.return_sum / n,
+            agents: self.agents.len(),
+            ticks,
+        }
+    }
+}
+
+/// Metrics of one episode. `None` where undefined (no arrivals, no neighbours).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EpisodeMetrics {
+    /// Share of agents that arrived.
+    pub success_rate: f64,
+    /// Share of agents with ≥ 1 collision.
+    pub collision_rate: f64,
+    /// Share of agents with ≥ 1 loss of separation.
+    pub deconfliction_rate: f64,
+    /// Collisions per flying agent-step.
+    pub collision_step_rate: f64,
+    /// Agent-steps in loss of separation per flying agent-step.
+    pub deconfliction_step_rate: f64,
+    /// Smallest nearest-neighbour distance (m).
+    pub min_separation_m: Option<f64>,
+    /// Mean nearest-neighbour distance (m).
+    pub mean_separation_m: Option<f64>,
+    /// Mean order parameter.
+    pub order_parameter: Option<f64>,
+    /// Share of flying agent-steps inside the corridor.
+    pub corridor_conformance: f64,
+    /// Mean arrival time of arrived agents (s).
+    pub mean_time_to_goal_s: Option<f64>,
+    /// Mean path efficiency of arrived agents.
+    pub path_efficiency: Option<f64>,
+    /// Mean per-agent return (sum of total rewards).
+    pub mean_return: f64,
+    /// Swarm size.
+    pub agents: usize,
+    /// Episode length in control ticks.
+    pub ticks: u64,
+}
+
+/// Mean and 95 % half-interval (normal approximation over episodes).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MeanCi {
+    /// Mean.
+    pub mean: f64,
+    /// Half width of the 95 % interval (1.96 · s / √n; 0 for one episode).
+    pub ci95: f64,
+}
+
+impl MeanCi {
+    /// From samples (None if empty).
+    pub fn of(xs: &[f64]) -> Option<MeanCi> {
+        if xs.is_empty() {
+            return None;
+        }
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let ci95 = if xs.len() > 1 {
+            let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            1.96 * (var / n).sqrt()
+        } else {
+            0.0
+        };
+        Some(MeanCi { mean, ci95 })
+    }
+}
+
+/// Metrics over many episodes: means (over episodes where defined) and intervals.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Mean success rate.
+    pub success_rate: f64,
+    /// Mean collision rate.
+    pub collision_rate: f64,
+    /// Mean deconfliction rate.
+    pub deconfliction_rate: f64,
+    /// Mean per-step collision rate.
+    pub collision_step_rate: f64,
+    /// Mean per-step deconfliction rate.
+    pub deconfliction_step_rate: f64,
+    /// Mean of the episodes' minimum separations (m).
+    pub min_separation_m: Option<f64>,
+    /// Mean nearest-neighbour separation (m).
+    pub mean_separation_m: Option<f64>,
+    /// Mean order parameter.
+    pub order_parameter: Option<f64>,
+    /// Mean corridor conformance.
+    pub corridor_conformance: f64,
+    /// Mean time to goal (s).
+    pub mean_time_to_goal_s: Option<f64>,
+    /// Mean path efficiency.
+    pub path_efficiency: Option<f64>,
+    /// Mean per-agent return.
+    pub mean_return: f64,
+    /// 95 % intervals of the three headline rates.
+    pub success_rate_ci95: f64,
+    /// See `success_rate_ci95`.
+    pub collision_rate_ci95: f64,
+    /// See `success_rate_ci95`.
+    pub deconfliction_rate_ci95: f64,
+    /// Number of episodes.
+    pub episodes: usize,
+}
+
+impl Summary {
+    /// Aggregates episode metrics (at least one).
+    pub fn of(eps: &[EpisodeMetrics]) -> Summary {
+        let col = |f: fn(&EpisodeMetrics) -> f64| -> Vec<f64> { eps.iter().map(f).collect() };
+        let opt = |f: fn(&EpisodeMetrics) -> Option<f64>| -> Option<f64> {
+            let v: Vec<f64> = eps.iter().filter_map(f).collect();
+            MeanCi::of(&v).map(|m| m.mean)
+        };
+        let m = |f: fn(&EpisodeMetrics) -> f64| {
+            MeanCi::of(&col(f)).unwrap_or(MeanCi {
+                mean: 0.0,
+                ci95: 0.0,
+            })
+        };
+        let s = m(|e| e.success_rate);
+        let c = m(|e| e.collision_rate);
+        let d = m(|e| e.deconfliction_rate);
+        Summary {
+            success_rate: s.mean,
+            collision_rate: c.mean,
+            deconfliction_rate: d.mean,
+            collision_step_rate: m(|e| e.collision_step_rate).mean,
+            deconfliction_step_rate: m(|e| e.deconfliction_step_rate).mean,
+            min_separation_m: opt(|e| e.min_separation_m),
+            mean_separation_m: opt(|e| e.mean_separation_m),
+            order_parameter: opt(|e| e.order_parameter),
+            corridor_conformance: m(|e| e.corridor_conformance).mean,
+            mean_time_to_goal_s: opt(|e| e.mean_time_to_goal_s),
+            path_efficiency: opt(|e| e.path_efficiency),
+            mean_return: m(|e| e.mean_return).mean,
+            success_rate_ci95: s.ci95,
+            collision_rate_ci95: c.ci95,
+            deconfliction_rate_ci95: d.ci95,
+            episodes: eps.len(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A scripted 4-agent episode: agent 0 arrives at tick 100 after flying 20 m from
+    /// (0,0,5) to (16,0,5) [straight 16 m]; agent 1 arrives at tick 200 with a straight
+    /// path; agent 2 collides; agent 3 loses separation once and times out.
+    #[test]
+    fn scripted_episode_metrics_match_hand_computation() {
+        let starts = [
+            Vector3::new(0.0, 0.0, 5.0),
+            Vector3::new(0.0, 2.0, 5.0),
+            Vector3::new(0.0, 4.0, 5.0),
+            Vector3::new(0.0, 6.0, 5.0),
+        ];
+        let mut s = EpisodeStats::new(&starts);
+        s.agents[0].arrived_tick = Some(100);
+        s.agents[0].path_length_m = 20.0;
+        s.agents[0].arrival_enu = [16.0, 0.0, 5.0];
+        s.agents[1].arrived_tick = Some(200);
+        s.agents[1].path_length_m = 10.0;
+        s.agents[1].arrival_enu = [10.0, 2.0, 5.0];
+        s.agents[2].collided = true;
+        s.collision_events = 1;
+        s.agents[3].lost_separation = true;
+        s.agent_steps = 1000;
+        s.los_agent_steps = 5;
+        s.inside_corridor_steps = 900;
+        s.nn_sum_m = 2500.0;
+        s.nn_count = 1000;
+        s.min_separation_m = 0.8;
+        s.order_sum = 180.0;
+        s.order_count = 200;
+        let m = s.finish(0.02, 300);
+        assert_eq!(m.success_rate, 0.5);
+        assert_eq!(m.collision_rate, 0.25);
+        assert_eq!(m.deconfliction_rate, 0.25);
+        assert_eq!(m.collision_step_rate, 0.001);
+        assert_eq!(m.deconfliction_step_rate, 0.005);
+        assert_eq!(m.corridor_conformance, 0.9);
+        assert_eq!(m.mean_separation_m, Some(2.5));
+        assert_eq!(m.min_separation_m, Some(0.8));
+        assert_eq!(m.order_parameter, Some(0.9));
+        // (100·0.02 + 200·0.02) / 2 = 3 s
+        assert!((m.mean_time_to_goal_s.unwrap_or(0.0) - 3.0).abs() < 1e-12);
+        // (16/20 + 10/10) / 2 = 0.9
+        assert!((m.path_efficiency.unwrap_or(0.0) - 0.9).abs() < 1e-12);
+    }
+
+    #[test]
+    fn undefined_metrics_are_none_not_zero() {
+        let s = EpisodeStats::new(&[Vector3::zeros()]);
+        let m = s.finish(0.02, 10);
+        assert_eq!(m.mean_time_to_goal_s, None);
+        assert_eq!(m.path_efficiency, None);
+        assert_eq!(m.min_separation_m, None);
+        assert_eq!(m.success_rate, 0.0);
+    }
+
+    #[test]
+    fn order_parameter_closed_form() {
+        let v = [Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0)];
+        let op = EpisodeStats::order_parameter(v.iter()).unwrap_or(0.0);
+        assert!((op - 2f64.sqrt() / 2.0).abs() < 1e-12);
+        let v = [Vector3::new(1.0, 0.0, 0.0), Vector3::new(-1.0, 0.0, 0.0)];
+        assert!(EpisodeStats::order_parameter(v.iter()).unwrap_or(1.0).abs() < 1e-12);
+        assert_eq!(
+            EpisodeStats::order_parameter([Vector3::new(1.0, 0.0, 0.0)].iter()),
+            None
+        );
+    }
+
+    #[test]
+    fn summary_mean_and_interval() {
+        let e = |s: f64| EpisodeMetrics {
+            success_rate: s,
+            collision_rate: 0.0,
+            deconfliction_rate: 0.0,
+            collision_step_rate: 0.0,
+            deconfliction_step_rate: 0.0,
+            min_separation_m: None,
+            mean_separation_m: Some(2.0),
+            order_parameter: None,
+            corridor_conformance: 1.0,
+            mean_time_to_goal_s: None,
+            path_efficiency: None,
+            mean_return: 0.0,
+            agents: 4,
+            ticks: 1,
+        };
+        let s = Summary::of(&[e(1.0), e(0.5), e(0.75), e(0.75)]);
+        assert_eq!(s.success_rate, 0.75);
+        // sample sd = sqrt((0.0625+0.0625)/3) = 0.2041; ci = 1.96·0.2041/2 = 0.2000
+        assert!((s.success_rate_ci95 - 1.96 * (0.125f64 / 3.0).sqrt() / 2.0).abs() < 1e-12);
+        assert_eq!(s.mean_separation_m, Some(2.0));
+        assert_eq!(s.min_separation_m, None);
+    }
+}

@@ -1,0 +1,81 @@
+//! `trainer`: Starling's evaluation, benchmark and (later) training binary.
+//!
+//! ```text
+//! trainer eval  --scenario FILE --controller NAME [--episodes N] [--seed S] [--agents N] [--json] [--out DIR]
+//! trainer bench --scenario FILE [--agents N] [--steps K] [--json]
+//! ```
+
+mod bench;
+mod eval;
+mod plot;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+/// Starling trainer: evaluate controllers and benchmark the model.
+#[derive(Debug, Parser)]
+#[command(name = "trainer", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Fly a controller on a scenario for a number of episodes and report the metrics.
+    Eval(EvalArgs),
+    /// Measure the model step (single-threaded) and print agent-steps/s and physics steps/s.
+    Bench(BenchArgs),
+}
+
+/// Arguments of `trainer eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Scenario TOML file.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Controller: reynolds | olfati-saber | vasarhelyi.
+    #[arg(long)]
+    pub controller: String,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Root seed (episode k uses a seed derived from it).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Override the scenario's drone count.
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Print exactly one JSON object on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write per-episode CSV, the event log and plots into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Arguments of `trainer bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Scenario TOML file.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Override the scenario's drone count.
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Control steps to time.
+    #[arg(long, default_value_t = 500)]
+    pub steps: u64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Eval(a) => eval::run(&a),
+        Command::Bench(a) => bench::run(&a),
+    }
+}
