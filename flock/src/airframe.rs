@@ -53,6 +53,33 @@ pub const ROTOR_YAW_SIGN: [f64; 4] = [-1.0, -1.0, 1.0, 1.0];
 pub const ROTOR_POSITION_SIGN: [(f64, f64); 4] =
     [(1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (-1.0, -1.0)];
 
+/// `max` compiled to a single `maxsd`: returns `b` when `a` is NaN (the NaN-propagation
+/// rules of `f64::max` cost several instructions on the hot path).
+#[inline(always)]
+pub(crate) fn fmax(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `min` compiled to a single `minsd`: returns `b` when `a` is NaN.
+#[inline(always)]
+pub(crate) fn fmin(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Clamps `x` to `[lo, hi]` (`lo <= hi`); NaN maps to `lo`.
+#[inline(always)]
+pub(crate) fn fclamp(x: f64, lo: f64, hi: f64) -> f64 {
+    fmin(fmax(x, lo), hi)
+}
+
 /// Gains and limits of the cascaded controller ([`crate::control::CascadeController`]), the
 /// `[gains]` table of an airframe file.
 ///
@@ -357,20 +384,20 @@ impl Airframe {
             b *= k;
             spread = half;
         }
-        let base = (self.mix_t * thrust_n).max(spread).min(umax - spread);
+        let base = fclamp(self.mix_t * thrust_n, spread, umax - spread);
         // rotors: 1: −a−b, 2: a+b, 3: a−b, 4: −a+b
         let v = [base - a - b, base + a + b, base + a - b, base - a + b];
         // Yaw part c enters with signs (−, −, +, +); clip c to the common headroom.
         let c = self.mix_z * torque_flu.z;
-        let lo = (v[0] - umax).max(v[1] - umax).max(-v[2]).max(-v[3]);
-        let hi = v[0].min(v[1]).min(umax - v[2]).min(umax - v[3]);
+        let lo = fmax(fmax(v[0] - umax, v[1] - umax), fmax(-v[2], -v[3]));
+        let hi = fmin(fmin(v[0], v[1]), fmin(umax - v[2], umax - v[3]));
         // lo <= 0 <= hi because every v_i is in [0, umax]; NaN c maps to lo.
-        let c = c.max(lo).min(hi);
+        let c = fclamp(c, lo, hi);
         [
-            (v[0] - c).max(0.0).min(umax),
-            (v[1] - c).max(0.0).min(umax),
-            (v[2] + c).max(0.0).min(umax),
-            (v[3] + c).max(0.0).min(umax),
+            fclamp(v[0] - c, 0.0, umax),
+            fclamp(v[1] - c, 0.0, umax),
+            fclamp(v[2] + c, 0.0, umax),
+            fclamp(v[3] + c, 0.0, umax),
         ]
     }
 }

@@ -50,7 +50,7 @@
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use crate::airframe::{Airframe, GRAVITY_M_S2};
+use crate::airframe::{fclamp, fmax, fmin, Airframe, GRAVITY_M_S2};
 use crate::dynamics::QuadState;
 
 /// What the heading should do.
@@ -120,14 +120,15 @@ impl CascadeController {
             Setpoint::Velocity { velocity_enu, yaw } => {
                 let a = self.velocity_loop(af, s, &velocity_enu, dt_s);
                 let f = (a + Vector3::new(0.0, 0.0, GRAVITY_M_S2)) * af.mass_kg();
-                let thrust = f.dot(&r.column(2).into_owned()).max(0.0);
+                let thrust = fmax(f.dot(&r.column(2).into_owned()), 0.0);
                 let (c, sn, rate) = self.heading(af, &r, yaw, dt_s);
                 // f.z >= 0.25 m g > 0 after the clamps, so |f| > 0.
-                let b3 = f / f.norm();
-                // b1 = b2_c × b3 with b2_c = (−sin ψ, cos ψ, 0);
-                // |b1|² = b3z² + (b3x c + b3y s)² >= b3z² > 0.
-                let b1 = Vector3::new(c * b3.z, sn * b3.z, -sn * b3.y - c * b3.x);
-                let b1 = b1 / b1.norm();
+                let b3 = f * (1.0 / f.norm());
+                // b1 = b2_c × b3 / |b2_c × b3| with b2_c = (−sin ψ, cos ψ, 0), computed from
+                // f (same direction as b3) so the two square roots run in parallel;
+                // |b2_c × f|² = f_z² + (f_x c + f_y s)² >= f_z² > 0.
+                let b1 = Vector3::new(c * f.z, sn * f.z, -sn * f.y - c * f.x);
+                let b1 = b1 * (1.0 / b1.norm());
                 let b2 = b3.cross(&b1);
                 (thrust, Matrix3::from_columns(&[b1, b2, b3]), rate)
             }
@@ -137,7 +138,7 @@ impl CascadeController {
             } => {
                 self.integral_m_s2 = Vector3::zeros();
                 self.rate_heading = None;
-                let t = thrust_normalised.max(0.0).min(1.0) * af.max_collective_thrust_n();
+                let t = fclamp(thrust_normalised, 0.0, 1.0) * af.max_collective_thrust_n();
                 (t, *attitude.to_rotation_matrix().matrix(), 0.0)
             }
         };
@@ -145,6 +146,7 @@ impl CascadeController {
         af.mix(thrust, &tau)
     }
 
+    #[inline]
     fn velocity_loop(
         &mut self,
         af: &Airframe,
@@ -157,7 +159,7 @@ impl CascadeController {
         let lim = g.velocity_i_limit_m_s2;
         let mut i_new = self.integral_m_s2;
         for k in 0..3 {
-            i_new[k] = (i_new[k] + g.velocity_i[k] * e[k] * dt).max(-lim).min(lim);
+            i_new[k] = fclamp(i_new[k] + g.velocity_i[k] * e[k] * dt, -lim, lim);
         }
         let mut a = Vector3::new(
             g.velocity_p[0] * e.x,
@@ -166,7 +168,7 @@ impl CascadeController {
         ) + i_new
             + v_sp * af.lin_drag_per_mass;
         let amax = g.max_accel_m_s2;
-        let az_min = -amax.min(0.75 * GRAVITY_M_S2);
+        let az_min = -fmin(amax, 0.75 * GRAVITY_M_S2);
         let mut sat_z = false;
         if a.z > amax {
             a.z = amax;
@@ -175,7 +177,7 @@ impl CascadeController {
             a.z = az_min;
             sat_z = true;
         }
-        let h_lim = amax.min((GRAVITY_M_S2 + a.z) * af.tan_max_tilt);
+        let h_lim = fmin((GRAVITY_M_S2 + a.z) * af.tan_max_tilt, amax);
         let h2 = a.x * a.x + a.y * a.y;
         let mut sat_xy = false;
         if h2 > h_lim * h_lim {
@@ -195,6 +197,7 @@ impl CascadeController {
     }
 
     /// Desired heading (cos ψ, sin ψ) and the feed-forward yaw rate.
+    #[inline]
     fn heading(
         &mut self,
         af: &Airframe,
@@ -216,7 +219,7 @@ impl CascadeController {
             }
             YawCommand::Rate(rate) => {
                 let m = af.config.gains.yaw_rate_max_rad_s;
-                let rate = rate.max(-m).min(m);
+                let rate = fclamp(rate, -m, m);
                 // Nose direction projected on the horizontal plane.
                 let (hx, hy) = (r[(0, 0)], r[(1, 0)]);
                 let (c, s) = match self.rate_heading {
@@ -240,9 +243,11 @@ impl CascadeController {
                     let d = rate * dt;
                     let d2 = d * d;
                     let (sd, cd) = if d2 < 0.01 {
+                        // Taylor series (error < 1e-16 for |d| < 0.1), no division.
                         (
-                            d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0))),
-                            1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0)),
+                            d * (1.0
+                                + d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0)))),
+                            1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0))),
                         )
                     } else {
                         d.sin_cos()
@@ -276,9 +281,9 @@ fn attitude_torque(
     let j_om = af.inertia.component_mul(om);
     let (k, m) = (&af.att_rate_gain, &af.att_rate_max);
     let om_c = Vector3::new(
-        (-k.x * e_r.x).max(-m.x).min(m.x),
-        (-k.y * e_r.y).max(-m.y).min(m.y),
-        (-k.z * e_r.z).max(-m.z).min(m.z),
+        fclamp(-k.x * e_r.x, -m.x, m.x),
+        fclamp(-k.y * e_r.y, -m.y, m.y),
+        fclamp(-k.z * e_r.z, -m.z, m.z),
     );
     let alpha = Vector3::new(
         g.rate_d[0] * (om_c.x - e_om.x),

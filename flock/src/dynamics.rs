@@ -33,7 +33,7 @@
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use crate::airframe::{Airframe, GRAVITY_M_S2};
+use crate::airframe::{fclamp, fmax, Airframe, GRAVITY_M_S2};
 
 /// Viscous friction rate [1/s] applied to the horizontal velocity while touching the ground.
 pub const GROUND_FRICTION_PER_S: f64 = 20.0;
@@ -116,9 +116,12 @@ fn body_z(q: &UnitQuaternion<f64>) -> Vector3<f64> {
 fn exp_pure(h: &Vector3<f64>) -> Quaternion<f64> {
     let t2 = h.norm_squared();
     let (c, sinc) = if t2 < 0.01 {
-        // Taylor series in θ²; truncation error < θ^10/10! ≈ 3e-17 for θ < 0.1.
-        let c = 1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0 * (1.0 - t2 / 56.0)));
-        let s = 1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0)));
+        // Taylor series in θ² (Horner, constant coefficients: no division); truncation
+        // error < θ^10/10! ≈ 3e-17 for θ < 0.1.
+        const C: [f64; 4] = [-1.0 / 2.0, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0];
+        const S: [f64; 4] = [-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0];
+        let c = 1.0 + t2 * (C[0] + t2 * (C[1] + t2 * (C[2] + t2 * C[3])));
+        let s = 1.0 + t2 * (S[0] + t2 * (S[1] + t2 * (S[2] + t2 * S[3])));
         (c, s)
     } else {
         let t = t2.sqrt();
@@ -143,9 +146,9 @@ pub fn step(
     let alpha = af.motor_alpha(dt_s);
     let mut u = [0.0; 4];
     for i in 0..4 {
-        let cmd = rotor_cmd_rad_s[i].max(0.0).min(wmax);
+        let cmd = fclamp(rotor_cmd_rad_s[i], 0.0, wmax);
         let w = s.rotor_speed_rad_s[i];
-        let w = (w + alpha * (cmd - w)).max(0.0).min(wmax);
+        let w = fclamp(w + alpha * (cmd - w), 0.0, wmax);
         s.rotor_speed_rad_s[i] = w;
         u[i] = w * w;
     }
@@ -171,9 +174,9 @@ pub fn step(
     // Ground contact.
     if s.position_enu.z <= 0.0 {
         s.position_enu.z = 0.0;
-        let impact = (-s.velocity_enu.z).max(0.0);
-        s.velocity_enu.z = s.velocity_enu.z.max(0.0);
-        let keep = (1.0 - GROUND_FRICTION_PER_S * dt_s).max(0.0);
+        let impact = fmax(-s.velocity_enu.z, 0.0);
+        s.velocity_enu.z = fmax(s.velocity_enu.z, 0.0);
+        let keep = fmax(1.0 - GROUND_FRICTION_PER_S * dt_s, 0.0);
         s.velocity_enu.x *= keep;
         s.velocity_enu.y *= keep;
         StepOutcome {

@@ -276,8 +276,9 @@ impl Env {
         let d_sep = cfg.reward.d_min_separation_m;
         let d_com = cfg.sensing.d_com_m;
         let status = &self.status;
-        self.grid
-            .rebuild(d_com, &self.positions, |i| status[i] == Status::Flying);
+        self.grid.rebuild(d_com / 2.0, &self.positions, |i| {
+            status[i] == Status::Flying
+        });
 
         // Collisions, separation, arrivals on true positions.
         let mut collided = vec![false; n];
@@ -292,19 +293,12 @@ impl Env {
             self.stats.agent_steps += 1;
             velocities.push(self.states[i].velocity_enu);
             // nearest flying neighbour (within d_com)
-            let mut nn = f64::INFINITY;
-            let mut nn_id = usize::MAX;
-            let positions = &self.positions;
-            self.grid.for_each_candidate(&p, d_com, |j| {
-                if j != i {
-                    let d = (positions[j] - p).norm_squared();
-                    if d < nn {
-                        nn = d;
-                        nn_id = j;
-                    }
-                }
-            });
-            let nn = nn.sqrt();
+            // Nearest flying neighbour within d_com: half the range first (the usual
+            // case in a flock), the full range only if that finds nothing.
+            let (mut nn, mut nn_id) = nearest(&self.grid, &self.positions, i, &p, d_com / 2.0);
+            if nn > d_com / 2.0 {
+                (nn, nn_id) = nearest(&self.grid, &self.positions, i, &p, d_com);
+            }
             if nn <= d_com {
                 self.stats.nn_sum_m += nn;
                 self.stats.nn_count += 1;
@@ -446,13 +440,16 @@ impl Env {
             self.delayed_positions.extend(snap.iter().map(|x| x.0));
             let status = &self.status;
             self.delayed_grid
-                .rebuild(se.d_com_m, &self.delayed_positions, |i| {
+                .rebuild(se.d_com_m / 2.0, &self.delayed_positions, |i| {
                     status[i] == Status::Flying
                 });
-        } else {
+        } else if self.tick == 0 || collided.iter().chain(arrived).any(|&x| x) {
+            // Drones left the world this tick (or this is the first tick): the grid
+            // built for detection is stale.
             let status = &self.status;
-            self.grid
-                .rebuild(se.d_com_m, &self.positions, |i| status[i] == Status::Flying);
+            self.grid.rebuild(se.d_com_m / 2.0, &self.positions, |i| {
+                status[i] == Status::Flying
+            });
         }
         let fov = se.theta_scan_deg.to_radians();
         let loss_seed = derive_seed(self.seed, &[LOSS_STREAM]);
@@ -487,30 +484,39 @@ impl Env {
             }
             if flying {
                 // Neighbours through the communication model.
-                self.candidates.clear();
                 let (grid, pos) = if delayed {
                     (&self.delayed_grid, &self.delayed_positions)
                 } else {
                     (&self.grid, &self.positions)
                 };
-                let r2 = se.d_com_m * se.d_com_m;
+                let (t, k_max, loss) = (self.tick, se.max_neighbours, se.packet_loss);
                 let cands = &mut self.candidates;
-                grid.for_each_candidate(&p, se.d_com_m, |j| {
-                    if j != i {
-                        let d2 = (pos[j] - p).norm_squared();
-                        if d2 <= r2 {
-                            cands.push((d2, j));
+                // The K nearest heard neighbours within d_com: if half the range
+                // already holds K of them, they are the K nearest.
+                for r in [se.d_com_m / 2.0, se.d_com_m] {
+                    cands.clear();
+                    let r2 = r * r;
+                    grid.for_each_candidate(&p, r, |j| {
+                        if j != i {
+                            let d2 = (pos[j] - p).norm_squared();
+                            let heard = loss <= 0.0
+                                || hash_uniform(loss_seed, t, i as u64, j as u64) >= loss;
+                            if d2 <= r2 && heard {
+                                cands.push((d2, j));
+                            }
                         }
-                    }
-                });
-                if se.packet_loss > 0.0 {
-                    let t = self.tick;
-                    cands.retain(|&(_, j)| {
-                        hash_uniform(loss_seed, t, i as u64, j as u64) >= se.packet_loss
                     });
+                    if cands.len() >= k_max {
+                        break;
+                    }
                 }
-                cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                cands.truncate(se.max_neighbours);
+                let by_distance =
+                    |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+                if cands.len() > k_max && k_max > 0 {
+                    cands.select_nth_unstable_by(k_max - 1, by_distance);
+                }
+                cands.truncate(k_max);
+                cands.sort_unstable_by(by_distance);
                 for &(d2, j) in cands.iter() {
                     let vj = if delayed {
                         self.history[0][j].1
@@ -566,5 +572,32 @@ impl Env {
             self.stats.return_sum += terms.total;
             self.rewards[i] = terms;
         }
+    }
+}
+
+/// Nearest point to `p` among the grid's points within `r` (excluding `i`), as
+/// (distance, id); (∞, usize::MAX) if none. Ties go to the lower id.
+fn nearest(
+    grid: &PointGrid,
+    positions: &[Vector3<f64>],
+    i: usize,
+    p: &Vector3<f64>,
+    r: f64,
+) -> (f64, usize) {
+    let mut best = r * r;
+    let mut id = usize::MAX;
+    grid.for_each_candidate(p, r, |j| {
+        if j != i {
+            let d = (positions[j] - p).norm_squared();
+            if d < best || (d == best && j < id) {
+                best = d;
+                id = j;
+            }
+        }
+    });
+    if id == usize::MAX {
+        (f64::INFINITY, id)
+    } else {
+        (best.sqrt(), id)
     }
 }

@@ -155,8 +155,8 @@ pub struct GenerateConfig {
     pub box_half_extent_m: [f64; 2],
     /// Share of generated obstacles that are boxes, 0..=1.
     pub box_fraction: f64,
-    /// Guaranteed free gap (m) between any two obstacles and between an obstacle
-    /// and the corridor's lateral walls: the free space is therefore connected.
+    /// Guaranteed free gap (m) between any two obstacles, so the free space inside
+    /// the corridor stays connected for anything narrower than the gap.
     pub min_gap_m: f64,
 }
 

@@ -6,9 +6,11 @@
 //! seeded and deterministic: [`World::generate`] with the same scenario and seed
 //! gives the same world.
 //!
-//! Generated obstacles keep a free gap of at least `min_gap_m` to each other and to
-//! the corridor's lateral walls. Obstacles are convex, so the free space inside the
-//! corridor is connected: a drone narrower than the gap always has a way through
+//! Generated obstacles lie inside the corridor and keep a free gap of at least
+//! `min_gap_m` to each other. Inflated by less than half the gap they stay
+//! pairwise disjoint convex sets, so a barrier from one lateral wall to the other
+//! would have to be a single obstacle as wide as the corridor (obstacles are far
+//! smaller): a drone narrower than the gap always has a way through
 //! ([`World::free_path_exists`] checks it independently on a grid).
 
 use nalgebra::{Vector2, Vector3};
@@ -242,7 +244,7 @@ impl World {
                 let along = rng.range(along0, along1);
                 let lat = rng.range(-corridor.half_width_m, corridor.half_width_m);
                 let center = Vector2::new(start.x, start.y) + corridor.axis_xy * along + left * lat;
-                let o = if is_box {
+                let mut o = if is_box {
                     Obstacle::Box {
                         center,
                         half: Vector2::new(
@@ -256,7 +258,31 @@ impl World {
                         radius: rng.range(g.cylinder_radius_m[0], g.cylinder_radius_m[1]),
                     }
                 };
-                if !fits(&o, &obstacles, &corridor, g.min_gap_m, along0, along1) {
+                // Shrink a candidate that does not fit (down to the smallest size
+                // allowed) before giving up on its position: this packs the field
+                // far closer to the target density than plain rejection.
+                let mut placed = false;
+                loop {
+                    if fits(&o, &obstacles, &corridor, g.min_gap_m, along0, along1) {
+                        placed = true;
+                        break;
+                    }
+                    match &mut o {
+                        Obstacle::Cylinder { radius, .. } => {
+                            *radius *= 0.85;
+                            if *radius < g.cylinder_radius_m[0] {
+                                break;
+                            }
+                        }
+                        Obstacle::Box { half, .. } => {
+                            *half *= 0.85;
+                            if half.x.min(half.y) < g.box_half_extent_m[0] {
+                                break;
+                            }
+                        }
+                    }
+                }
+                if !placed {
                     continue;
                 }
                 covered += o.area();
@@ -338,8 +364,7 @@ fn fits(
     along0: f64,
     along1: f64,
 ) -> bool {
-    // Keep the gap to the lateral walls and inside the obstacle zone: test the
-    // obstacle's extreme points along the corridor's axes.
+    // Inside the corridor and the obstacle zone: test the corners of the bounding box.
     let (lo, hi) = o.aabb();
     let corners = [
         Vector3::new(lo.x, lo.y, corridor.start.z),
@@ -349,7 +374,7 @@ fn fits(
     ];
     for p in &corners {
         let (along, lat, _) = corridor.offsets(p);
-        if lat.abs() > corridor.half_width_m - gap || along < along0 || along > along1 {
+        if lat.abs() > corridor.half_width_m || along < along0 || along > along1 {
             return false;
         }
     }

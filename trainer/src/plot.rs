@@ -1,27 +1,605 @@
 //! PNG plots (plotters, embedded DejaVu font): swarm trajectories (top and side
 //! views with obstacles and corridor) and an event timeline.
+//!
+//! The font is embedded (the `dejavu` crate) and registered once with plotters'
+//! `ab_glyph` backend, so no system font is needed.
 
 use std::path::Path;
+use std::sync::OnceLock;
 
 use flock::episode::EpisodeResult;
+use flock::metrics::EventKind;
 use flock::scenario::Scenario;
+use flock::world::{Obstacle, World};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+/// Drone colours (Tableau 10), cycled.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+const OBSTACLE: RGBColor = RGBColor(150, 150, 150);
+const GREEN: RGBColor = RGBColor(0, 150, 0);
+const ORANGE: RGBColor = RGBColor(255, 140, 0);
+const BLUE: RGBColor = RGBColor(30, 80, 220);
+const GREY: RGBColor = RGBColor(120, 120, 120);
+
+/// Registers the embedded DejaVu Sans under "sans-serif" (once).
+fn fonts() -> anyhow::Result<()> {
+    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+    DONE.get_or_init(|| {
+        let reg = |style, bytes| {
+            plotters::style::register_font("sans-serif", style, bytes)
+                .map_err(|_| "invalid embedded DejaVu font".to_string())
+        };
+        reg(FontStyle::Normal, dejavu::sans::regular())?;
+        reg(FontStyle::Bold, dejavu::sans::bold())?;
+        reg(FontStyle::Italic, dejavu::sans::oblique())?;
+        reg(FontStyle::Oblique, dejavu::sans::oblique())
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+/// Maps a plotters error to anyhow, naming the file.
+fn ctx<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
+    move |e| anyhow::anyhow!("drawing {}: {e}", path.display())
+}
+
+fn title(s: &Scenario, r: &EpisodeResult, controller: &str, what: &str) -> String {
+    let m = &r.metrics;
+    format!(
+        "{what}: {} / {controller} / N = {} / episode {} (seed {}) / success {:.0} %, collisions {:.0} %",
+        s.config.name,
+        m.agents,
+        r.index,
+        r.seed,
+        100.0 * m.success_rate,
+        100.0 * m.collision_rate
+    )
+}
+
+/// Axis tick label: no decimals for whole numbers.
+fn tick(v: &f64) -> String {
+    if (v - v.round()).abs() < 1e-6 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.1}")
+    }
+}
+
+/// Axis tick label for counts and ids: whole numbers only.
+fn int_tick(v: &f64) -> String {
+    if (v - v.round()).abs() < 1e-6 {
+        format!("{v:.0}")
+    } else {
+        String::new()
+    }
+}
+
+/// A circle as a data-space polygon.
+fn circle(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
+    (0..48)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 48.0;
+            (cx + r * a.cos(), cy + r * a.sin())
+        })
+        .collect()
+}
+
+/// Per drone, the (x, y, z) polyline while flying (up to and including the stop sample).
+fn paths(r: &EpisodeResult) -> Vec<Vec<[f64; 3]>> {
+    let Some(t) = &r.trajectory else {
+        return Vec::new();
+    };
+    let n = t.samples.first().map_or(0, Vec::len);
+    (0..n)
+        .map(|i| {
+            let mut out = Vec::new();
+            for (k, sample) in t.samples.iter().enumerate() {
+                let fly = |k: usize| t.flying.get(k).and_then(|f| f.get(i)).copied();
+                let now = fly(k).unwrap_or(false);
+                let before = k > 0 && fly(k - 1).unwrap_or(false);
+                if now || before {
+                    if let Some(p) = sample.get(i) {
+                        out.push([p[0] as f64, p[1] as f64, p[2] as f64]);
+                    }
+                }
+                if !now && before {
+                    break;
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// Horizontal bounds (xmin, xmax, ymin, ymax) of everything worth showing.
+fn bounds(w: &World, paths: &[Vec<[f64; 3]>]) -> (f64, f64, f64, f64) {
+    let mut b = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    let mut add = |x: f64, y: f64| {
+        if x.is_finite() && y.is_finite() {
+            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+        }
+    };
+    for p in w.starts.iter().chain([&w.goal]) {
+        add(p.x, p.y);
+    }
+    add(w.goal.x - w.goal_radius_m, w.goal.y - w.goal_radius_m);
+    add(w.goal.x + w.goal_radius_m, w.goal.y + w.goal_radius_m);
+    let c = &w.corridor;
+    if c.enabled {
+        let l = c.left_xy() * c.half_width_m;
+        for p in [c.start, c.end] {
+            add(p.x + l.x, p.y + l.y);
+            add(p.x - l.x, p.y - l.y);
+        }
+    }
+    for o in &w.obstacles {
+        let (lo, hi) = o.aabb();
+        add(lo.x, lo.y);
+        add(hi.x, hi.y);
+    }
+    for p in paths.iter().flatten() {
+        add(p[0], p[1]);
+    }
+    if !b.0.is_finite() {
+        return (-10.0, 10.0, -10.0, 10.0);
+    }
+    (b.0 - 3.0, b.1 + 3.0, b.2 - 3.0, b.3 + 3.0)
+}
+
+/// Grows the shorter range so that one metre is the same on both axes (given the
+/// plotting area in pixels).
+fn equal_aspect(b: (f64, f64, f64, f64), w_px: f64, h_px: f64) -> (f64, f64, f64, f64) {
+    let (dx, dy) = (b.1 - b.0, b.3 - b.2);
+    let scale = (w_px / dx).min(h_px / dy);
+    let (nx, ny) = (w_px / scale, h_px / scale);
+    let (cx, cy) = ((b.0 + b.1) / 2.0, (b.2 + b.3) / 2.0);
+    (cx - nx / 2.0, cx + nx / 2.0, cy - ny / 2.0, cy + ny / 2.0)
+}
+
+/// A legend column: one (marker, label) per row, drawn in pixel coordinates.
+fn legend(area: &Area, entries: &[(Marker, String)], path: &Path) -> anyhow::Result<()> {
+    let font = ("sans-serif", 17).into_font();
+    for (k, (m, label)) in entries.iter().enumerate() {
+        let y = 20 + 28 * k as i32;
+        draw_marker(area, *m, (18, y)).map_err(ctx(path))?;
+        area.draw_text(label, &font.color(&BLACK), (36, y - 9))
+            .map_err(ctx(path))?;
+    }
+    Ok(())
+}
+
+/// Marker shapes used in plots and legends.
+#[derive(Clone, Copy)]
+enum Marker {
+    Dot(RGBColor),
+    Ring(RGBColor),
+    X(RGBColor),
+    Triangle(RGBColor),
+    Square(RGBColor),
+    HollowSquare(RGBColor),
+    Diamond(RGBColor),
+    Bar(RGBColor),
+    Line(RGBColor, bool),
+    Patch(RGBColor),
+}
+
+/// The marker for an event kind.
+fn marker(k: &EventKind) -> Marker {
+    match k {
+        EventKind::Arrival => Marker::Dot(GREEN),
+        EventKind::CollisionObstacle => Marker::X(RED),
+        EventKind::CollisionDrone(_) => Marker::Triangle(RED),
+        EventKind::CollisionGround => Marker::Square(RED),
+        EventKind::CollisionCeiling => Marker::HollowSquare(RED),
+        EventKind::LossOfSeparation(_) => Marker::Ring(ORANGE),
+        EventKind::CorridorExit => Marker::Diamond(BLUE),
+        EventKind::Timeout => Marker::Bar(GREY),
+    }
+}
+
+/// Draws marker `m` centred at `at` (in the area's coordinates).
+fn draw_marker<'b, C>(
+    area: &DrawingArea<BitMapBackend<'b>, C>,
+    m: Marker,
+    at: C::From,
+) -> Result<(), DrawingAreaErrorKind<<BitMapBackend<'b> as DrawingBackend>::ErrorType>>
+where
+    C: CoordTranslate,
+    C::From: Clone,
+{
+    let e = EmptyElement::at(at.clone());
+    match m {
+        Marker::Dot(c) => area.draw(&(e + Circle::new((0, 0), 5, c.filled()))),
+        Marker::Ring(c) => area.draw(&(e + Circle::new((0, 0), 5, c.stroke_width(2)))),
+        Marker::X(c) => area.draw(&(e + Cross::new((0, 0), 6, c.stroke_width(3)))),
+        Marker::Triangle(c) => area.draw(&(e + TriangleMarker::new((0, 0), 7, c.filled()))),
+        Marker::Square(c) => area.draw(&(e + Rectangle::new([(-5, -5), (5, 5)], c.filled()))),
+        Marker::HollowSquare(c) => {
+            area.draw(&(e + Rectangle::new([(-5, -5), (5, 5)], c.stroke_width(2))))
+        }
+        Marker::Diamond(c) => {
+            let pts = vec![(0, -7), (7, 0), (0, 7), (-7, 0)];
+            area.draw(&(e + Polygon::new(pts, c.filled())))
+        }
+        Marker::Bar(c) => area.draw(&(e + Rectangle::new([(-2, -8), (2, 8)], c.filled()))),
+        Marker::Line(c, dashed) => {
+            let s = c.stroke_width(2);
+            if dashed {
+                area.draw(
+                    &(EmptyElement::at(at.clone()) + PathElement::new(vec![(-12, 0), (-5, 0)], s)),
+                )?;
+                area.draw(&(e + PathElement::new(vec![(2, 0), (9, 0)], s)))
+            } else {
+                area.draw(&(e + PathElement::new(vec![(-12, 0), (9, 0)], s)))
+            }
+        }
+        Marker::Patch(c) => {
+            area.draw(&(e + Rectangle::new([(-9, -6), (9, 6)], c.mix(0.6).filled())))
+        }
+    }
+}
 
 /// Swarm trajectories (thesis Figure 12 equivalent).
 pub fn trajectories(
-    _path: &Path,
-    _s: &Scenario,
-    _r: &EpisodeResult,
-    _controller: &str,
+    path: &Path,
+    s: &Scenario,
+    r: &EpisodeResult,
+    controller: &str,
 ) -> anyhow::Result<()> {
-    Ok(())
+    fonts()?;
+    let (w_px, h_px) = (1600u32, 1000u32);
+    let root = BitMapBackend::new(path, (w_px, h_px)).into_drawing_area();
+    root.fill(&WHITE).map_err(ctx(path))?;
+    let root = root
+        .margin(8, 0, 0, 0)
+        .titled(
+            &title(s, r, controller, "Trajectories"),
+            ("sans-serif", 22).into_font(),
+        )
+        .map_err(ctx(path))?;
+    let (main, side_legend) = root.split_horizontally(1340);
+    let (top, side) = main.split_vertically(560);
+    let w = &r.world;
+    let c = &w.corridor;
+    let tracks = paths(r);
+    let colour = |i: usize| PALETTE[i % PALETTE.len()];
+    let (x_label, y_label, margin) = (45u32, 60u32, 12u32);
+
+    // Top view (x-y), equal aspect.
+    let (tw, th) = top.dim_in_pixel();
+    let b = equal_aspect(
+        bounds(w, &tracks),
+        f64::from(tw.saturating_sub(y_label + 2 * margin).max(1)),
+        f64::from(th.saturating_sub(x_label + 2 * margin + 28).max(1)),
+    );
+    let mut chart = ChartBuilder::on(&top)
+        .caption("top view", ("sans-serif", 18))
+        .margin(margin)
+        .x_label_area_size(x_label)
+        .y_label_area_size(y_label)
+        .build_cartesian_2d(b.0..b.1, b.2..b.3)
+        .map_err(ctx(path))?;
+    chart
+        .configure_mesh()
+        .x_desc("x east (m)")
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
+        .y_desc("y north (m)")
+        .light_line_style(WHITE.mix(0.0))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(ctx(path))?;
+    let grey = OBSTACLE.filled();
+    chart
+        .draw_series(w.obstacles.iter().map(|o| match *o {
+            Obstacle::Cylinder { center, radius } => {
+                Polygon::new(circle(center.x, center.y, radius), grey)
+            }
+            Obstacle::Box { center, half } => Polygon::new(
+                vec![
+                    (center.x - half.x, center.y - half.y),
+                    (center.x + half.x, center.y - half.y),
+                    (center.x + half.x, center.y + half.y),
+                    (center.x - half.x, center.y + half.y),
+                ],
+                grey,
+            ),
+        }))
+        .map_err(ctx(path))?;
+    if c.enabled {
+        for side in [-1.0, 1.0] {
+            let l = c.left_xy() * (side * c.half_width_m);
+            let pts = [
+                (c.start.x + l.x, c.start.y + l.y),
+                (c.end.x + l.x, c.end.y + l.y),
+            ];
+            chart
+                .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
+                .map_err(ctx(path))?;
+        }
+    }
+    let goal = circle(w.goal.x, w.goal.y, w.goal_radius_m);
+    chart
+        .draw_series([Polygon::new(goal.clone(), GREEN.mix(0.15).filled())])
+        .map_err(ctx(path))?;
+    let mut ring = goal;
+    ring.extend(ring.first().copied());
+    chart
+        .draw_series([PathElement::new(ring, GREEN.stroke_width(2))])
+        .map_err(ctx(path))?;
+    for (i, t) in tracks.iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(
+                t.iter().map(|p| (p[0], p[1])),
+                colour(i).stroke_width(2),
+            ))
+            .map_err(ctx(path))?;
+    }
+    for p in &w.starts {
+        chart
+            .draw_series([TriangleMarker::new((p.x, p.y), 6, BLACK.filled())])
+            .map_err(ctx(path))?;
+    }
+    for e in &r.events {
+        let m = match e.kind {
+            EventKind::Arrival => Marker::Dot(GREEN),
+            k if k.is_collision() => Marker::X(RED),
+            _ => continue,
+        };
+        let at = (e.position_enu[0], e.position_enu[1]);
+        draw_marker(chart.plotting_area(), m, at).map_err(ctx(path))?;
+    }
+
+    // Side view (x-z); obstacles are full height: light bands of their x extent.
+    let zmax = w.ceiling_m.max(1.0) * 1.05;
+    let mut chart = ChartBuilder::on(&side)
+        .caption("side view", ("sans-serif", 18))
+        .margin(margin)
+        .x_label_area_size(x_label)
+        .y_label_area_size(y_label)
+        .build_cartesian_2d(b.0..b.1, -0.5..zmax)
+        .map_err(ctx(path))?;
+    chart
+        .configure_mesh()
+        .x_desc("x east (m)")
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
+        .y_desc("z up (m)")
+        .light_line_style(WHITE.mix(0.0))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(ctx(path))?;
+    chart
+        .draw_series(w.obstacles.iter().map(|o| {
+            let (lo, hi) = o.aabb();
+            Rectangle::new(
+                [(lo.x, 0.0), (hi.x, w.ceiling_m)],
+                OBSTACLE.mix(0.18).filled(),
+            )
+        }))
+        .map_err(ctx(path))?;
+    for z in [0.0, w.ceiling_m] {
+        chart
+            .draw_series(LineSeries::new([(b.0, z), (b.1, z)], BLACK.stroke_width(2)))
+            .map_err(ctx(path))?;
+    }
+    if c.enabled {
+        for dz in [-c.half_height_m, c.half_height_m] {
+            let pts = [(c.start.x, c.start.z + dz), (c.end.x, c.end.z + dz)];
+            chart
+                .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
+                .map_err(ctx(path))?;
+        }
+    }
+    let goal = circle(w.goal.x, w.goal.z, w.goal_radius_m);
+    chart
+        .draw_series([Polygon::new(goal.clone(), GREEN.mix(0.15).filled())])
+        .map_err(ctx(path))?;
+    let mut ring = goal;
+    ring.extend(ring.first().copied());
+    chart
+        .draw_series([PathElement::new(ring, GREEN.stroke_width(2))])
+        .map_err(ctx(path))?;
+    for (i, t) in tracks.iter().enumerate() {
+        chart
+            .draw_series(LineSeries::new(
+                t.iter().map(|p| (p[0], p[2])),
+                colour(i).stroke_width(2),
+            ))
+            .map_err(ctx(path))?;
+    }
+    for p in &w.starts {
+        chart
+            .draw_series([TriangleMarker::new((p.x, p.z), 6, BLACK.filled())])
+            .map_err(ctx(path))?;
+    }
+    for e in &r.events {
+        let m = match e.kind {
+            EventKind::Arrival => Marker::Dot(GREEN),
+            k if k.is_collision() => Marker::X(RED),
+            _ => continue,
+        };
+        let at = (e.position_enu[0], e.position_enu[2]);
+        draw_marker(chart.plotting_area(), m, at).map_err(ctx(path))?;
+    }
+
+    // Legend.
+    let mut entries = vec![
+        (Marker::Triangle(BLACK), "start".to_string()),
+        (Marker::Ring(GREEN), "goal region".to_string()),
+        (Marker::Patch(OBSTACLE), "obstacle".to_string()),
+        (Marker::Line(BLACK, true), "corridor".to_string()),
+        (Marker::Line(BLACK, false), "ground / ceiling".to_string()),
+        (Marker::Dot(GREEN), "arrival".to_string()),
+        (Marker::X(RED), "collision".to_string()),
+    ];
+    if r.trajectory.is_none() {
+        entries.push((Marker::Line(GREY, false), "(no trajectory)".to_string()));
+    } else if tracks.len() <= 12 {
+        entries.extend(
+            (0..tracks.len()).map(|i| (Marker::Line(colour(i), false), format!("drone {i}"))),
+        );
+    } else {
+        entries.push((Marker::Line(colour(0), false), "drone paths".to_string()));
+        entries.push((
+            Marker::Line(colour(1), false),
+            "(colour by id, cycled)".to_string(),
+        ));
+    }
+    legend(&side_legend.margin(40, 0, 0, 0), &entries, path)?;
+    root.present().map_err(ctx(path))
 }
 
 /// Event timeline (thesis Figure 13 equivalent).
 pub fn events(
-    _path: &Path,
-    _s: &Scenario,
-    _r: &EpisodeResult,
-    _controller: &str,
+    path: &Path,
+    s: &Scenario,
+    r: &EpisodeResult,
+    controller: &str,
 ) -> anyhow::Result<()> {
-    Ok(())
+    fonts()?;
+    let root = BitMapBackend::new(path, (1600, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(ctx(path))?;
+    let root = root
+        .margin(8, 0, 0, 0)
+        .titled(
+            &title(s, r, controller, "Events"),
+            ("sans-serif", 22).into_font(),
+        )
+        .map_err(ctx(path))?;
+    let (main, side_legend) = root.split_horizontally(1340);
+    let (top, bottom) = main.split_vertically(450);
+    let dt = s.control_dt_s();
+    let n = r.metrics.agents.max(r.world.starts.len()).max(1);
+    let t_end = (r.metrics.ticks as f64 * dt)
+        .max(
+            r.events
+                .iter()
+                .map(|e| e.tick as f64 * dt)
+                .fold(0.0, f64::max),
+        )
+        .max(1.0);
+
+    let mut chart = ChartBuilder::on(&top)
+        .caption("event log", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_end * 1.02, -0.6..(n as f64 - 0.4))
+        .map_err(ctx(path))?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("drone id")
+        .y_labels(n.min(25))
+        .y_label_formatter(&int_tick)
+        .x_label_formatter(&tick)
+        .light_line_style(BLACK.mix(0.05))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(ctx(path))?;
+    for e in &r.events {
+        let at = (e.tick as f64 * dt, e.agent as f64);
+        draw_marker(chart.plotting_area(), marker(&e.kind), at).map_err(ctx(path))?;
+    }
+
+    // Cumulative counts.
+    let series: [(&str, RGBColor, fn(&EventKind) -> bool); 3] = [
+        ("arrivals", GREEN, |k| matches!(k, EventKind::Arrival)),
+        ("collisions", RED, |k| k.is_collision()),
+        ("losses of separation", ORANGE, |k| {
+            matches!(k, EventKind::LossOfSeparation(_))
+        }),
+    ];
+    let curves: Vec<Vec<(f64, f64)>> = series
+        .iter()
+        .map(|(_, _, f)| {
+            let mut pts = vec![(0.0, 0.0)];
+            let mut count = 0.0;
+            for e in r.events.iter().filter(|e| f(&e.kind)) {
+                let t = e.tick as f64 * dt;
+                pts.push((t, count));
+                count += 1.0;
+                pts.push((t, count));
+            }
+            pts.push((t_end, count));
+            pts
+        })
+        .collect();
+    let ymax = curves.iter().flatten().map(|p| p.1).fold(1.0, f64::max);
+    let mut chart = ChartBuilder::on(&bottom)
+        .caption("cumulative counts", ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_end * 1.02, 0.0..ymax * 1.1)
+        .map_err(ctx(path))?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("count")
+        .y_label_formatter(&int_tick)
+        .x_label_formatter(&tick)
+        .light_line_style(BLACK.mix(0.05))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(ctx(path))?;
+    let mut cumulative = Vec::new();
+    for ((label, col, _), pts) in series.iter().zip(curves) {
+        let last = pts.last().map_or(0.0, |p| p.1);
+        cumulative.push((Marker::Line(*col, false), format!("{label} ({last:.0})")));
+        chart
+            .draw_series(LineSeries::new(pts, col.stroke_width(3)))
+            .map_err(ctx(path))?;
+    }
+
+    // Legend of the timeline markers, with counts.
+    let kinds = [
+        EventKind::Arrival,
+        EventKind::CollisionObstacle,
+        EventKind::CollisionDrone(0),
+        EventKind::CollisionGround,
+        EventKind::CollisionCeiling,
+        EventKind::LossOfSeparation(0),
+        EventKind::CorridorExit,
+        EventKind::Timeout,
+    ];
+    let entries: Vec<(Marker, String)> = kinds
+        .iter()
+        .map(|k| {
+            let count = r
+                .events
+                .iter()
+                .filter(|e| e.kind.name() == k.name())
+                .count();
+            (
+                marker(k),
+                format!("{} ({count})", k.name().replace('_', " ")),
+            )
+        })
+        .collect();
+    let (upper, lower) = side_legend.split_vertically(450);
+    legend(&upper.margin(40, 0, 0, 0), &entries, path)?;
+    legend(&lower.margin(40, 0, 0, 0), &cumulative, path)?;
+    root.present().map_err(ctx(path))
 }

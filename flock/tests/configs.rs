@@ -1,0 +1,135 @@
+//! Every file under `configs/` loads, and malformed configs give errors that name
+//! the file and the key.
+
+use std::path::{Path, PathBuf};
+
+use flock::airframe::Airframe;
+use flock::scenario::Scenario;
+use flock::ConfigError;
+
+fn configs_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs")
+}
+
+fn toml_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).expect("configs dir") {
+        let p = e.expect("entry").path();
+        if p.is_dir() {
+            out.extend(toml_files(&p));
+        } else if p.extension().is_some_and(|x| x == "toml") {
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn every_config_file_loads() {
+    let files = toml_files(&configs_dir());
+    assert!(
+        files.len() >= 9,
+        "expected airframes and scenarios, found {files:?}"
+    );
+    let mut scenarios = 0;
+    for f in &files {
+        let kind = f
+            .parent()
+            .and_then(|p| p.file_name())
+            .and_then(|n| n.to_str())
+            .unwrap_or("");
+        match kind {
+            "airframes" => {
+                Airframe::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            }
+            "scenarios" => {
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                assert_eq!(
+                    Some(s.config.name.as_str()),
+                    f.file_stem().and_then(|x| x.to_str()),
+                    "name matches file"
+                );
+                scenarios += 1;
+            }
+            other => panic!(
+                "config {} in unknown folder {other}: add a loader to this test",
+                f.display()
+            ),
+        }
+    }
+    for name in [
+        "open-5",
+        "open-20",
+        "open-50",
+        "obstacles-5",
+        "obstacles-20",
+        "obstacles-50",
+        "demo",
+    ] {
+        assert!(
+            files
+                .iter()
+                .any(|f| f.file_stem().is_some_and(|s| s == name)),
+            "missing scenario {name}"
+        );
+    }
+    assert!(scenarios >= 7);
+}
+
+fn demo_text() -> String {
+    std::fs::read_to_string(configs_dir().join("scenarios/demo.toml")).expect("demo.toml")
+}
+
+#[test]
+fn unknown_key_is_rejected_naming_file_and_key() {
+    let text = demo_text().replace("d_com_m = 8.0", "d_com_m = 8.0\nd_comm_m = 9.0");
+    let err = Scenario::parse(&text, Path::new("typo.toml")).expect_err("must fail");
+    let msg = err.to_string();
+    assert!(matches!(err, ConfigError::Parse { .. }), "{msg}");
+    assert!(
+        msg.contains("typo.toml") && msg.contains("d_comm_m"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn out_of_range_value_names_key_and_range() {
+    let text = demo_text().replace("theta_scan_deg = 270.0", "theta_scan_deg = 400.0");
+    let err = Scenario::parse(&text, Path::new("bad.toml")).expect_err("must fail");
+    match &err {
+        ConfigError::Invalid { file, key, message } => {
+            assert_eq!(file, Path::new("bad.toml"));
+            assert_eq!(key, "sensing.theta_scan_deg");
+            assert!(message.contains("360"), "{message}");
+        }
+        other => panic!("wrong error {other}"),
+    }
+    let text = demo_text().replace("control_hz = 50", "control_hz = 70");
+    let err = Scenario::parse(&text, Path::new("bad.toml")).expect_err("must fail");
+    assert!(err.to_string().contains("control_hz"), "{err}");
+    let text = demo_text().replace("airframe = \"sih-quadx\"", "airframe = \"nope\"");
+    let err = Scenario::parse(&text, Path::new("bad.toml")).expect_err("must fail");
+    assert!(err.to_string().contains("`airframe`"), "{err}");
+}
+
+#[test]
+fn missing_key_and_wrong_type_are_errors() {
+    let text = demo_text().replace("v_max_m_s = 3.0\n", "");
+    let err = Scenario::parse(&text, Path::new("m.toml")).expect_err("must fail");
+    assert!(err.to_string().contains("v_max_m_s"), "{err}");
+    let text = demo_text().replace("agents = 10", "agents = \"ten\"");
+    let err = Scenario::parse(&text, Path::new("t.toml")).expect_err("must fail");
+    assert!(err.to_string().contains("agents"), "{err}");
+    let err = Scenario::load(Path::new("/nonexistent/x.toml")).expect_err("must fail");
+    assert!(err.to_string().contains("/nonexistent/x.toml"), "{err}");
+}
+
+#[test]
+fn agents_override_is_validated() {
+    let s = Scenario::load(&configs_dir().join("scenarios/demo.toml")).expect("demo");
+    assert_eq!(s.with_agents(37).expect("37 ok").config.agents, 37);
+    let err = s.with_agents(1001).expect_err("too many");
+    assert!(err.to_string().contains("agents"), "{err}");
+    assert!(s.with_agents(0).is_err());
+}
