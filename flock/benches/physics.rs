@@ -1,7 +1,9 @@
 //! Physics throughput: 50 drones × one physics step (cascaded controller + rotor dynamics)
-#![allow(missing_docs)] // criterion_group! generates undocumented items
 //! at 500 Hz, for each airframe preset. Criterion reports time per element = per
 //! drone-step (target ≤ 100 ns on one core).
+
+// criterion_group! generates undocumented items.
+#![allow(missing_docs)]
 
 use std::hint::black_box;
 

@@ -83,9 +83,9 @@ pub(crate) fn fclamp(x: f64, lo: f64, hi: f64) -> f64 {
 /// Gains and limits of the cascaded controller ([`crate::control::CascadeController`]), the
 /// `[gains]` table of an airframe file.
 ///
-/// The attitude gains are normalised by the inertia (the torque is `J·(−k̂_R e_R − k̂_Ω e_Ω)
-/// + Ω×JΩ`), so they are natural frequencies squared and damping rates, and similar numbers
-/// suit airframes of very different size.
+/// The attitude gains are normalised by the inertia (the torque is
+/// `J·(−k̂_R e_R − k̂_Ω e_Ω) + Ω×JΩ`), so they are natural frequencies squared and damping
+/// rates, and similar numbers suit airframes of very different size.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControlGains {

@@ -76,8 +76,8 @@ impl QuadState {
     }
 
     /// Roll and pitch [rad] of the Z-Y-X (yaw, pitch, roll) Euler angles: roll about body
-    /// x (positive: right side down... i.e. left side up), pitch about body y (positive:
-    /// nose down, since y points left in FLU).
+    /// x (positive: left side up), pitch about body y (positive: nose down, since y points
+    /// left in FLU).
     pub fn roll_pitch_rad(&self) -> (f64, f64) {
         let (r, p, _) = self.attitude.euler_angles();
         (r, p)

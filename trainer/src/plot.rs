@@ -16,25 +16,29 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// Drone colours (Tableau 10), cycled.
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
+/// Drone colours (Tableau 10), cycled by drone id.
+const PALETTE: [u32; 10] = [
+    0x1f77b4, 0xff7f0e, 0x2ca02c, 0xd62728, 0x9467bd, 0x8c564b, 0xe377c2, 0x7f7f7f, 0xbcbd22,
+    0x17becf,
 ];
 const OBSTACLE: RGBColor = RGBColor(150, 150, 150);
 const GREEN: RGBColor = RGBColor(0, 150, 0);
 const ORANGE: RGBColor = RGBColor(255, 140, 0);
 const BLUE: RGBColor = RGBColor(30, 80, 220);
 const GREY: RGBColor = RGBColor(120, 120, 120);
+/// Chart margin and label areas (px).
+const MARGIN: u32 = 12;
+const X_LABEL: u32 = 45;
+const Y_LABEL: u32 = 60;
+
+/// The colour of drone `i`.
+fn colour(i: usize) -> RGBColor {
+    let c = PALETTE[i % PALETTE.len()];
+    RGBColor((c >> 16) as u8, (c >> 8) as u8, c as u8)
+}
 
 /// Registers the embedded DejaVu Sans under "sans-serif" (once).
 fn fonts() -> anyhow::Result<()> {
@@ -71,22 +75,57 @@ fn title(s: &Scenario, r: &EpisodeResult, controller: &str, what: &str) -> Strin
     )
 }
 
-/// Axis tick label: no decimals for whole numbers.
-fn tick(v: &f64) -> String {
-    if (v - v.round()).abs() < 1e-6 {
-        format!("{v:.0}")
-    } else {
-        format!("{v:.1}")
+/// Axis tick label: whole numbers without decimals, others with one (or none if `int`).
+fn tick(v: f64, int: bool) -> String {
+    match (v - v.round()).abs() < 1e-6 {
+        true => format!("{v:.0}"),
+        false if int => String::new(),
+        false => format!("{v:.1}"),
     }
 }
 
-/// Axis tick label for counts and ids: whole numbers only.
-fn int_tick(v: &f64) -> String {
-    if (v - v.round()).abs() < 1e-6 {
-        format!("{v:.0}")
-    } else {
-        String::new()
-    }
+/// A chart on `area` with its mesh drawn (x ticks metric, y ticks whole if `int_y`).
+fn chart<'a, 'b>(
+    area: &'a Area<'b>,
+    path: &Path,
+    (caption, xdesc, ydesc): (&str, &str, &str),
+    xr: (f64, f64),
+    yr: (f64, f64),
+    int_y: bool,
+) -> anyhow::Result<Chart<'a, 'b>> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 18))
+        .margin(MARGIN)
+        .x_label_area_size(X_LABEL)
+        .y_label_area_size(Y_LABEL)
+        .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
+        .map_err(ctx(path))?;
+    let (fx, fy) = (|v: &f64| tick(*v, false), move |v: &f64| tick(*v, int_y));
+    chart
+        .configure_mesh()
+        .x_desc(xdesc)
+        .y_desc(ydesc)
+        .x_label_formatter(&fx)
+        .y_label_formatter(&fy)
+        .light_line_style(BLACK.mix(0.04))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(ctx(path))?;
+    Ok(chart)
+}
+
+/// A white figure with a title, split into the plots and a legend column on the right.
+fn figure<'a>(path: &'a Path, size: (u32, u32), title: &str) -> anyhow::Result<[Area<'a>; 3]> {
+    fonts()?;
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(ctx(path))?;
+    let font = ("sans-serif", 22).into_font();
+    let inner = root
+        .margin(8, 0, 0, 0)
+        .titled(title, font)
+        .map_err(ctx(path))?;
+    let (main, legend) = inner.split_horizontally(size.0 - 260);
+    Ok([root, main, legend.margin(40, 0, 0, 0)])
 }
 
 /// A circle as a data-space polygon.
@@ -259,6 +298,106 @@ where
     }
 }
 
+/// One panel of the trajectory figure: the top view (x-y) or the side view (x-z).
+#[allow(clippy::too_many_arguments)]
+fn view(
+    area: &Area,
+    path: &Path,
+    r: &EpisodeResult,
+    tracks: &[Vec<[f64; 3]>],
+    top: bool,
+    xr: (f64, f64),
+    yr: (f64, f64),
+) -> anyhow::Result<()> {
+    let (w, c) = (&r.world, &r.world.corridor);
+    let proj = |p: [f64; 3]| (p[0], if top { p[1] } else { p[2] });
+    let labels = match top {
+        true => ("top view", "x east (m)", "y north (m)"),
+        false => ("side view", "x east (m)", "z up (m)"),
+    };
+    let mut chart = chart(area, path, labels, xr, yr, false)?;
+    // Obstacles: filled footprints from above; full height, so light x bands from the side.
+    chart
+        .draw_series(w.obstacles.iter().map(|o| match (*o, top) {
+            (Obstacle::Cylinder { center, radius }, true) => {
+                Polygon::new(circle(center.x, center.y, radius), OBSTACLE.filled())
+            }
+            (Obstacle::Box { center: m, half: h }, true) => Polygon::new(
+                vec![
+                    (m.x - h.x, m.y - h.y),
+                    (m.x + h.x, m.y - h.y),
+                    (m.x + h.x, m.y + h.y),
+                    (m.x - h.x, m.y + h.y),
+                ],
+                OBSTACLE.filled(),
+            ),
+            (o, false) => {
+                let (lo, hi) = o.aabb();
+                let pts = vec![
+                    (lo.x, 0.0),
+                    (hi.x, 0.0),
+                    (hi.x, w.ceiling_m),
+                    (lo.x, w.ceiling_m),
+                ];
+                Polygon::new(pts, OBSTACLE.mix(0.18).filled())
+            }
+        }))
+        .map_err(ctx(path))?;
+    if !top {
+        for z in [0.0, w.ceiling_m] {
+            let pts = [(xr.0, z), (xr.1, z)];
+            chart
+                .draw_series(LineSeries::new(pts, BLACK.stroke_width(2)))
+                .map_err(ctx(path))?;
+        }
+    }
+    if c.enabled {
+        for side in [-1.0, 1.0] {
+            let pts = if top {
+                let l = c.left_xy() * (side * c.half_width_m);
+                [
+                    (c.start.x + l.x, c.start.y + l.y),
+                    (c.end.x + l.x, c.end.y + l.y),
+                ]
+            } else {
+                let dz = side * c.half_height_m;
+                [(c.start.x, c.start.z + dz), (c.end.x, c.end.z + dz)]
+            };
+            chart
+                .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
+                .map_err(ctx(path))?;
+        }
+    }
+    let (gx, gy) = proj([w.goal.x, w.goal.y, w.goal.z]);
+    let mut goal = circle(gx, gy, w.goal_radius_m);
+    chart
+        .draw_series([Polygon::new(goal.clone(), GREEN.mix(0.15).filled())])
+        .map_err(ctx(path))?;
+    goal.extend(goal.first().copied());
+    chart
+        .draw_series([PathElement::new(goal, GREEN.stroke_width(2))])
+        .map_err(ctx(path))?;
+    for (i, t) in tracks.iter().enumerate() {
+        let style = colour(i).stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(t.iter().map(|p| proj(*p)), style))
+            .map_err(ctx(path))?;
+    }
+    let starts = w.starts.iter().map(|p| proj([p.x, p.y, p.z]));
+    chart
+        .draw_series(starts.map(|p| TriangleMarker::new(p, 6, BLACK.filled())))
+        .map_err(ctx(path))?;
+    for e in &r.events {
+        let m = match e.kind {
+            EventKind::Arrival => Marker::Dot(GREEN),
+            k if k.is_collision() => Marker::X(RED),
+            _ => continue,
+        };
+        draw_marker(chart.plotting_area(), m, proj(e.position_enu)).map_err(ctx(path))?;
+    }
+    Ok(())
+}
+
 /// Swarm trajectories (thesis Figure 12 equivalent).
 pub fn trajectories(
     path: &Path,
@@ -267,192 +406,39 @@ pub fn trajectories(
     controller: &str,
 ) -> anyhow::Result<()> {
     fonts()?;
-    let (w_px, h_px) = (1600u32, 1000u32);
-    let root = BitMapBackend::new(path, (w_px, h_px)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1600, 1000)).into_drawing_area();
     root.fill(&WHITE).map_err(ctx(path))?;
+    let text = title(s, r, controller, "Trajectories");
     let root = root
         .margin(8, 0, 0, 0)
-        .titled(
-            &title(s, r, controller, "Trajectories"),
-            ("sans-serif", 22).into_font(),
-        )
+        .titled(&text, ("sans-serif", 22).into_font())
         .map_err(ctx(path))?;
     let (main, side_legend) = root.split_horizontally(1340);
     let (top, side) = main.split_vertically(560);
-    let w = &r.world;
-    let c = &w.corridor;
     let tracks = paths(r);
-    let colour = |i: usize| PALETTE[i % PALETTE.len()];
-    let (x_label, y_label, margin) = (45u32, 60u32, 12u32);
-
-    // Top view (x-y), equal aspect.
+    // Top view with equal aspect (one metre the same on both axes).
     let (tw, th) = top.dim_in_pixel();
     let b = equal_aspect(
-        bounds(w, &tracks),
-        f64::from(tw.saturating_sub(y_label + 2 * margin).max(1)),
-        f64::from(th.saturating_sub(x_label + 2 * margin + 28).max(1)),
+        bounds(&r.world, &tracks),
+        f64::from(tw.saturating_sub(Y_LABEL + 2 * MARGIN).max(1)),
+        f64::from(th.saturating_sub(X_LABEL + 2 * MARGIN + 28).max(1)),
     );
-    let mut chart = ChartBuilder::on(&top)
-        .caption("top view", ("sans-serif", 18))
-        .margin(margin)
-        .x_label_area_size(x_label)
-        .y_label_area_size(y_label)
-        .build_cartesian_2d(b.0..b.1, b.2..b.3)
-        .map_err(ctx(path))?;
-    chart
-        .configure_mesh()
-        .x_desc("x east (m)")
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .y_desc("y north (m)")
-        .light_line_style(WHITE.mix(0.0))
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(ctx(path))?;
-    let grey = OBSTACLE.filled();
-    chart
-        .draw_series(w.obstacles.iter().map(|o| match *o {
-            Obstacle::Cylinder { center, radius } => {
-                Polygon::new(circle(center.x, center.y, radius), grey)
-            }
-            Obstacle::Box { center, half } => Polygon::new(
-                vec![
-                    (center.x - half.x, center.y - half.y),
-                    (center.x + half.x, center.y - half.y),
-                    (center.x + half.x, center.y + half.y),
-                    (center.x - half.x, center.y + half.y),
-                ],
-                grey,
-            ),
-        }))
-        .map_err(ctx(path))?;
-    if c.enabled {
-        for side in [-1.0, 1.0] {
-            let l = c.left_xy() * (side * c.half_width_m);
-            let pts = [
-                (c.start.x + l.x, c.start.y + l.y),
-                (c.end.x + l.x, c.end.y + l.y),
-            ];
-            chart
-                .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
-                .map_err(ctx(path))?;
-        }
-    }
-    let goal = circle(w.goal.x, w.goal.y, w.goal_radius_m);
-    chart
-        .draw_series([Polygon::new(goal.clone(), GREEN.mix(0.15).filled())])
-        .map_err(ctx(path))?;
-    let mut ring = goal;
-    ring.extend(ring.first().copied());
-    chart
-        .draw_series([PathElement::new(ring, GREEN.stroke_width(2))])
-        .map_err(ctx(path))?;
-    for (i, t) in tracks.iter().enumerate() {
-        chart
-            .draw_series(LineSeries::new(
-                t.iter().map(|p| (p[0], p[1])),
-                colour(i).stroke_width(2),
-            ))
-            .map_err(ctx(path))?;
-    }
-    for p in &w.starts {
-        chart
-            .draw_series([TriangleMarker::new((p.x, p.y), 6, BLACK.filled())])
-            .map_err(ctx(path))?;
-    }
-    for e in &r.events {
-        let m = match e.kind {
-            EventKind::Arrival => Marker::Dot(GREEN),
-            k if k.is_collision() => Marker::X(RED),
-            _ => continue,
-        };
-        let at = (e.position_enu[0], e.position_enu[1]);
-        draw_marker(chart.plotting_area(), m, at).map_err(ctx(path))?;
-    }
+    view(&top, path, r, &tracks, true, (b.0, b.1), (b.2, b.3))?;
+    let zmax = r.world.ceiling_m.max(1.0) * 1.05;
+    view(&side, path, r, &tracks, false, (b.0, b.1), (-0.5, zmax))?;
 
-    // Side view (x-z); obstacles are full height: light bands of their x extent.
-    let zmax = w.ceiling_m.max(1.0) * 1.05;
-    let mut chart = ChartBuilder::on(&side)
-        .caption("side view", ("sans-serif", 18))
-        .margin(margin)
-        .x_label_area_size(x_label)
-        .y_label_area_size(y_label)
-        .build_cartesian_2d(b.0..b.1, -0.5..zmax)
-        .map_err(ctx(path))?;
-    chart
-        .configure_mesh()
-        .x_desc("x east (m)")
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .y_desc("z up (m)")
-        .light_line_style(WHITE.mix(0.0))
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(ctx(path))?;
-    chart
-        .draw_series(w.obstacles.iter().map(|o| {
-            let (lo, hi) = o.aabb();
-            Rectangle::new(
-                [(lo.x, 0.0), (hi.x, w.ceiling_m)],
-                OBSTACLE.mix(0.18).filled(),
-            )
-        }))
-        .map_err(ctx(path))?;
-    for z in [0.0, w.ceiling_m] {
-        chart
-            .draw_series(LineSeries::new([(b.0, z), (b.1, z)], BLACK.stroke_width(2)))
-            .map_err(ctx(path))?;
-    }
-    if c.enabled {
-        for dz in [-c.half_height_m, c.half_height_m] {
-            let pts = [(c.start.x, c.start.z + dz), (c.end.x, c.end.z + dz)];
-            chart
-                .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
-                .map_err(ctx(path))?;
-        }
-    }
-    let goal = circle(w.goal.x, w.goal.z, w.goal_radius_m);
-    chart
-        .draw_series([Polygon::new(goal.clone(), GREEN.mix(0.15).filled())])
-        .map_err(ctx(path))?;
-    let mut ring = goal;
-    ring.extend(ring.first().copied());
-    chart
-        .draw_series([PathElement::new(ring, GREEN.stroke_width(2))])
-        .map_err(ctx(path))?;
-    for (i, t) in tracks.iter().enumerate() {
-        chart
-            .draw_series(LineSeries::new(
-                t.iter().map(|p| (p[0], p[2])),
-                colour(i).stroke_width(2),
-            ))
-            .map_err(ctx(path))?;
-    }
-    for p in &w.starts {
-        chart
-            .draw_series([TriangleMarker::new((p.x, p.z), 6, BLACK.filled())])
-            .map_err(ctx(path))?;
-    }
-    for e in &r.events {
-        let m = match e.kind {
-            EventKind::Arrival => Marker::Dot(GREEN),
-            k if k.is_collision() => Marker::X(RED),
-            _ => continue,
-        };
-        let at = (e.position_enu[0], e.position_enu[2]);
-        draw_marker(chart.plotting_area(), m, at).map_err(ctx(path))?;
-    }
-
-    // Legend.
-    let mut entries = vec![
-        (Marker::Triangle(BLACK), "start".to_string()),
-        (Marker::Ring(GREEN), "goal region".to_string()),
-        (Marker::Patch(OBSTACLE), "obstacle".to_string()),
-        (Marker::Line(BLACK, true), "corridor".to_string()),
-        (Marker::Line(BLACK, false), "ground / ceiling".to_string()),
-        (Marker::Dot(GREEN), "arrival".to_string()),
-        (Marker::X(RED), "collision".to_string()),
-    ];
+    let mut entries: Vec<(Marker, String)> = [
+        (Marker::Triangle(BLACK), "start"),
+        (Marker::Ring(GREEN), "goal region"),
+        (Marker::Patch(OBSTACLE), "obstacle"),
+        (Marker::Line(BLACK, true), "corridor"),
+        (Marker::Line(BLACK, false), "ground / ceiling"),
+        (Marker::Dot(GREEN), "arrival"),
+        (Marker::X(RED), "collision"),
+    ]
+    .into_iter()
+    .map(|(m, l)| (m, l.to_string()))
+    .collect();
     if r.trajectory.is_none() {
         entries.push((Marker::Line(GREY, false), "(no trajectory)".to_string()));
     } else if tracks.len() <= 12 {

@@ -67,6 +67,10 @@ pub struct Mission {
     pub goal_radius_m: f64,
     /// Collision radius of the airframe (m).
     pub body_radius_m: f64,
+    /// Control period (s): the time between two decisions.
+    pub control_dt_s: f64,
+    /// Acceleration bound of the airframe's velocity loop (m/s²).
+    pub accel_max_m_s2: f64,
 }
 
 impl Mission {
@@ -90,6 +94,8 @@ impl Mission {
             axis_xy: [(gx - sx) / l, (gy - sy) / l],
             goal_radius_m: c.goal.radius_m,
             body_radius_m: s.airframe.collision_radius_m(),
+            control_dt_s: s.control_dt_s(),
+            accel_max_m_s2: s.airframe.config.gains.max_accel_m_s2,
         }
     }
 
