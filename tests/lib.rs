@@ -24,13 +24,18 @@ static BUILT: Mutex<Vec<String>> = Mutex::new(Vec::new());
 pub fn bin(package: &str, name: &str) -> PathBuf {
     // target/<profile>/deps/<test-exe> → target/<profile>
     let exe = std::env::current_exe().expect("current exe");
-    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>")
+        .to_path_buf();
     let release = profile_dir.file_name().is_some_and(|n| n == "release");
     let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
     if !built.iter().any(|b| b == name) {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.current_dir(root()).args(["build", "--quiet", "-p", package, "--bin", name]);
+        cmd.current_dir(root())
+            .args(["build", "--quiet", "-p", package, "--bin", name]);
         if release {
             cmd.arg("--release");
         }

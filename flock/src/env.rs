@@ -41,9 +41,9 @@ use crate::controllers::Action;
 use crate::dynamics::{self, QuadState};
 use crate::grid::{ObstacleGrid, PointGrid};
 use crate::metrics::{EpisodeMetrics, EpisodeStats, Event, EventKind};
-use crate::obs::{ray_angle, NeighbourObs, Observation};
+use crate::obs::{ray_angle, CommModel, NeighbourObs, Observation};
 use crate::reward::{self, RewardInputs, RewardTerms};
-use crate::rng::{derive_seed, hash_uniform};
+use crate::rng::derive_seed;
 use crate::scenario::Scenario;
 use crate::world::World;
 
@@ -60,8 +60,6 @@ pub enum Status {
 
 /// Seed label for world generation.
 const WORLD_STREAM: u64 = 1;
-/// Seed label for packet loss.
-const LOSS_STREAM: u64 = 2;
 
 /// One episode of the swarm.
 #[derive(Debug, Clone)]
@@ -89,6 +87,7 @@ pub struct Env {
     events: Vec<Event>,
     scratch: Vec<u32>,
     candidates: Vec<(f64, usize)>,
+    comm: CommModel,
 }
 
 impl Env {
@@ -132,6 +131,7 @@ impl Env {
             events: Vec::new(),
             scratch: Vec::new(),
             candidates: Vec::new(),
+            comm: CommModel::new(&scenario.config.sensing, seed),
             states,
             positions,
             world,
@@ -452,32 +452,18 @@ impl Env {
             });
         }
         let fov = se.theta_scan_deg.to_radians();
-        let loss_seed = derive_seed(self.seed, &[LOSS_STREAM]);
         let dt = sc.control_dt_s();
         for i in 0..n {
             let flying = self.status[i] == Status::Flying;
             let st = self.states[i];
             let p = st.position_enu;
             let o = &mut self.obs[i];
-            o.id = i;
-            o.active = flying;
-            o.neighbours.clear();
-            o.rays_m.clear();
-            o.velocity_enu = st.velocity_enu;
-            let (roll, pitch) = st.roll_pitch_rad();
-            o.roll_pitch_rad = [roll, pitch];
-            o.yaw_rad = st.yaw_rad();
-            let (_, lat, ver) = self.world.corridor.offsets(&p);
-            o.corridor_lateral_m = lat;
-            o.corridor_vertical_m = ver;
-            let to_goal = self.world.goal - p;
-            let gd = to_goal.norm();
-            o.goal_distance_m = gd;
-            o.goal_direction_enu = if gd > 1e-9 {
-                to_goal / gd
-            } else {
-                Vector3::zeros()
-            };
+            o.reset_from_state(i, flying, &st, &self.world.corridor, &self.world.goal);
+            let (lat, ver, gd) = (
+                o.corridor_lateral_m,
+                o.corridor_vertical_m,
+                o.goal_distance_m,
+            );
             if !flying && !collided[i] && !arrived[i] {
                 self.rewards[i] = RewardTerms::default();
                 continue;
@@ -489,7 +475,7 @@ impl Env {
                 } else {
                     (&self.grid, &self.positions)
                 };
-                let (t, k_max, loss) = (self.tick, se.max_neighbours, se.packet_loss);
+                let (t, comm) = (self.tick, &self.comm);
                 let cands = &mut self.candidates;
                 // The K nearest heard neighbours within d_com: if half the range
                 // already holds K of them, they are the K nearest.
@@ -499,24 +485,16 @@ impl Env {
                     grid.for_each_candidate(&p, r, |j| {
                         if j != i {
                             let d2 = (pos[j] - p).norm_squared();
-                            let heard = loss <= 0.0
-                                || hash_uniform(loss_seed, t, i as u64, j as u64) >= loss;
-                            if d2 <= r2 && heard {
+                            if d2 <= r2 && comm.heard(t, i, j) {
                                 cands.push((d2, j));
                             }
                         }
                     });
-                    if cands.len() >= k_max {
+                    if cands.len() >= comm.max_neighbours {
                         break;
                     }
                 }
-                let by_distance =
-                    |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-                if cands.len() > k_max && k_max > 0 {
-                    cands.select_nth_unstable_by(k_max - 1, by_distance);
-                }
-                cands.truncate(k_max);
-                cands.sort_unstable_by(by_distance);
+                comm.keep_nearest(cands);
                 for &(d2, j) in cands.iter() {
                     let vj = if delayed {
                         self.history[0][j].1

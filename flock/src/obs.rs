@@ -165,3 +165,87 @@ impl ObsLayout {
 pub fn ray_angle(yaw_rad: f64, fov_rad: f64, rays: usize, k: usize) -> f64 {
     yaw_rad - fov_rad / 2.0 + (k as f64 + 0.5) * fov_rad / rays as f64
 }
+
+impl Observation {
+    /// Sets the self, corridor and goal parts from drone `id`'s state and clears the
+    /// neighbours and rays (filled by the caller: [`CommModel`] and the scan).
+    pub fn reset_from_state(
+        &mut self,
+        id: usize,
+        active: bool,
+        state: &crate::dynamics::QuadState,
+        corridor: &crate::world::Corridor,
+        goal: &Vector3<f64>,
+    ) {
+        let p = state.position_enu;
+        self.id = id;
+        self.active = active;
+        self.neighbours.clear();
+        self.rays_m.clear();
+        self.velocity_enu = state.velocity_enu;
+        let (roll, pitch) = state.roll_pitch_rad();
+        self.roll_pitch_rad = [roll, pitch];
+        self.yaw_rad = state.yaw_rad();
+        let (_, lat, ver) = corridor.offsets(&p);
+        self.corridor_lateral_m = lat;
+        self.corridor_vertical_m = ver;
+        let to_goal = goal - p;
+        let gd = to_goal.norm();
+        self.goal_distance_m = gd;
+        self.goal_direction_enu = if gd > 1e-9 {
+            to_goal / gd
+        } else {
+            Vector3::zeros()
+        };
+    }
+}
+
+/// Seed label of the packet-loss stream.
+const LOSS_STREAM: u64 = 2;
+
+/// The communication model (thesis 3.2): a message from `sender` reaches
+/// `receiver` if they are within d_com and it is not lost; the receiver keeps the K
+/// nearest. Losses are a hash of (episode seed, tick, receiver, sender), so the
+/// in-process environment and a distributed agent drop exactly the same messages.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommModel {
+    /// Communication range (m).
+    pub d_com_m: f64,
+    /// K.
+    pub max_neighbours: usize,
+    /// Loss probability.
+    pub packet_loss: f64,
+    loss_seed: u64,
+}
+
+impl CommModel {
+    /// The model of a scenario's sensing config for one episode.
+    pub fn new(sensing: &crate::scenario::SensingConfig, episode_seed: u64) -> Self {
+        Self {
+            d_com_m: sensing.d_com_m,
+            max_neighbours: sensing.max_neighbours,
+            packet_loss: sensing.packet_loss,
+            loss_seed: crate::rng::derive_seed(episode_seed, &[LOSS_STREAM]),
+        }
+    }
+
+    /// Whether `receiver` hears `sender` at `tick` (range not checked).
+    #[inline]
+    pub fn heard(&self, tick: u64, receiver: usize, sender: usize) -> bool {
+        self.packet_loss <= 0.0
+            || crate::rng::hash_uniform(self.loss_seed, tick, receiver as u64, sender as u64)
+                >= self.packet_loss
+    }
+
+    /// Reduces `cands` — (squared distance, id) of heard senders within d_com, any
+    /// order — to the K nearest, sorted by distance then id.
+    pub fn keep_nearest(&self, cands: &mut Vec<(f64, usize)>) {
+        let k = self.max_neighbours;
+        let by = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        if cands.len() > k && k > 0 {
+            cands.select_nth_unstable_by(k - 1, by);
+        }
+        cands.truncate(k);
+        cands.sort_unstable_by(by);
+    }
+}

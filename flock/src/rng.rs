@@ -79,7 +79,7 @@ impl Rng {
     /// Uniform integer in [0, n) (n > 0).
     #[inline]
     pub fn below(&mut self, n: usize) -> usize {
-        ((self.next_u64() >> 32) * n as u64 >> 32) as usize
+        (((self.next_u64() >> 32) * n as u64) >> 32) as usize
     }
 
     /// Standard normal sample (Box–Muller).
@@ -88,6 +88,15 @@ impl Rng {
         let u2 = self.uniform();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
+}
+
+/// Label of the episode streams.
+const EPISODE_STREAM: u64 = 0x4550_4953; // "EPIS"
+
+/// The seed of episode `k` under root seed `root`: what `trainer eval --seed root`
+/// uses for its k-th episode (and what a distributed run must use to reproduce it).
+pub fn episode_seed(root: u64, k: u64) -> u64 {
+    derive_seed(root, &[EPISODE_STREAM, k])
 }
 
 #[cfg(test)]
@@ -127,13 +136,4 @@ mod tests {
         }
         assert!(seen.iter().all(|&c| c > 1800), "{seen:?}");
     }
-}
-
-/// Label of the episode streams.
-const EPISODE_STREAM: u64 = 0x4550_4953; // "EPIS"
-
-/// The seed of episode `k` under root seed `root`: what `trainer eval --seed root`
-/// uses for its k-th episode (and what a distributed run must use to reproduce it).
-pub fn episode_seed(root: u64, k: u64) -> u64 {
-    derive_seed(root, &[EPISODE_STREAM, k])
 }

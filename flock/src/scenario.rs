@@ -261,6 +261,8 @@ impl Scenario {
                 ))
             }
         };
+        let mut airframe = airframe;
+        airframe.set_physics_dt(1.0 / f64::from(config.physics_hz));
         Ok(Self {
             config,
             airframe,
@@ -446,6 +448,16 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     ck.positive("reward.d_min_obstacle_m", r.d_min_obstacle_m)?;
     ck.positive("reward.d_min_separation_m", r.d_min_separation_m)?;
     ck.range("reward.eps_alignment", r.eps_alignment, 0.0, 2.0)?;
+    if r.d_min_separation_m >= c.sensing.d_com_m {
+        return Err(ConfigError::invalid(
+            file,
+            "reward.d_min_separation_m",
+            format!(
+                "must be below sensing.d_com_m ({}), got {}",
+                c.sensing.d_com_m, r.d_min_separation_m
+            ),
+        ));
+    }
     ck.positive("reward.d_max_cohesion_m", r.d_max_cohesion_m)?;
     Ok(())
 }

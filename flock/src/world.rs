@@ -145,6 +145,25 @@ pub struct Corridor {
 }
 
 impl Corridor {
+    /// The corridor of a scenario: from the start centre to the goal (the drones
+    /// know it from the mission, without the world's obstacles).
+    pub fn of(scenario: &Scenario) -> Corridor {
+        let c = &scenario.config;
+        let start = Vector3::from(c.start.center_enu_m);
+        let end = Vector3::from(c.goal.position_enu_m);
+        let d = Vector2::new(end.x - start.x, end.y - start.y);
+        let length_m = d.norm();
+        Corridor {
+            enabled: c.corridor.enabled,
+            start,
+            end,
+            axis_xy: d / length_m,
+            length_m,
+            half_width_m: c.corridor.half_width_m,
+            half_height_m: c.corridor.half_height_m,
+        }
+    }
+
     /// Position along the axis (m, 0 at start), lateral offset (m, positive to the
     /// left of the axis) and vertical offset (m, positive above the axis).
     #[inline]
@@ -194,19 +213,8 @@ impl World {
     /// Generates the world for `scenario` from `seed`.
     pub fn generate(scenario: &Scenario, seed: u64) -> World {
         let c = &scenario.config;
-        let start = Vector3::from(c.start.center_enu_m);
-        let goal = Vector3::from(c.goal.position_enu_m);
-        let d = Vector2::new(goal.x - start.x, goal.y - start.y);
-        let length = d.norm();
-        let corridor = Corridor {
-            enabled: c.corridor.enabled,
-            start,
-            end: goal,
-            axis_xy: d / length,
-            length_m: length,
-            half_width_m: c.corridor.half_width_m,
-            half_height_m: c.corridor.half_height_m,
-        };
+        let corridor = Corridor::of(scenario);
+        let (start, goal, length) = (corridor.start, corridor.end, corridor.length_m);
         let mut rng = Rng::new(seed);
         let starts = start_positions(scenario, &corridor, &mut rng);
         let mut obstacles: Vec<Obstacle> = c

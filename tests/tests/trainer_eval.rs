@@ -16,12 +16,31 @@ fn trainer() -> Command {
 fn eval_json(extra: &[&str], threads: &str) -> serde_json::Value {
     let mut c = trainer();
     c.env("RAYON_NUM_THREADS", threads)
-        .args(["eval", "--scenario", "configs/scenarios/open-5.toml", "--controller", "reynolds", "--episodes", "3", "--seed", "4", "--json"])
+        .args([
+            "eval",
+            "--scenario",
+            "configs/scenarios/open-5.toml",
+            "--controller",
+            "reynolds",
+            "--episodes",
+            "3",
+            "--seed",
+            "4",
+            "--json",
+        ])
         .args(extra);
     let out = run_bounded(c, LIMIT);
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).expect("utf8");
-    assert_eq!(stdout.trim().lines().count(), 1, "exactly one JSON line: {stdout}");
+    assert_eq!(
+        stdout.trim().lines().count(),
+        1,
+        "exactly one JSON line: {stdout}"
+    );
     serde_json::from_str(stdout.trim()).expect("valid JSON")
 }
 
@@ -64,14 +83,34 @@ fn out_writes_csv_event_log_and_plots() {
     let dir = std::env::temp_dir().join(format!("starling-eval-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut c = trainer();
-    c.args(["eval", "--scenario", "configs/scenarios/demo.toml", "--controller", "vasarhelyi", "--episodes", "2", "--out"])
-        .arg(&dir);
+    c.args([
+        "eval",
+        "--scenario",
+        "configs/scenarios/demo.toml",
+        "--controller",
+        "vasarhelyi",
+        "--episodes",
+        "2",
+        "--out",
+    ])
+    .arg(&dir);
     let out = run_bounded(c, LIMIT);
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let table = String::from_utf8_lossy(&out.stdout);
-    assert!(table.contains("success_rate") && table.contains("| metric | value |"), "{table}");
+    assert!(
+        table.contains("success_rate") && table.contains("| metric | value |"),
+        "{table}"
+    );
     let episodes = std::fs::read_to_string(dir.join("episodes.csv")).expect("episodes.csv");
-    assert_eq!(episodes.lines().count(), 3, "header + 2 episodes:\n{episodes}");
+    assert_eq!(
+        episodes.lines().count(),
+        3,
+        "header + 2 episodes:\n{episodes}"
+    );
     assert!(episodes.starts_with("episode,seed,agents,ticks,success_rate"));
     let events = std::fs::read_to_string(dir.join("events.csv")).expect("events.csv");
     assert!(events.starts_with("episode,tick,time_s,agent,event,other,x_m,y_m,z_m"));
@@ -90,9 +129,14 @@ fn out_writes_csv_event_log_and_plots() {
     }
     for png in ["trajectories.png", "events.png"] {
         let bytes = std::fs::read(dir.join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
-        assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"), "{png} is not a real PNG");
+        assert!(
+            bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"),
+            "{png} is not a real PNG"
+        );
     }
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary")).expect("json");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary"))
+            .expect("json");
     assert_eq!(summary["episodes"], 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -102,23 +146,40 @@ fn bad_inputs_fail_with_messages_naming_what_is_wrong() {
     let dir = std::env::temp_dir().join(format!("starling-bad-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");
     let bad = dir.join("bad.toml");
-    let text = std::fs::read_to_string(root().join("configs/scenarios/demo.toml")).expect("demo").replace("rays = 18", "rays = 18\nrayz = 3");
+    let text = std::fs::read_to_string(root().join("configs/scenarios/demo.toml"))
+        .expect("demo")
+        .replace("rays = 18", "rays = 18\nrayz = 3");
     std::fs::write(&bad, text).expect("write");
     let mut c = trainer();
-    c.args(["eval", "--controller", "reynolds", "--scenario"]).arg(&bad);
+    c.args(["eval", "--controller", "reynolds", "--scenario"])
+        .arg(&bad);
     let out = run_bounded(c, LIMIT);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml") && err.contains("rayz"), "{err}");
 
     let mut c = trainer();
-    c.args(["eval", "--scenario", "configs/scenarios/demo.toml", "--controller", "boids"]);
+    c.args([
+        "eval",
+        "--scenario",
+        "configs/scenarios/demo.toml",
+        "--controller",
+        "boids",
+    ]);
     let out = run_bounded(c, LIMIT);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown controller `boids`"));
 
     let mut c = trainer();
-    c.args(["eval", "--scenario", "configs/scenarios/demo.toml", "--controller", "reynolds", "--agents", "5000"]);
+    c.args([
+        "eval",
+        "--scenario",
+        "configs/scenarios/demo.toml",
+        "--controller",
+        "reynolds",
+        "--agents",
+        "5000",
+    ]);
     let out = run_bounded(c, LIMIT);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("agents"));
@@ -128,10 +189,22 @@ fn bad_inputs_fail_with_messages_naming_what_is_wrong() {
 #[test]
 fn bench_prints_throughput_json() {
     let mut c = trainer();
-    c.args(["bench", "--scenario", "configs/scenarios/obstacles-5.toml", "--steps", "50", "--json"]);
+    c.args([
+        "bench",
+        "--scenario",
+        "configs/scenarios/obstacles-5.toml",
+        "--steps",
+        "50",
+        "--json",
+    ]);
     let out = run_bounded(c, LIMIT);
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
     assert_eq!(v["agents"], 5);
     assert!(v["agent_steps_per_s"].as_f64().expect("number") > 0.0);
     assert!(v["physics_steps_per_s"].as_f64().expect("number") > 0.0);

@@ -10,7 +10,8 @@ use std::sync::OnceLock;
 use flock::episode::EpisodeResult;
 use flock::metrics::EventKind;
 use flock::scenario::Scenario;
-use flock::world::{Obstacle, World};
+use flock::world::Obstacle;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
@@ -29,6 +30,8 @@ const GREEN: RGBColor = RGBColor(0, 150, 0);
 const ORANGE: RGBColor = RGBColor(255, 140, 0);
 const BLUE: RGBColor = RGBColor(30, 80, 220);
 const GREY: RGBColor = RGBColor(120, 120, 120);
+/// A cumulative-count curve: label, colour, which events count.
+type Counted = (&'static str, RGBColor, fn(&EventKind) -> bool);
 /// Chart margin and label areas (px).
 const MARGIN: u32 = 12;
 const X_LABEL: u32 = 45;
@@ -62,16 +65,13 @@ fn ctx<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
     move |e| anyhow::anyhow!("drawing {}: {e}", path.display())
 }
 
+/// The figure title: what, scenario, controller, N, episode and its rates.
 fn title(s: &Scenario, r: &EpisodeResult, controller: &str, what: &str) -> String {
-    let m = &r.metrics;
+    let (m, name) = (&r.metrics, &s.config.name);
+    let (ok, hit) = (100.0 * m.success_rate, 100.0 * m.collision_rate);
     format!(
-        "{what}: {} / {controller} / N = {} / episode {} (seed {}) / success {:.0} %, collisions {:.0} %",
-        s.config.name,
-        m.agents,
-        r.index,
-        r.seed,
-        100.0 * m.success_rate,
-        100.0 * m.collision_rate
+        "{what}: {name} / {controller} / N = {} / episode {} (seed {}) / success {ok:.0} %, collisions {hit:.0} %",
+        m.agents, r.index, r.seed
     )
 }
 
@@ -165,44 +165,37 @@ fn paths(r: &EpisodeResult) -> Vec<Vec<[f64; 3]>> {
         .collect()
 }
 
-/// Horizontal bounds (xmin, xmax, ymin, ymax) of everything worth showing.
-fn bounds(w: &World, paths: &[Vec<[f64; 3]>]) -> (f64, f64, f64, f64) {
-    let mut b = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
-    let mut add = |x: f64, y: f64| {
-        if x.is_finite() && y.is_finite() {
-            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
-        }
-    };
-    for p in w.starts.iter().chain([&w.goal]) {
-        add(p.x, p.y);
-    }
-    add(w.goal.x - w.goal_radius_m, w.goal.y - w.goal_radius_m);
-    add(w.goal.x + w.goal_radius_m, w.goal.y + w.goal_radius_m);
-    let c = &w.corridor;
+/// Horizontal bounds (xmin, xmax, ymin, ymax) of the world, paths and events.
+fn bounds(r: &EpisodeResult, paths: &[Vec<[f64; 3]>]) -> (f64, f64, f64, f64) {
+    let w = &r.world;
+    let (c, g, gr) = (&w.corridor, w.goal, w.goal_radius_m);
+    let mut pts = vec![(g.x - gr, g.y - gr), (g.x + gr, g.y + gr)];
+    pts.extend(w.starts.iter().map(|p| (p.x, p.y)));
     if c.enabled {
         let l = c.left_xy() * c.half_width_m;
-        for p in [c.start, c.end] {
-            add(p.x + l.x, p.y + l.y);
-            add(p.x - l.x, p.y - l.y);
-        }
+        let walls = [c.start, c.end].map(|p| [(p.x + l.x, p.y + l.y), (p.x - l.x, p.y - l.y)]);
+        pts.extend(walls.into_iter().flatten());
     }
-    for o in &w.obstacles {
-        let (lo, hi) = o.aabb();
-        add(lo.x, lo.y);
-        add(hi.x, hi.y);
+    for (lo, hi) in w.obstacles.iter().map(Obstacle::aabb) {
+        pts.extend([(lo.x, lo.y), (hi.x, hi.y)]);
     }
-    for p in paths.iter().flatten() {
-        add(p[0], p[1]);
+    pts.extend(paths.iter().flatten().map(|p| (p[0], p[1])));
+    pts.extend(
+        r.events
+            .iter()
+            .map(|e| (e.position_enu[0], e.position_enu[1])),
+    );
+    let inf = f64::INFINITY;
+    let b = pts
+        .iter()
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .fold((inf, -inf, inf, -inf), |b, p| {
+            (b.0.min(p.0), b.1.max(p.0), b.2.min(p.1), b.3.max(p.1))
+        });
+    match b.0.is_finite() {
+        true => (b.0 - 3.0, b.1 + 3.0, b.2 - 3.0, b.3 + 3.0),
+        false => (-10.0, 10.0, -10.0, 10.0),
     }
-    if !b.0.is_finite() {
-        return (-10.0, 10.0, -10.0, 10.0);
-    }
-    (b.0 - 3.0, b.1 + 3.0, b.2 - 3.0, b.3 + 3.0)
 }
 
 /// Grows the shorter range so that one metre is the same on both axes (given the
@@ -264,9 +257,8 @@ fn draw_marker<'b, C>(
 ) -> Result<(), DrawingAreaErrorKind<<BitMapBackend<'b> as DrawingBackend>::ErrorType>>
 where
     C: CoordTranslate,
-    C::From: Clone,
 {
-    let e = EmptyElement::at(at.clone());
+    let e = EmptyElement::at(at);
     match m {
         Marker::Dot(c) => area.draw(&(e + Circle::new((0, 0), 5, c.filled()))),
         Marker::Ring(c) => area.draw(&(e + Circle::new((0, 0), 5, c.stroke_width(2)))),
@@ -282,15 +274,9 @@ where
         }
         Marker::Bar(c) => area.draw(&(e + Rectangle::new([(-2, -8), (2, 8)], c.filled()))),
         Marker::Line(c, dashed) => {
-            let s = c.stroke_width(2);
-            if dashed {
-                area.draw(
-                    &(EmptyElement::at(at.clone()) + PathElement::new(vec![(-12, 0), (-5, 0)], s)),
-                )?;
-                area.draw(&(e + PathElement::new(vec![(2, 0), (9, 0)], s)))
-            } else {
-                area.draw(&(e + PathElement::new(vec![(-12, 0), (9, 0)], s)))
-            }
+            let (a, b) = if dashed { (-5, 2) } else { (9, 9) };
+            let seg = |x0, x1| PathElement::new(vec![(x0, 0), (x1, 0)], c.stroke_width(2));
+            area.draw(&(e + seg(-12, a) + seg(b, 9)))
         }
         Marker::Patch(c) => {
             area.draw(&(e + Rectangle::new([(-9, -6), (9, 6)], c.mix(0.6).filled())))
@@ -405,21 +391,14 @@ pub fn trajectories(
     r: &EpisodeResult,
     controller: &str,
 ) -> anyhow::Result<()> {
-    fonts()?;
-    let root = BitMapBackend::new(path, (1600, 1000)).into_drawing_area();
-    root.fill(&WHITE).map_err(ctx(path))?;
-    let text = title(s, r, controller, "Trajectories");
-    let root = root
-        .margin(8, 0, 0, 0)
-        .titled(&text, ("sans-serif", 22).into_font())
-        .map_err(ctx(path))?;
-    let (main, side_legend) = root.split_horizontally(1340);
+    let title = title(s, r, controller, "Trajectories");
+    let [root, main, legend_area] = figure(path, (1600, 1000), &title)?;
     let (top, side) = main.split_vertically(560);
     let tracks = paths(r);
     // Top view with equal aspect (one metre the same on both axes).
     let (tw, th) = top.dim_in_pixel();
     let b = equal_aspect(
-        bounds(&r.world, &tracks),
+        bounds(r, &tracks),
         f64::from(tw.saturating_sub(Y_LABEL + 2 * MARGIN).max(1)),
         f64::from(th.saturating_sub(X_LABEL + 2 * MARGIN + 28).max(1)),
     );
@@ -427,32 +406,25 @@ pub fn trajectories(
     let zmax = r.world.ceiling_m.max(1.0) * 1.05;
     view(&side, path, r, &tracks, false, (b.0, b.1), (-0.5, zmax))?;
 
-    let mut entries: Vec<(Marker, String)> = [
-        (Marker::Triangle(BLACK), "start"),
-        (Marker::Ring(GREEN), "goal region"),
-        (Marker::Patch(OBSTACLE), "obstacle"),
-        (Marker::Line(BLACK, true), "corridor"),
-        (Marker::Line(BLACK, false), "ground / ceiling"),
-        (Marker::Dot(GREEN), "arrival"),
-        (Marker::X(RED), "collision"),
-    ]
-    .into_iter()
-    .map(|(m, l)| (m, l.to_string()))
-    .collect();
+    let mut entries = vec![
+        (Marker::Triangle(BLACK), "start".to_string()),
+        (Marker::Ring(GREEN), "goal region".into()),
+        (Marker::Patch(OBSTACLE), "obstacle".into()),
+        (Marker::Line(BLACK, true), "corridor".into()),
+        (Marker::Line(BLACK, false), "ground / ceiling".into()),
+        (Marker::Dot(GREEN), "arrival".into()),
+        (Marker::X(RED), "collision".into()),
+    ];
+    let line = |i| Marker::Line(colour(i), false);
     if r.trajectory.is_none() {
-        entries.push((Marker::Line(GREY, false), "(no trajectory)".to_string()));
+        entries.push((Marker::Line(GREY, false), "(no trajectory)".into()));
     } else if tracks.len() <= 12 {
-        entries.extend(
-            (0..tracks.len()).map(|i| (Marker::Line(colour(i), false), format!("drone {i}"))),
-        );
+        entries.extend((0..tracks.len()).map(|i| (line(i), format!("drone {i}"))));
     } else {
-        entries.push((Marker::Line(colour(0), false), "drone paths".to_string()));
-        entries.push((
-            Marker::Line(colour(1), false),
-            "(colour by id, cycled)".to_string(),
-        ));
+        entries.push((line(0), "drone paths".into()));
+        entries.push((line(1), "(colour by id, cycled)".into()));
     }
-    legend(&side_legend.margin(40, 0, 0, 0), &entries, path)?;
+    legend(&legend_area, &entries, path)?;
     root.present().map_err(ctx(path))
 }
 
@@ -463,56 +435,26 @@ pub fn events(
     r: &EpisodeResult,
     controller: &str,
 ) -> anyhow::Result<()> {
-    fonts()?;
-    let root = BitMapBackend::new(path, (1600, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(ctx(path))?;
-    let root = root
-        .margin(8, 0, 0, 0)
-        .titled(
-            &title(s, r, controller, "Events"),
-            ("sans-serif", 22).into_font(),
-        )
-        .map_err(ctx(path))?;
-    let (main, side_legend) = root.split_horizontally(1340);
+    let title = title(s, r, controller, "Events");
+    let [root, main, legend_area] = figure(path, (1600, 800), &title)?;
     let (top, bottom) = main.split_vertically(450);
     let dt = s.control_dt_s();
     let n = r.metrics.agents.max(r.world.starts.len()).max(1);
-    let t_end = (r.metrics.ticks as f64 * dt)
-        .max(
-            r.events
-                .iter()
-                .map(|e| e.tick as f64 * dt)
-                .fold(0.0, f64::max),
-        )
-        .max(1.0);
+    let last_event = r.events.iter().map(|e| e.tick).max().unwrap_or(0);
+    let t_end = (r.metrics.ticks.max(last_event) as f64 * dt).max(1.0);
+    let xr = (0.0, t_end * 1.02);
 
-    let mut chart = ChartBuilder::on(&top)
-        .caption("event log", ("sans-serif", 18))
-        .margin(12)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end * 1.02, -0.6..(n as f64 - 0.4))
-        .map_err(ctx(path))?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc("drone id")
-        .y_labels(n.min(25))
-        .y_label_formatter(&int_tick)
-        .x_label_formatter(&tick)
-        .light_line_style(BLACK.mix(0.05))
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(ctx(path))?;
+    let labels = ("event log", "time (s)", "drone id");
+    let timeline = chart(&top, path, labels, xr, (-0.6, n as f64 - 0.4), true)?;
     for e in &r.events {
         let at = (e.tick as f64 * dt, e.agent as f64);
-        draw_marker(chart.plotting_area(), marker(&e.kind), at).map_err(ctx(path))?;
+        draw_marker(timeline.plotting_area(), marker(&e.kind), at).map_err(ctx(path))?;
     }
 
-    // Cumulative counts.
-    let series: [(&str, RGBColor, fn(&EventKind) -> bool); 3] = [
+    // Cumulative counts (step curves).
+    let series: [Counted; 3] = [
         ("arrivals", GREEN, |k| matches!(k, EventKind::Arrival)),
-        ("collisions", RED, |k| k.is_collision()),
+        ("collisions", RED, EventKind::is_collision),
         ("losses of separation", ORANGE, |k| {
             matches!(k, EventKind::LossOfSeparation(_))
         }),
@@ -521,54 +463,37 @@ pub fn events(
         .iter()
         .map(|(_, _, f)| {
             let mut pts = vec![(0.0, 0.0)];
-            let mut count = 0.0;
-            for e in r.events.iter().filter(|e| f(&e.kind)) {
+            for (c, e) in r.events.iter().filter(|e| f(&e.kind)).enumerate() {
                 let t = e.tick as f64 * dt;
-                pts.push((t, count));
-                count += 1.0;
-                pts.push((t, count));
+                pts.extend([(t, c as f64), (t, c as f64 + 1.0)]);
             }
-            pts.push((t_end, count));
+            pts.push((t_end, pts.last().map_or(0.0, |p| p.1)));
             pts
         })
         .collect();
     let ymax = curves.iter().flatten().map(|p| p.1).fold(1.0, f64::max);
-    let mut chart = ChartBuilder::on(&bottom)
-        .caption("cumulative counts", ("sans-serif", 18))
-        .margin(12)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end * 1.02, 0.0..ymax * 1.1)
-        .map_err(ctx(path))?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc("count")
-        .y_label_formatter(&int_tick)
-        .x_label_formatter(&tick)
-        .light_line_style(BLACK.mix(0.05))
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(ctx(path))?;
+    let labels = ("cumulative counts", "time (s)", "count");
+    let mut counts = chart(&bottom, path, labels, xr, (0.0, ymax * 1.1), true)?;
     let mut cumulative = Vec::new();
     for ((label, col, _), pts) in series.iter().zip(curves) {
         let last = pts.last().map_or(0.0, |p| p.1);
         cumulative.push((Marker::Line(*col, false), format!("{label} ({last:.0})")));
-        chart
+        counts
             .draw_series(LineSeries::new(pts, col.stroke_width(3)))
             .map_err(ctx(path))?;
     }
 
-    // Legend of the timeline markers, with counts.
+    // Legends: timeline markers with counts, then the cumulative curves.
+    use EventKind as K;
     let kinds = [
-        EventKind::Arrival,
-        EventKind::CollisionObstacle,
-        EventKind::CollisionDrone(0),
-        EventKind::CollisionGround,
-        EventKind::CollisionCeiling,
-        EventKind::LossOfSeparation(0),
-        EventKind::CorridorExit,
-        EventKind::Timeout,
+        K::Arrival,
+        K::CollisionObstacle,
+        K::CollisionDrone(0),
+        K::CollisionGround,
+        K::CollisionCeiling,
+        K::LossOfSeparation(0),
+        K::CorridorExit,
+        K::Timeout,
     ];
     let entries: Vec<(Marker, String)> = kinds
         .iter()
@@ -584,8 +509,32 @@ pub fn events(
             )
         })
         .collect();
-    let (upper, lower) = side_legend.split_vertically(450);
-    legend(&upper.margin(40, 0, 0, 0), &entries, path)?;
-    legend(&lower.margin(40, 0, 0, 0), &cumulative, path)?;
+    let (upper, lower) = legend_area.split_vertically(410);
+    legend(&upper, &entries, path)?;
+    legend(&lower, &cumulative, path)?;
     root.present().map_err(ctx(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plots_with_and_without_trajectory() -> anyhow::Result<()> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let s = Scenario::load(&root.join("configs/scenarios/demo.toml"))?;
+        let dir = std::env::temp_dir().join(format!("starling-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        for record in [Some(5), None] {
+            let mut c = flock::controllers::by_name("reynolds", &s)?;
+            let r = flock::episode::run(&s, c.as_mut(), 0, 1, record);
+            let (t, e) = (dir.join("t.png"), dir.join("e.png"));
+            trajectories(&t, &s, &r, "reynolds")?;
+            events(&e, &s, &r, "reynolds")?;
+            assert!(std::fs::metadata(&t)?.len() > 10_000);
+            assert!(std::fs::metadata(&e)?.len() > 10_000);
+        }
+        std::fs::remove_dir_all(&dir)?;
+        Ok(())
+    }
 }

@@ -193,3 +193,150 @@ pub(crate) fn obstacle_points(m: &Mission, o: &Observation, out: &mut Vec<(f64, 
         }
     }
 }
+
+/// Per-drone memory shared by the baselines (indexed by drone id, so one controller
+/// can fly a whole swarm or a single drone): the last velocity setpoint (for the
+/// setpoint slew limit) and the altitude reference (the drone's vertical corridor
+/// offset when first seen, kept inside the corridor).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Memory {
+    last: Vec<Option<Vector3<f64>>>,
+    z_ref: Vec<Option<f64>>,
+}
+
+impl Memory {
+    fn grow(&mut self, id: usize) {
+        if self.last.len() <= id {
+            self.last.resize(id + 1, None);
+            self.z_ref.resize(id + 1, None);
+        }
+    }
+
+    /// Altitude reference of drone `o.id`: its vertical corridor offset at first
+    /// sight, clamped to `±(half_height − margin)` (the corridor axis without corridor).
+    pub(crate) fn z_ref(&mut self, m: &Mission, o: &Observation, margin: f64) -> f64 {
+        self.grow(o.id);
+        let lim = if m.corridor {
+            (m.half_height_m - margin).max(0.0)
+        } else {
+            f64::INFINITY
+        };
+        *self.z_ref[o.id].get_or_insert_with(|| o.corridor_vertical_m.clamp(-lim, lim))
+    }
+
+    /// Setpoint shaping: moves drone `o.id`'s setpoint from the last one towards
+    /// `target` by at most `a_max · dt` (the first setpoint starts from the drone's
+    /// velocity) and, while both the last and the new setpoint are fast enough to steer
+    /// the heading (horizontal speed above [`YAW_HOLD_M_S`]), turns its horizontal
+    /// direction by at most `turn_max · dt` (keeping the smaller of the two speeds).
+    /// Stores and returns it. The environment points the nose along the horizontal
+    /// setpoint, and fast heading changes while tilted make the airframe's velocity
+    /// loop lose track (see the report on the environment); braking is never delayed.
+    pub(crate) fn shape(
+        &mut self,
+        o: &Observation,
+        target: Vector3<f64>,
+        a_max: f64,
+        turn_max: f64,
+        dt: f64,
+    ) -> Vector3<f64> {
+        self.grow(o.id);
+        let prev = self.last[o.id].unwrap_or(o.velocity_enu);
+        let mut v = prev + clip_norm(target - prev, a_max * dt);
+        let (pn, vn) = (prev.xy().norm(), v.xy().norm());
+        if pn > YAW_HOLD_M_S && vn > YAW_HOLD_M_S {
+            let (pa, va) = (prev.y.atan2(prev.x), v.y.atan2(v.x));
+            let da = wrap_angle(va - pa);
+            let lim = turn_max * dt;
+            if da.abs() > lim {
+                let a = pa + lim * da.signum();
+                let s = vn.min(pn);
+                v = Vector3::new(a.cos() * s, a.sin() * s, v.z);
+            }
+        }
+        self.last[o.id] = Some(v);
+        v
+    }
+}
+
+/// Default setpoint turn-rate limit of the baselines (rad/s): half the airframes'
+/// yaw-rate bound.
+pub(crate) const TURN_MAX_RAD_S: f64 = 1.5;
+
+/// Horizontal setpoint speed below which the environment holds the heading (m/s).
+pub(crate) const YAW_HOLD_M_S: f64 = 0.3;
+
+/// Wraps an angle to (−π, π].
+pub(crate) fn wrap_angle(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let mut a = a % t;
+    if a > std::f64::consts::PI {
+        a -= t;
+    } else if a <= -std::f64::consts::PI {
+        a += t;
+    }
+    a
+}
+
+/// Clips a velocity with the vertical channel first: `|v_z| ≤ vz_max`, then the
+/// horizontal part to what is left of `v_max`.
+pub(crate) fn clip_vertical_first(v: Vector3<f64>, v_max: f64, vz_max: f64) -> Vector3<f64> {
+    let vz = v.z.clamp(-vz_max.min(v_max), vz_max.min(v_max));
+    let h_max = (v_max * v_max - vz * vz).max(0.0).sqrt();
+    let h = clip_norm(Vector3::new(v.x, v.y, 0.0), h_max);
+    Vector3::new(h.x, h.y, vz)
+}
+
+/// Horizontal unit vector of `v` (zero when `v` has no horizontal part).
+pub(crate) fn horizontal_unit(v: &Vector3<f64>) -> Vector3<f64> {
+    let h = Vector3::new(v.x, v.y, 0.0);
+    let n = h.norm();
+    if n > 1e-9 {
+        h / n
+    } else {
+        Vector3::zeros()
+    }
+}
+
+/// Detour around perceived obstacles (an adaptation shared by the baselines; none of
+/// the three papers plans around obstacles it cannot see whole): the part of the
+/// desired horizontal unit direction `d` that points into an obstacle point is turned
+/// onto the obstacle's tangent, on the side `d` already leans to, with a weight
+/// rising linearly from 0 at range `range` to 1 at `near` (m, surface distances).
+/// Head-on (no lean) the drone passes on the side of the corridor axis. Returns a unit
+/// vector (or `d` when nothing is ahead).
+pub(crate) fn detour(
+    m: &Mission,
+    o: &Observation,
+    points: &[(f64, Vector3<f64>)],
+    d: Vector3<f64>,
+    range: f64,
+    near: f64,
+) -> Vector3<f64> {
+    let mut out = d;
+    for &(rho, n) in points {
+        let into = d.dot(&n);
+        if rho >= range || into <= 0.0 {
+            continue;
+        }
+        let w = ((range - rho) / (range - near).max(1e-9)).clamp(0.0, 1.0);
+        // Left tangent of the obstacle direction; flip when d leans right of n.
+        let left = Vector3::new(-n.y, n.x, 0.0);
+        let lean = n.x * d.y - n.y * d.x;
+        let side = if lean.abs() > 1e-3 {
+            lean.signum()
+        } else if m.corridor && o.corridor_lateral_m.abs() > 1e-6 {
+            // Left of the axis: turn right (towards the axis), and vice versa.
+            -o.corridor_lateral_m.signum()
+        } else {
+            1.0
+        };
+        out += (left * side - n) * (w * into);
+    }
+    let h = horizontal_unit(&out);
+    if h.norm() > 0.0 {
+        h
+    } else {
+        d
+    }
+}

@@ -1,32 +1,68 @@
 //! `vasarhelyi`: the flocking model of Vásárhelyi et al. 2018, "Optimized flocking
 //! of autonomous drones in confined environments" (Science Robotics 3:eaat3536),
 //! with its published parameters (reference code `csviragh/robotsim`,
-//! `parameters/flockingparams.dat`) scaled to the scenario.
+//! `parameters/flockingparams.dat`, `Dim = 2`) scaled to the scenario.
 //!
-//! v_d = v_spp + v_rep + v_frict + v_shill, clipped to V_max, where
-//! - self-propulsion v_spp = V_flock · (goal direction) (the goal replaces the
-//!   free-flight heading of the original);
-//! - repulsion v_rep = Σ_j p_rep (r_0,rep − r_ij) r̂_ji for r_ij < r_0,rep;
-//! - velocity alignment v_frict = Σ_j C_frict (v_ij − v_ij^max) (v_j − v_i)/v_ij when
-//!   v_ij > v_ij^max = max(v_frict, D(r_ij − r_0,frict, a_frict, p_frict));
-//! - shill agents at the corridor walls and at each perceived obstacle point,
-//!   moving away from the wall at V_shill: v_shill = Σ_s (v_is − v_is^max) (v_s − v_i)/v_is
-//!   when v_is > D(r_is − r_0,shill, a_shill, p_shill);
-//! - D(r, a, p) is the linsqrt braking curve: 0 for r ≤ 0, r·p for 0 < r·p < a/p,
-//!   √(2ar − a²/p²) otherwise.
+//! # Model (horizontal plane, as the published `Dim = 2`)
+//! v_d = v_spp + Σ_j v_rep,ij + Σ_j v_frict,ij + Σ_walls v_shill + Σ_obstacles v_shill,
+//! cut off at V_max (the paper's `|v_d| > v_max ⇒ v_d = v_max v̂_d`), where
+//! - self-propulsion v_spp = V_flock · ê, ê the horizontal goal direction (the paper's
+//!   free flock has ê = v̂_i; a mission needs a destination);
+//! - repulsion v_rep,ij = min(p_rep (r_0 − r_ij), V_rep) r̂_ji for r_ij < r_0 (linear,
+//!   saturated per pair as `SigmoidLin` in robotsim);
+//! - velocity alignment v_frict,ij = C_frict (v_ij − v_ij^max) (v_j − v_i)/v_ij when
+//!   v_ij > v_ij^max = max(V_frict, D(r_ij − r_0,frict, a_frict, p_frict)),
+//!   r_0,frict = r_0 + R_0_Offset_Frict (robotsim);
+//! - shill agents at the two lateral corridor walls and at every perceived obstacle
+//!   point (local minima of the range scan: the nearest point of each obstacle), moving
+//!   away from the surface at V_shill: v_shill = (v_is − v_is^max) (v_s − v_i)/v_is when
+//!   v_is > v_is^max = D(r_is − r_0,shill, a_shill, p_shill);
+//! - D(r, a, p) is the linsqrt braking curve: 0 for r ≤ 0, r·p while r·p < a/p,
+//!   √(2ar − a²/p²) beyond.
 //!
-//! Scaling: distances by k_d = R_0,ours / 25.67 m, speeds by k_v = v_max / 8 m/s;
-//! slopes (1/s) by k_v/k_d, accelerations by k_v²/k_d. With R_0,ours set from the
-//! scenario's separation distance, the published optimum keeps its shape.
+//! # Scaling of the published parameters
+//! Published (`flockingparams.dat`): V_Flock 4 m/s, V_Rep 6.19664, V_Frict 0.5,
+//! V_Max 8, R_0 25.6668 m, R_0_Offset_Frict 10 m, R_0_Shill 0, Slope_Rep = Slope_Frict
+//! = Slope_Shill 0.4 1/s, Acc_Frict = Acc_Shill 2.5 m/s², V_Shill 6.52174, C_Frict
+//! 0.023802. Distances scale by k_d = r_0 / 25.6668 m with r_0 = 3 d_min^sep (the pair
+//! equilibrium distance three times the loss-of-separation distance: 3 m here), speeds
+//! by k_v = v_max / V_Flock (the flock cruises at the speed bound, so V_Max = 2 v_max
+//! lies above the environment's cap and only that cap binds: the published 4 m/s
+//! preferred speed of an 8 m/s-capable drone would give 1.5 m/s and miss the 90 s
+//! budget), slopes (1/s) by k_v/k_d and accelerations by k_v²/k_d, so every published
+//! braking distance and time keeps its proportion. C_Frict is dimensionless. The
+//! shill offset 0 is measured from the airframe's surface (r_0,shill = collision radius):
+//! the paper's agents are points.
+//!
+//! # Adaptations (documented, not in the paper)
+//! - altitude: the model is planar (`Dim = 2`); each drone holds the altitude at which
+//!   it was first seen (clamped inside the corridor) with a proportional vertical
+//!   velocity, as the paper's drones did with their own altitude controller;
+//! - the self-propulsion direction ê slides around perceived obstacles
+//!   ([`super::detour`]): its component into an obstacle point ahead is turned onto
+//!   the obstacle's tangent, so the flock flows around obstacles instead of stalling
+//!   head-on against a shill agent (the paper's free flock slides along walls because
+//!   its propulsion follows its own velocity);
+//! - the velocity setpoint is slew-limited to a_set = ½ a_max of the airframe (the
+//!   paper's robot model bounds acceleration the same way).
 
 use nalgebra::Vector3;
 
-use super::{clip_norm, obstacle_points, Action, Controller, Mission};
+use super::{
+    clip_norm, clip_vertical_first, detour, horizontal_unit, obstacle_points, Action, Controller,
+    Memory, Mission, TURN_MAX_RAD_S,
+};
 use crate::obs::Observation;
 
-/// Braking curve D(r, a, p).
+/// Published R_0 (m).
+const R0_PUBLISHED: f64 = 25.6668;
+/// Published V_Flock (m/s).
+const V_FLOCK_PUBLISHED: f64 = 4.0;
+
+/// Braking curve D(r, a, p): the largest velocity (difference) that can be braked to
+/// zero over the distance r with the linear-then-constant-deceleration profile.
 pub fn braking_curve(r: f64, a: f64, p: f64) -> f64 {
-    if r <= 0.0 {
+    if r <= 0.0 || a <= 0.0 || p <= 0.0 {
         0.0
     } else if r * p < a / p {
         r * p
@@ -39,32 +75,47 @@ pub fn braking_curve(r: f64, a: f64, p: f64) -> f64 {
 #[derive(Debug, Clone)]
 pub struct Vasarhelyi {
     m: Mission,
-    /// Preferred self-propulsion speed (m/s).
+    /// Preferred self-propulsion speed V_flock (m/s).
     pub v_flock: f64,
+    /// Cut-off speed V_max of the model (m/s).
+    pub v_model_max: f64,
     /// Repulsion range r_0,rep (m).
     pub r0_rep: f64,
-    /// Repulsion slope (1/s).
+    /// Repulsion slope p_rep (1/s).
     pub p_rep: f64,
-    /// Maximum repulsion speed (m/s).
+    /// Maximum repulsion speed per pair V_rep (m/s).
     pub v_rep: f64,
-    /// Friction slack (m/s).
+    /// Friction slack V_frict (m/s).
     pub v_frict: f64,
-    /// Friction range offset (m).
+    /// Friction range r_0,frict (m).
     pub r0_frict: f64,
-    /// Friction slope (1/s).
+    /// Friction slope p_frict (1/s).
     pub p_frict: f64,
-    /// Friction acceleration limit (m/s²).
+    /// Friction acceleration a_frict (m/s²).
     pub a_frict: f64,
-    /// Friction coefficient.
+    /// Friction coefficient C_frict.
     pub c_frict: f64,
-    /// Shill speed (m/s).
+    /// Shill speed V_shill (m/s).
     pub v_shill: f64,
-    /// Shill distance offset (m).
+    /// Shill distance offset r_0,shill (m, from the drone's centre).
     pub r0_shill: f64,
-    /// Shill slope (1/s).
+    /// Shill slope p_shill (1/s).
     pub p_shill: f64,
-    /// Shill acceleration limit (m/s²).
+    /// Shill acceleration a_shill (m/s²).
     pub a_shill: f64,
+    /// Detour: obstacle surfaces nearer than this bend the propulsion (m).
+    pub detour_range_m: f64,
+    /// Detour: full bend at this surface distance (m).
+    pub detour_near_m: f64,
+    /// Altitude-hold gain (1/s).
+    pub k_alt: f64,
+    /// Vertical speed bound (m/s).
+    pub vz_max_m_s: f64,
+    /// Setpoint slew limit (m/s²).
+    pub a_set_m_s2: f64,
+    /// Setpoint turn-rate limit (rad/s).
+    pub turn_max_rad_s: f64,
+    mem: Memory,
     points: Vec<(f64, Vector3<f64>)>,
 }
 
@@ -72,30 +123,40 @@ impl Vasarhelyi {
     /// Published parameters scaled to the mission (see the module docs).
     pub fn new(m: Mission) -> Self {
         let r0 = 3.0 * m.d_min_separation_m;
-        let kd = r0 / 25.6668;
-        let kv = m.v_max_m_s / 8.0;
+        let kd = r0 / R0_PUBLISHED;
+        let kv = m.v_max_m_s / V_FLOCK_PUBLISHED;
+        let slope = 0.4 * kv / kd;
+        let acc = 2.5 * kv * kv / kd;
         Self {
-            v_flock: 4.0 * kv,
+            v_flock: V_FLOCK_PUBLISHED * kv,
+            v_model_max: 8.0 * kv,
             r0_rep: r0,
-            p_rep: 0.4 * kv / kd,
+            p_rep: slope,
             v_rep: 6.19664 * kv,
             v_frict: 0.5 * kv,
-            r0_frict: r0 - 10.0 * kd,
-            p_frict: 0.4 * kv / kd,
-            a_frict: 2.5 * kv * kv / kd,
+            r0_frict: r0 + 10.0 * kd,
+            p_frict: slope,
+            a_frict: acc,
             c_frict: 0.023802,
             v_shill: 6.52174 * kv,
-            r0_shill: m.body_radius_m + 0.5,
-            p_shill: 0.4 * kv / kd,
-            a_shill: 2.5 * kv * kv / kd,
+            r0_shill: m.body_radius_m + 0.0 * kd,
+            p_shill: slope,
+            a_shill: acc,
+            detour_range_m: m.d_scan_m,
+            detour_near_m: m.d_min_obstacle_m,
+            k_alt: 1.0,
+            vz_max_m_s: 0.5 * m.v_max_m_s,
+            a_set_m_s2: 0.5 * m.accel_max_m_s2,
+            turn_max_rad_s: TURN_MAX_RAD_S,
+            mem: Memory::default(),
             points: Vec::new(),
             m,
         }
     }
 
+    /// One shill agent at surface distance `dist` moving along the unit `away`.
     fn shill(&self, v_i: &Vector3<f64>, dist: f64, away: Vector3<f64>) -> Vector3<f64> {
-        let v_s = away * self.v_shill;
-        let dv = v_s - v_i;
+        let dv = away * self.v_shill - v_i;
         let v_is = dv.norm();
         let vmax = braking_curve(dist - self.r0_shill, self.a_shill, self.p_shill);
         if v_is > vmax && v_is > 1e-9 {
@@ -105,44 +166,60 @@ impl Vasarhelyi {
         }
     }
 
-    fn one(&mut self, o: &Observation) -> Vector3<f64> {
-        let v_i = o.velocity_enu;
-        let mut v = o.goal_direction_enu * self.v_flock;
-        let mut rep = Vector3::zeros();
-        let mut fr = Vector3::zeros();
+    /// The model's desired horizontal velocity (before the cut-off).
+    fn desired(&mut self, o: &Observation) -> Vector3<f64> {
+        let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
+        let v_i = flat(o.velocity_enu);
+        obstacle_points(&self.m, o, &mut self.points);
+        let goal = horizontal_unit(&o.goal_direction_enu);
+        let e = detour(
+            &self.m,
+            o,
+            &self.points,
+            goal,
+            self.detour_range_m,
+            self.detour_near_m,
+        );
+        let mut v = e * self.v_flock;
         for n in &o.neighbours {
             let r = n.distance_m;
             if r < self.r0_rep && r > 1e-9 {
-                rep -= n.rel_position_enu / r * (self.p_rep * (self.r0_rep - r));
+                let mag = (self.p_rep * (self.r0_rep - r)).min(self.v_rep);
+                v -= flat(n.rel_position_enu) / r * mag;
             }
-            let v_ij = n.rel_velocity_enu.norm();
+            let dv = flat(n.rel_velocity_enu);
+            let v_ij = dv.norm();
             let vmax =
                 self.v_frict
                     .max(braking_curve(r - self.r0_frict, self.a_frict, self.p_frict));
             if v_ij > vmax {
-                fr += n.rel_velocity_enu * (self.c_frict * (v_ij - vmax) / v_ij);
+                v += dv * (self.c_frict * (v_ij - vmax) / v_ij);
             }
         }
-        v += clip_norm(rep, self.v_rep) + fr;
-        // Shill agents: corridor walls (lateral and vertical) ...
         if self.m.corridor {
             let left = self.m.left();
             let lat = o.corridor_lateral_m;
             v += self.shill(&v_i, self.m.half_width_m - lat, -left);
             v += self.shill(&v_i, self.m.half_width_m + lat, left);
-            let ver = o.corridor_vertical_m;
-            let up = Vector3::new(0.0, 0.0, 1.0);
-            v += self.shill(&v_i, self.m.half_height_m - ver, -up);
-            v += self.shill(&v_i, self.m.half_height_m + ver, up);
         }
-        // ... and obstacles.
-        obstacle_points(&self.m, o, &mut self.points);
-        let pts = std::mem::take(&mut self.points);
-        for &(rho, dir) in &pts {
-            v += self.shill(&v_i, rho - self.m.body_radius_m, -dir);
+        for &(rho, dir) in &self.points {
+            v += self.shill(&v_i, rho, -dir);
         }
-        self.points = pts;
-        clip_norm(v, self.m.v_max_m_s)
+        v
+    }
+
+    fn one(&mut self, o: &Observation) -> Vector3<f64> {
+        let mut v = clip_norm(self.desired(o), self.v_model_max);
+        let z_ref = self.mem.z_ref(&self.m, o, 1.0);
+        v.z = self.k_alt * (z_ref - o.corridor_vertical_m);
+        let v = clip_vertical_first(v, self.m.v_max_m_s, self.vz_max_m_s);
+        self.mem.shape(
+            o,
+            v,
+            self.a_set_m_s2,
+            self.turn_max_rad_s,
+            self.m.control_dt_s,
+        )
     }
 }
 
