@@ -7,7 +7,6 @@
 
 mod bench;
 mod eval;
-mod plot;
 
 use std::path::PathBuf;
 

@@ -6,6 +6,25 @@
 //! the neighbours the communication model let through, its rays, the goal
 //! direction and its corridor offsets) plus the mission parameters in
 //! [`Mission`]; none reads the world directly.
+//!
+//! # What the three baselines share (adaptations to this airframe and sensor)
+//! - **Planar flocking, held altitude.** Obstacles are full-height prisms and the rays
+//!   are horizontal, so every model steers in the horizontal plane (neighbour terms
+//!   use true 3-D offsets, their horizontal part steers); each drone holds the
+//!   vertical corridor offset at which it was first seen (clamped 1 m inside the
+//!   corridor) with v_z = 1 1/s · error, |v_z| ≤ ½ v_max, and the vertical channel is
+//!   served first when the norm is clipped to v_max.
+//! - **Detour** ([`detour`]): the goal-seeking direction slides around obstacle
+//!   points ahead (weight 0 at d_scan to 1 at d_min^b), passing on the side it
+//!   already leans to (head-on: towards the corridor axis).
+//! - **Setpoint shaping** (`Memory::shape`): slew limit ½ a_max of the airframe
+//!   (braking up to a_max), turn-rate limit [`TURN_MAX_RAD_S`] while the heading
+//!   follows the setpoint, and a speed cap 0.4 + (v_max − 0.4)·cos²Δψ while the
+//!   setpoint points Δψ away from the nose. The environment points the nose along
+//!   the horizontal setpoint; with jumpy setpoints (rule-based terms switching as
+//!   the rays turn with the nose) the airframe's velocity loop lost track by up to
+//!   3 m/s, tilted past its 35° limit and fell several metres, which was the main
+//!   cause of crashes (ground and obstacle) before this shaping.
 
 use nalgebra::Vector3;
 
@@ -71,6 +90,9 @@ pub struct Mission {
     pub control_dt_s: f64,
     /// Acceleration bound of the airframe's velocity loop (m/s²).
     pub accel_max_m_s2: f64,
+    /// Horizontal proportional gain of the airframe's velocity loop (1/s): it turns a
+    /// velocity error into an acceleration, a ≈ k_v (v_sp − v).
+    pub velocity_gain_1_s: f64,
 }
 
 impl Mission {
@@ -96,6 +118,7 @@ impl Mission {
             body_radius_m: s.airframe.collision_radius_m(),
             control_dt_s: s.control_dt_s(),
             accel_max_m_s2: s.airframe.config.gains.max_accel_m_s2,
+            velocity_gain_1_s: s.airframe.config.gains.velocity_p[0],
         }
     }
 
@@ -228,8 +251,10 @@ impl Memory {
     /// `target` by at most `a_max · dt` (the first setpoint starts from the drone's
     /// velocity) and, while both the last and the new setpoint are fast enough to steer
     /// the heading (horizontal speed above [`YAW_HOLD_M_S`]), turns its horizontal
-    /// direction by at most `turn_max · dt` (keeping the smaller of the two speeds).
-    /// Stores and returns it. The environment points the nose along the horizontal
+    /// direction by at most `turn_max · dt` (keeping the smaller of the two speeds);
+    /// its horizontal speed is capped at [`TURN_SPEED_M_S`] + (v_max − that)·cos²Δψ
+    /// (0 beyond 90°), Δψ the angle between the setpoint and the nose, so a drone
+    /// turns before it speeds up where its rays do not look. Stores and returns it. The environment points the nose along the horizontal
     /// setpoint, and fast heading changes while tilted make the airframe's velocity
     /// loop lose track (see the report on the environment); braking is never delayed.
     pub(crate) fn shape(
@@ -238,11 +263,23 @@ impl Memory {
         target: Vector3<f64>,
         a_max: f64,
         turn_max: f64,
+        v_max: f64,
         dt: f64,
     ) -> Vector3<f64> {
         self.grow(o.id);
         let prev = self.last[o.id].unwrap_or(o.velocity_enu);
-        let mut v = prev + clip_norm(target - prev, a_max * dt);
+        // Braking (the part of the change against the last setpoint) may use twice the
+        // slew limit; every other change is bounded by `a_max`.
+        let dv = target - prev;
+        let pn = prev.norm();
+        let mut v = if pn > 1e-9 {
+            let u = prev / pn;
+            let along = dv.dot(&u);
+            let brake = along.min(0.0).max(-2.0 * a_max * dt);
+            prev + u * brake + clip_norm(dv - u * along.min(0.0), a_max * dt)
+        } else {
+            prev + clip_norm(dv, a_max * dt)
+        };
         let (pn, vn) = (prev.xy().norm(), v.xy().norm());
         if pn > YAW_HOLD_M_S && vn > YAW_HOLD_M_S {
             let (pa, va) = (prev.y.atan2(prev.x), v.y.atan2(v.x));
@@ -254,14 +291,29 @@ impl Memory {
                 v = Vector3::new(a.cos() * s, a.sin() * s, v.z);
             }
         }
+        // Look before going fast: the horizontal speed is capped by how far the
+        // setpoint points from the nose (the rays look along it).
+        let vn = v.xy().norm();
+        if vn > YAW_HOLD_M_S {
+            let c = (v.x * o.yaw_rad.cos() + v.y * o.yaw_rad.sin()) / vn;
+            let cap = TURN_SPEED_M_S + (v_max - TURN_SPEED_M_S) * c.max(0.0).powi(2);
+            if vn > cap {
+                v.x *= cap / vn;
+                v.y *= cap / vn;
+            }
+        }
         self.last[o.id] = Some(v);
         v
     }
 }
 
-/// Default setpoint turn-rate limit of the baselines (rad/s): half the airframes'
-/// yaw-rate bound.
-pub(crate) const TURN_MAX_RAD_S: f64 = 1.5;
+/// Horizontal speed a setpoint keeps while it points across or behind the nose (m/s):
+/// just above [`YAW_HOLD_M_S`], so the heading still turns towards it.
+pub(crate) const TURN_SPEED_M_S: f64 = 0.4;
+
+/// Setpoint turn-rate limit of the baselines (rad/s): half the airframes' yaw-rate
+/// bound.
+pub const TURN_MAX_RAD_S: f64 = 1.5;
 
 /// Horizontal setpoint speed below which the environment holds the heading (m/s).
 pub(crate) const YAW_HOLD_M_S: f64 = 0.3;

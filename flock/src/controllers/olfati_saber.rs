@@ -1,34 +1,90 @@
 //! `olfati-saber`: flocking with α-agents (neighbours), β-agents (obstacles) and a
 //! γ-agent (the goal), Olfati-Saber 2006, "Flocking for multi-agent dynamic
-//! systems: algorithms and theory", Algorithm 3.
+//! systems: algorithms and theory" (IEEE TAC 51(3)), Algorithm 3.
 //!
-//! u_i = Σ_α φ_α(‖q_j − q_i‖_σ) n_ij + Σ_α a_ij (p_j − p_i)
-//!     + c_β [Σ_β φ_β(‖q̂ − q_i‖_σ) n̂ + Σ_β b (p̂ − p_i)]
-//!     + c_γ [−σ_1(q_i − q_r) − (p_i − p_r)],
-//! with the σ-norm ‖z‖_σ = (√(1 + ε‖z‖²) − 1)/ε (ε = 0.1), bump ρ_h (h = 0.2 for α,
-//! 0.9 for β), φ(z) = ½[(a + b) σ_1(z + c) + (a − b)], a = b = 5, c = |a − b|/√(4ab),
-//! desired distance d and range r = 1.2 d; β-agents are the perceived obstacle
-//! points (local minima of the scan) with zero velocity; the γ-agent moves towards
-//! the goal at the cruise speed. u is an acceleration; the velocity setpoint is
-//! v + u·τ (τ = 0.5 s), clipped to v_max.
+//! # Model
+//! u_i = c₁^α Σ_j φ_α(‖q_j − q_i‖_σ) n_ij + c₂^α Σ_j a_ij (p_j − p_i)
+//!     + c₁^β Σ_k φ_β(‖q̂_k − q_i‖_σ) n̂_ik + c₂^β Σ_k b_ik (p̂_k − p_i)
+//!     − c₁^γ σ₁(q_i − q_r) − c₂^γ (p_i − p_r),
+//! with the σ-norm ‖z‖_σ = (√(1 + ε‖z‖²) − 1)/ε (ε = 0.1), σ₁(z) = z/√(1 + ‖z‖²),
+//! n_ij = (q_j − q_i)/√(1 + ε‖q_j − q_i‖²), the bump ρ_h(z) = 1 on [0, h),
+//! ½[1 + cos(π (z − h)/(1 − h))] on [h, 1], 0 beyond (h = 0.2 for α, 0.9 for β),
+//! φ(z) = ½[(a + b) σ₁(z + c) + (a − b)], a = b = 5, c = |a − b|/√(4ab),
+//! φ_α(z) = ρ_h(z/r_α) φ(z − d_α), φ_β(z) = ρ_h(z/d_β)(σ₁(z − d_β) − 1),
+//! a_ij = ρ_h(‖q_j − q_i‖_σ/r_α), b_ik = ρ_h(‖q̂_k − q_i‖_σ/d_β), r_α = ‖r‖_σ,
+//! d_α = ‖d‖_σ, d_β = ‖d'‖_σ.
+//!
+//! - α-agents: the neighbours heard, desired distance d = 2.5 d_min^sep (capped at
+//!   d_com/1.2), range r = 1.2 d;
+//! - β-agents: the projection of the drone onto each perceived obstacle surface
+//!   (the local minima of the range scan: q̂ = q + ρ·ray, the obstacle inflated by the
+//!   airframe's collision radius, as the paper's agents are points) and onto the two lateral
+//!   corridor walls (the paper's hyperplane obstacles), with the velocity projected
+//!   on the surface's tangent plane, p̂ = (I − a aᵀ) p (the paper's wall formula; its
+//!   sphere factor μ = R/(R + ρ) needs the obstacle radius, which rays do not give).
+//!   d' = 0.6 d as in the paper's examples; the β range is d' (ρ_h(·/d_β) vanishes
+//!   beyond it);
+//! - γ-agent: the goal, moving towards the drone's goal at cruise speed
+//!   (q_r = goal, p_r = v_cruise · goal direction);
+//! - gains: c₂ = 2√c₁ for each kind (the paper's choice) and the paper's ordering
+//!   c₁^γ < c₁^β: c₁^α = 3, c₁^β = 5, c₁^γ = 2 (tuned on seeds 1–3; c₁^α above c₁^γ
+//!   because the bounded φ must hold a drone off its neighbours against the γ pull);
+//!   v_cruise = 0.8 v_max.
+//!
+//! # Acceleration → velocity setpoint
+//! u is the double integrator's acceleration. The airframe's velocity loop produces
+//! a ≈ k_p (v_sp − v) (k_p its horizontal proportional gain), so the setpoint that
+//! asks for u is v_sp = v + u/k_p, with ‖u‖ first clipped to the airframe's
+//! acceleration bound; then ‖v_sp‖ ≤ v_max.
+//!
+//! # Adaptations (documented, not in the paper)
+//! - altitude: the neighbour terms use true 3-D distances, but their vertical part is
+//!   replaced by holding the altitude at which the drone was first seen (obstacles are
+//!   full height; the rays are horizontal);
+//! - the γ-agent's direction slides around perceived obstacles ([`super::detour`]),
+//!   so that the drone does not stop head-on in the local minimum between γ
+//!   attraction and β repulsion;
+//! - the setpoint is slew- and turn-rate limited like the other baselines.
 
 use nalgebra::Vector3;
 
-use super::{clip_norm, corridor_push, obstacle_points, Action, Controller, Mission};
+use super::{
+    clip_norm, clip_vertical_first, detour, horizontal_unit, obstacle_points, Action, Controller,
+    Memory, Mission, TURN_MAX_RAD_S,
+};
 use crate::obs::Observation;
 
-const EPS: f64 = 0.1;
-const A: f64 = 5.0;
-const B: f64 = 5.0;
+/// ε of the σ-norm.
+pub const EPS: f64 = 0.1;
+/// a of φ.
+pub const A: f64 = 5.0;
+/// b of φ.
+pub const B: f64 = 5.0;
+/// Bump parameter of the α terms.
+pub const H_ALPHA: f64 = 0.2;
+/// Bump parameter of the β terms.
+pub const H_BETA: f64 = 0.9;
 
-fn sigma_norm(z: f64) -> f64 {
+/// σ-norm of a vector of length `z`.
+pub fn sigma_norm(z: f64) -> f64 {
     ((1.0 + EPS * z * z).sqrt() - 1.0) / EPS
 }
-fn sigma_1(z: f64) -> f64 {
+
+/// σ₁ of a scalar: z/√(1 + z²).
+pub fn sigma_1(z: f64) -> f64 {
     z / (1.0 + z * z).sqrt()
 }
-fn bump(z: f64, h: f64) -> f64 {
-    if z < h {
+
+/// σ₁ of a vector: z/√(1 + ‖z‖²).
+pub fn sigma_1_vec(z: &Vector3<f64>) -> Vector3<f64> {
+    z / (1.0 + z.norm_squared()).sqrt()
+}
+
+/// Bump function ρ_h.
+pub fn bump(z: f64, h: f64) -> f64 {
+    if z < 0.0 {
+        0.0
+    } else if z < h {
         1.0
     } else if z <= 1.0 {
         0.5 * (1.0 + (std::f64::consts::PI * (z - h) / (1.0 - h)).cos())
@@ -36,10 +92,29 @@ fn bump(z: f64, h: f64) -> f64 {
         0.0
     }
 }
-fn phi(z: f64) -> f64 {
+
+/// The uneven sigmoid φ.
+pub fn phi(z: f64) -> f64 {
     let c = (A - B).abs() / (4.0 * A * B).sqrt();
     0.5 * ((A + B) * sigma_1(z + c) + (A - B))
 }
+
+/// The α action function φ_α(z) = ρ_h(z/r_α) φ(z − d_α) (σ-norm arguments).
+pub fn phi_alpha(z: f64, r_alpha: f64, d_alpha: f64) -> f64 {
+    bump(z / r_alpha, H_ALPHA) * phi(z - d_alpha)
+}
+
+/// The β action function φ_β(z) = ρ_h(z/d_β)(σ₁(z − d_β) − 1) (σ-norm arguments).
+pub fn phi_beta(z: f64, d_beta: f64) -> f64 {
+    bump(z / d_beta, H_BETA) * (sigma_1(z - d_beta) - 1.0)
+}
+
+/// c₁^α.
+const C1_ALPHA: f64 = 3.0;
+/// c₁^β.
+const C1_BETA: f64 = 5.0;
+/// c₁^γ.
+const C1_GAMMA: f64 = 2.0;
 
 /// Olfati-Saber α/β/γ flocking.
 #[derive(Debug, Clone)]
@@ -47,65 +122,141 @@ pub struct OlfatiSaber {
     m: Mission,
     /// Desired inter-agent distance d (m).
     pub d_m: f64,
-    /// Desired obstacle distance d' (m).
+    /// Desired obstacle distance d' (m, from the drone's centre to the surface).
     pub d_obs_m: f64,
-    /// Gain on the β terms.
-    pub c_beta: f64,
-    /// Gain on the γ term.
-    pub c_gamma: f64,
+    /// c₁^α (position gain of the α terms).
+    pub c1_alpha: f64,
+    /// c₂^α (velocity-consensus gain, 1/s).
+    pub c2_alpha: f64,
+    /// c₁^β.
+    pub c1_beta: f64,
+    /// c₂^β (1/s).
+    pub c2_beta: f64,
+    /// c₁^γ.
+    pub c1_gamma: f64,
+    /// c₂^γ (1/s).
+    pub c2_gamma: f64,
     /// Cruise speed of the γ-agent (m/s).
     pub cruise_m_s: f64,
-    /// Look-ahead turning acceleration into a velocity setpoint (s).
+    /// Acceleration → setpoint time constant τ = 1/k_p (s).
     pub tau_s: f64,
+    /// Acceleration bound (m/s²).
+    pub u_max_m_s2: f64,
+    /// Detour: obstacle surfaces nearer than this bend the γ direction (m).
+    pub detour_range_m: f64,
+    /// Detour: full bend at this surface distance (m).
+    pub detour_near_m: f64,
+    /// Altitude-hold gain (1/s).
+    pub k_alt: f64,
+    /// Vertical speed bound (m/s).
+    pub vz_max_m_s: f64,
+    /// Setpoint slew limit (m/s²).
+    pub a_set_m_s2: f64,
+    /// Setpoint turn-rate limit (rad/s).
+    pub turn_max_rad_s: f64,
+    mem: Memory,
     points: Vec<(f64, Vector3<f64>)>,
 }
 
 impl OlfatiSaber {
-    /// Defaults scaled to the mission.
+    /// Defaults scaled to the mission (see the module docs).
     pub fn new(m: Mission) -> Self {
+        let d = (2.5 * m.d_min_separation_m).min(m.d_com_m / 1.2);
         Self {
-            d_m: (2.5 * m.d_min_separation_m).min(m.d_com_m / 1.2),
-            d_obs_m: (1.5 * m.d_min_obstacle_m).min(m.d_scan_m / 1.2),
-            c_beta: 2.0,
-            c_gamma: 1.0,
+            d_m: d,
+            d_obs_m: (0.6 * d).max(m.d_min_obstacle_m),
+            c1_alpha: C1_ALPHA,
+            c2_alpha: 2.0 * C1_ALPHA.sqrt(),
+            c1_beta: C1_BETA,
+            c2_beta: 2.0 * C1_BETA.sqrt(),
+            c1_gamma: C1_GAMMA,
+            c2_gamma: 2.0 * C1_GAMMA.sqrt(),
             cruise_m_s: 0.8 * m.v_max_m_s,
-            tau_s: 0.5,
+            tau_s: 1.0 / m.velocity_gain_1_s,
+            u_max_m_s2: m.accel_max_m_s2,
+            detour_range_m: m.d_scan_m,
+            detour_near_m: m.d_min_obstacle_m,
+            k_alt: 1.0,
+            vz_max_m_s: 0.5 * m.v_max_m_s,
+            a_set_m_s2: 0.5 * m.accel_max_m_s2,
+            turn_max_rad_s: TURN_MAX_RAD_S,
+            mem: Memory::default(),
             points: Vec::new(),
             m,
         }
     }
 
-    fn one(&mut self, o: &Observation) -> Vector3<f64> {
+    /// The control input u_i (m/s², horizontal).
+    fn input(&mut self, o: &Observation) -> Vector3<f64> {
+        let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
+        let p_i = flat(o.velocity_enu);
         let r_a = sigma_norm(1.2 * self.d_m);
         let d_a = sigma_norm(self.d_m);
+        let (c1a, c2a) = (self.c1_alpha, self.c2_alpha);
         let mut u = Vector3::zeros();
         for n in &o.neighbours {
-            let z = n.rel_position_enu;
             let zs = sigma_norm(n.distance_m);
-            let nij = z / (1.0 + EPS * n.distance_m * n.distance_m).sqrt();
-            u += nij * (bump(zs / r_a, 0.2) * phi(zs - d_a));
-            u += n.rel_velocity_enu * bump(zs / r_a, 0.2);
+            let nij = n.rel_position_enu / (1.0 + EPS * n.distance_m * n.distance_m).sqrt();
+            u += flat(nij) * (c1a * phi_alpha(zs, r_a, d_a));
+            u += flat(n.rel_velocity_enu) * (c2a * bump(zs / r_a, H_ALPHA));
         }
+        // β-agents: obstacle points and the lateral corridor walls, as (surface
+        // distance, unit direction from the drone to the surface).
         obstacle_points(&self.m, o, &mut self.points);
         let d_b = sigma_norm(self.d_obs_m);
-        let mut ub = Vector3::zeros();
-        for &(rho, dir) in &self.points {
-            let z = dir * rho;
+        let (c1b, c2b) = (self.c1_beta, self.c2_beta);
+        let beta = |rho: f64, dir: Vector3<f64>| -> Vector3<f64> {
             let zs = sigma_norm(rho);
-            let nik = z / (1.0 + EPS * rho * rho).sqrt();
-            let phib = bump(zs / d_b, 0.9) * (sigma_1(zs - d_b) - 1.0);
-            ub += nik * phib;
-            // β-agent velocity: the drone's velocity projected on the obstacle's tangent.
-            let p_hat = o.velocity_enu - dir * dir.dot(&o.velocity_enu);
-            ub += (p_hat - o.velocity_enu) * bump(zs / d_b, 0.9);
+            if zs >= d_b {
+                return Vector3::zeros();
+            }
+            let nik = dir * (rho / (1.0 + EPS * rho * rho).sqrt());
+            let p_hat = p_i - dir * dir.dot(&p_i);
+            nik * (c1b * phi_beta(zs, d_b)) + (p_hat - p_i) * (c2b * bump(zs / d_b, H_BETA))
+        };
+        let mut ub = Vector3::zeros();
+        let body = self.m.body_radius_m;
+        for &(rho, dir) in &self.points {
+            ub += beta((rho - body).max(0.0), dir);
         }
-        u += ub * self.c_beta;
-        let to_goal = o.goal_direction_enu * o.goal_distance_m;
-        let pos_term = to_goal.map(sigma_1);
-        let p_r = o.goal_direction_enu * self.cruise_m_s;
-        u += (pos_term + (p_r - o.velocity_enu)) * self.c_gamma;
-        let v = o.velocity_enu + u * self.tau_s + corridor_push(&self.m, o, 1.0, 1.0);
-        clip_norm(v, self.m.v_max_m_s)
+        if self.m.corridor {
+            let left = self.m.left();
+            let lat = o.corridor_lateral_m;
+            ub += beta(self.m.half_width_m - lat, left);
+            ub += beta(self.m.half_width_m + lat, -left);
+        }
+        u += ub;
+        // γ-agent.
+        let goal = horizontal_unit(&o.goal_direction_enu);
+        let e = detour(
+            &self.m,
+            o,
+            &self.points,
+            goal,
+            self.detour_range_m,
+            self.detour_near_m,
+        );
+        let (c1g, c2g) = (self.c1_gamma, self.c2_gamma);
+        let to_goal = flat(o.goal_direction_enu * o.goal_distance_m);
+        let pull = sigma_1_vec(&to_goal).norm();
+        u += e * (c1g * pull) + (e * self.cruise_m_s - p_i) * c2g;
+        u
+    }
+
+    fn one(&mut self, o: &Observation) -> Vector3<f64> {
+        let u = clip_norm(self.input(o), self.u_max_m_s2);
+        let mut v = Vector3::new(o.velocity_enu.x, o.velocity_enu.y, 0.0) + u * self.tau_s;
+        let z_ref = self.mem.z_ref(&self.m, o, 1.0);
+        v.z = self.k_alt * (z_ref - o.corridor_vertical_m);
+        let v = clip_vertical_first(v, self.m.v_max_m_s, self.vz_max_m_s);
+        self.mem.shape(
+            o,
+            v,
+            self.a_set_m_s2,
+            self.turn_max_rad_s,
+            self.m.v_max_m_s,
+            self.m.control_dt_s,
+        )
     }
 }
 

@@ -25,14 +25,17 @@
 //! V_Max 8, R_0 25.6668 m, R_0_Offset_Frict 10 m, R_0_Shill 0, Slope_Rep = Slope_Frict
 //! = Slope_Shill 0.4 1/s, Acc_Frict = Acc_Shill 2.5 m/s², V_Shill 6.52174, C_Frict
 //! 0.023802. Distances scale by k_d = r_0 / 25.6668 m with r_0 = 3 d_min^sep (the pair
-//! equilibrium distance three times the loss-of-separation distance: 3 m here), speeds
-//! by k_v = v_max / V_Flock (the flock cruises at the speed bound, so V_Max = 2 v_max
-//! lies above the environment's cap and only that cap binds: the published 4 m/s
-//! preferred speed of an 8 m/s-capable drone would give 1.5 m/s and miss the 90 s
-//! budget), slopes (1/s) by k_v/k_d and accelerations by k_v²/k_d, so every published
-//! braking distance and time keeps its proportion. C_Frict is dimensionless. The
-//! shill offset 0 is measured from the airframe's surface (r_0,shill = collision radius):
-//! the paper's agents are points.
+//! equilibrium distance three times the loss-of-separation distance: 3 m here, so
+//! k_d ≈ 0.117), speeds by k_v = 0.8 v_max / V_Flock (the flock cruises at 0.8 v_max
+//! like the other baselines, k_v = 0.6 here: V_Flock 2.4 m/s, V_Rep 3.72, V_Frict 0.3,
+//! V_Shill 3.91; V_Max maps to 4.8 m/s, above the environment's cap, so only v_max
+//! binds. Mapping V_Max itself to v_max would give V_Flock = 1.5 m/s and a 55 s
+//! open-space flight), slopes (1/s) by k_v/k_d (0.4 → 2.05 1/s) and accelerations by
+//! k_v²/k_d, capped at the airframe's acceleration bound (2.5 m/s² → 7.7, capped to
+//! 6 m/s² here: a braking curve the airframe cannot fly is no braking curve).
+//! r_0,frict = r_0 + 10 k_d = 4.17 m. C_Frict is dimensionless. The shill offset 0 is
+//! measured from the airframe's surface (r_0,shill = collision radius): the paper's
+//! agents are points.
 //!
 //! # Adaptations (documented, not in the paper)
 //! - altitude: the model is planar (`Dim = 2`); each drone holds the altitude at which
@@ -43,8 +46,10 @@
 //!   the obstacle's tangent, so the flock flows around obstacles instead of stalling
 //!   head-on against a shill agent (the paper's free flock slides along walls because
 //!   its propulsion follows its own velocity);
-//! - the velocity setpoint is slew-limited to a_set = ½ a_max of the airframe (the
-//!   paper's robot model bounds acceleration the same way).
+//! - the velocity setpoint is shaped like every baseline's (`Memory::shape` in `controllers`): slew
+//!   limit ½ a_max (braking a_max), turn-rate limit 1.5 rad/s, speed capped while the
+//!   setpoint points away from the nose (the paper's robot model bounds acceleration
+//!   too; the others protect the airframe, see the module docs of `controllers`).
 
 use nalgebra::Vector3;
 
@@ -124,9 +129,9 @@ impl Vasarhelyi {
     pub fn new(m: Mission) -> Self {
         let r0 = 3.0 * m.d_min_separation_m;
         let kd = r0 / R0_PUBLISHED;
-        let kv = m.v_max_m_s / V_FLOCK_PUBLISHED;
+        let kv = 0.8 * m.v_max_m_s / V_FLOCK_PUBLISHED;
         let slope = 0.4 * kv / kd;
-        let acc = 2.5 * kv * kv / kd;
+        let acc = (2.5 * kv * kv / kd).min(m.accel_max_m_s2);
         Self {
             v_flock: V_FLOCK_PUBLISHED * kv,
             v_model_max: 8.0 * kv,
@@ -218,6 +223,7 @@ impl Vasarhelyi {
             v,
             self.a_set_m_s2,
             self.turn_max_rad_s,
+            self.m.v_max_m_s,
             self.m.control_dt_s,
         )
     }
