@@ -97,9 +97,15 @@ impl Env {
         Self::with_shared(Arc::new(scenario.clone()), seed)
     }
 
+    /// The world of the episode with seed `seed` (what [`Env::new`] flies in); a
+    /// drone's agent uses it only for its own start position.
+    pub fn world_of(scenario: &Scenario, seed: u64) -> World {
+        World::generate(scenario, derive_seed(seed, &[WORLD_STREAM]))
+    }
+
     /// Like [`Env::new`] but shares the scenario (cheap for many episodes).
     pub fn with_shared(scenario: Arc<Scenario>, seed: u64) -> Self {
-        let world = World::generate(&scenario, derive_seed(seed, &[WORLD_STREAM]));
+        let world = Self::world_of(&scenario, seed);
         let cell = scenario.config.sensing.d_scan_m.max(1.0);
         let obstacle_grid = ObstacleGrid::new(&world.obstacles, cell);
         let n = world.starts.len();

@@ -40,6 +40,11 @@ pub enum EventKind {
     CorridorExit,
     /// Still flying at the timeout.
     Timeout,
+    /// Runtime only (sim-server, bridge): the drone's agent went silent and the
+    /// drone holds position.
+    Failsafe,
+    /// Runtime only: a silent agent came back and took over again.
+    AgentRejoined,
 }
 
 impl EventKind {
@@ -54,6 +59,8 @@ impl EventKind {
             EventKind::LossOfSeparation(_) => "loss_of_separation",
             EventKind::CorridorExit => "corridor_exit",
             EventKind::Timeout => "timeout",
+            EventKind::Failsafe => "failsafe",
+            EventKind::AgentRejoined => "agent_rejoined",
         }
     }
 

@@ -241,6 +241,34 @@ impl Scenario {
         Self::from_config(config, path)
     }
 
+    /// Parses scenario text whose airframe is given as TOML text (a distributed
+    /// agent receives both in the mission message); `path` names it in errors.
+    pub fn parse_with_airframe(
+        text: &str,
+        airframe_toml: &str,
+        path: &Path,
+    ) -> Result<Self, ConfigError> {
+        let config: ScenarioConfig = parse_toml(text, path)?;
+        validate(&config, path)?;
+        let af_cfg = parse_toml(airframe_toml, path)?;
+        let mut airframe = Airframe::from_config(af_cfg, path)?;
+        airframe.set_physics_dt(1.0 / f64::from(config.physics_hz));
+        Ok(Self {
+            config,
+            airframe,
+            source: path.to_path_buf(),
+        })
+    }
+
+    /// The scenario as TOML text (with overrides applied), and its airframe as TOML
+    /// text: what [`Scenario::parse_with_airframe`] takes back.
+    pub fn to_toml(&self) -> (String, String) {
+        (
+            toml::to_string(&self.config).unwrap_or_default(),
+            toml::to_string(&self.airframe.config).unwrap_or_default(),
+        )
+    }
+
     /// Validates a config; `path` names it in errors.
     pub fn from_config(config: ScenarioConfig, path: &Path) -> Result<Self, ConfigError> {
         validate(&config, path)?;

@@ -133,3 +133,19 @@ fn agents_override_is_validated() {
     assert!(err.to_string().contains("agents"), "{err}");
     assert!(s.with_agents(0).is_err());
 }
+
+#[test]
+fn scenario_round_trips_through_toml_text_with_its_airframe() {
+    for name in ["demo", "obstacles-50"] {
+        let s = Scenario::load(&configs_dir().join(format!("scenarios/{name}.toml")))
+            .expect("load")
+            .with_agents(13)
+            .expect("13");
+        let (text, airframe) = s.to_toml();
+        assert!(!text.is_empty() && !airframe.is_empty());
+        let back = Scenario::parse_with_airframe(&text, &airframe, Path::new("<mission>"))
+            .expect("parse back");
+        assert_eq!(back.config, s.config);
+        assert_eq!(back.airframe.config, s.airframe.config);
+    }
+}

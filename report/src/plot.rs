@@ -246,6 +246,8 @@ fn marker(k: &EventKind) -> Marker {
         EventKind::LossOfSeparation(_) => Marker::Ring(ORANGE),
         EventKind::CorridorExit => Marker::Diamond(BLUE),
         EventKind::Timeout => Marker::Bar(GREY),
+        EventKind::Failsafe => Marker::HollowSquare(MAGENTA),
+        EventKind::AgentRejoined => Marker::Square(MAGENTA),
     }
 }
 
@@ -494,6 +496,8 @@ pub fn events(
         K::LossOfSeparation(0),
         K::CorridorExit,
         K::Timeout,
+        K::Failsafe,
+        K::AgentRejoined,
     ];
     let entries: Vec<(Marker, String)> = kinds
         .iter()

@@ -392,3 +392,228 @@ pub(crate) fn detour(
         d
     }
 }
+
+/// Test fixtures shared by the controller tests.
+#[cfg(test)]
+pub(crate) mod testutil {
+    use super::*;
+    use crate::obs::NeighbourObs;
+
+    /// The mission of the shipped scenarios (sih-quadx, corridor along +x).
+    pub(crate) fn mission() -> Mission {
+        Mission {
+            v_max_m_s: 3.0,
+            d_com_m: 8.0,
+            d_scan_m: 6.0,
+            fov_rad: 270f64.to_radians(),
+            rays: 18,
+            d_min_separation_m: 1.0,
+            d_min_obstacle_m: 1.5,
+            corridor: true,
+            half_width_m: 10.0,
+            half_height_m: 3.0,
+            axis_xy: [1.0, 0.0],
+            goal_radius_m: 4.0,
+            body_radius_m: 0.3,
+            control_dt_s: 0.02,
+            accel_max_m_s2: 6.0,
+            velocity_gain_1_s: 3.0,
+        }
+    }
+
+    /// A drone hovering on the corridor axis, nose east, goal 60 m east, nothing seen.
+    pub(crate) fn alone(m: &Mission) -> Observation {
+        Observation {
+            id: 0,
+            active: true,
+            rays_m: vec![m.d_scan_m; m.rays],
+            goal_direction_enu: Vector3::new(1.0, 0.0, 0.0),
+            goal_distance_m: 60.0,
+            ..Observation::default()
+        }
+    }
+
+    /// Adds a hovering neighbour at `rel` (ENU, m).
+    pub(crate) fn with_neighbour(mut o: Observation, rel: Vector3<f64>) -> Observation {
+        o.neighbours.push(NeighbourObs {
+            id: o.neighbours.len() + 1,
+            rel_position_enu: rel,
+            rel_velocity_enu: -o.velocity_enu,
+            distance_m: rel.norm(),
+        });
+        o
+    }
+
+    /// Index of the ray closest to straight ahead (world angle = yaw).
+    pub(crate) fn ahead_ray(m: &Mission) -> usize {
+        (0..m.rays)
+            .min_by(|&a, &b| {
+                let fa = crate::obs::ray_angle(0.0, m.fov_rad, m.rays, a).abs();
+                let fb = crate::obs::ray_angle(0.0, m.fov_rad, m.rays, b).abs();
+                fa.total_cmp(&fb)
+            })
+            .unwrap_or(0)
+    }
+
+    /// Flies `o` for `n` decisions assuming perfect velocity tracking (the drone's
+    /// velocity is the last setpoint); the nose, the neighbours' positions and the rays
+    /// stay as given (the rays are fixed to the nose). Returns the last setpoint.
+    pub(crate) fn settle(c: &mut dyn Controller, mut o: Observation, n: usize) -> Vector3<f64> {
+        let mut a = [Action::default()];
+        for _ in 0..n {
+            c.act(std::slice::from_ref(&o), &mut a);
+            let v = a[0].velocity_enu;
+            for nb in &mut o.neighbours {
+                nb.rel_velocity_enu += o.velocity_enu - v;
+            }
+            o.velocity_enu = v;
+        }
+        a[0].velocity_enu
+    }
+
+    /// The behaviours every baseline must show, for a constructor `make`.
+    pub(crate) fn common_behaviour(make: fn(Mission) -> Box<dyn Controller>) {
+        let m = mission();
+        // Alone: flies to the goal, at a useful speed, within v_max.
+        let v = settle(make(m).as_mut(), alone(&m), 200);
+        assert!(v.norm() <= m.v_max_m_s + 1e-9, "{v:?}");
+        assert!(v.x > 0.6 * m.v_max_m_s, "alone: {v:?}");
+        assert!(v.y.abs() < 0.05 * v.x && v.z.abs() < 0.05, "alone: {v:?}");
+        // A hovering neighbour 0.8 m to the left (closer than the separation
+        // distance): the first setpoint moves away from it.
+        let o = with_neighbour(alone(&m), Vector3::new(0.0, 0.8, 0.0));
+        let v = settle(make(m).as_mut(), o, 10);
+        assert!(v.y < -0.05, "neighbour on the left: {v:?}");
+        // ... and to the right.
+        let o = with_neighbour(alone(&m), Vector3::new(0.0, -0.8, 0.0));
+        let v = settle(make(m).as_mut(), o, 10);
+        assert!(v.y > 0.05, "neighbour on the right: {v:?}");
+        // An obstacle straight ahead at 1.2 m, cruising towards it: the drone brakes and
+        // turns away (forward speed well below cruising, or a lateral escape).
+        let mut o = alone(&m);
+        o.velocity_enu = Vector3::new(0.8 * m.v_max_m_s, 0.0, 0.0);
+        o.corridor_lateral_m = 2.0;
+        let k = ahead_ray(&m);
+        for (j, r) in o.rays_m.iter_mut().enumerate() {
+            let off = j.abs_diff(k) as f64;
+            if off <= 1.0 {
+                *r = 1.2 + 0.05 * off;
+            }
+        }
+        let mut c = make(m);
+        let mut a = [Action::default()];
+        for _ in 0..25 {
+            c.act(std::slice::from_ref(&o), &mut a);
+        }
+        let v = a[0].velocity_enu;
+        assert!(v.x < 0.8 * m.v_max_m_s - 0.5, "obstacle ahead: {v:?}");
+        // Hovering 0.6 m from a surface straight ahead (goal behind it): backs off.
+        let mut o = alone(&m);
+        for (j, r) in o.rays_m.iter_mut().enumerate() {
+            let off = j.abs_diff(k) as f64;
+            if off <= 1.0 {
+                *r = 0.6 + 0.03 * off;
+            }
+        }
+        let v = settle(make(m).as_mut(), o, 15);
+        assert!(v.x < -0.02, "surface 0.6 m ahead: {v:?}");
+        // Many neighbours pressing from all sides: still within v_max.
+        let mut o = alone(&m);
+        for k in 0..6 {
+            let a = k as f64;
+            o = with_neighbour(o, Vector3::new(0.5 * a.cos(), 0.5 * a.sin(), 0.1 * a));
+        }
+        o.rays_m = vec![0.5; m.rays];
+        let mut c = make(m);
+        for _ in 0..50 {
+            c.act(std::slice::from_ref(&o), &mut a);
+            assert!(a[0].velocity_enu.norm() <= m.v_max_m_s + 1e-9);
+            assert!(a[0].velocity_enu.iter().all(|x| x.is_finite()));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testutil::*;
+    use super::*;
+
+    #[test]
+    fn clip_vertical_first_keeps_climb_and_trims_horizontal() {
+        let v = clip_vertical_first(Vector3::new(3.0, 0.0, 1.0), 2.0, 1.5);
+        assert!((v.z - 1.0).abs() < 1e-12);
+        assert!((v.norm() - 2.0).abs() < 1e-12);
+        let v = clip_vertical_first(Vector3::new(0.0, 0.0, -5.0), 3.0, 1.5);
+        assert_eq!(v, Vector3::new(0.0, 0.0, -1.5));
+    }
+
+    #[test]
+    fn detour_turns_onto_the_tangent_of_an_obstacle_ahead_only() {
+        let m = mission();
+        let o = alone(&m);
+        let d = Vector3::new(1.0, 0.0, 0.0);
+        // Slightly right of the path, at full weight: pass on the left, no part into it.
+        let n = Vector3::new(0.995, -0.0998, 0.0).normalize();
+        let e = detour(&m, &o, &[(1.0, n)], d, 6.0, 1.5);
+        assert!((e.norm() - 1.0).abs() < 1e-9);
+        assert!(e.y > 0.5, "{e:?}");
+        assert!(e.dot(&n) < 1e-9, "{e:?}");
+        // Behind or out of range: unchanged.
+        assert_eq!(detour(&m, &o, &[(1.0, -d)], d, 6.0, 1.5), d);
+        assert_eq!(detour(&m, &o, &[(7.0, d)], d, 6.0, 1.5), d);
+        // Head-on, left of the axis: pass on the right (towards the axis).
+        let mut o2 = o.clone();
+        o2.corridor_lateral_m = 3.0;
+        assert!(detour(&m, &o2, &[(1.0, d)], d, 6.0, 1.5).y < -0.5);
+    }
+
+    #[test]
+    fn shaping_limits_slew_and_turn_rate_but_brakes_fast() {
+        let m = mission();
+        let mut mem = Memory::default();
+        let mut o = alone(&m);
+        o.velocity_enu = Vector3::new(2.0, 0.0, 0.0);
+        // First call starts from the velocity; a jump to the side is slew-limited.
+        let v = mem.shape(&o, Vector3::new(2.0, 2.0, 0.0), 3.0, 1.5, 3.0, 0.02);
+        assert!(
+            (v - Vector3::new(2.0, 0.0, 0.0)).norm() <= 0.06 + 1e-9,
+            "{v:?}"
+        );
+        assert!(v.y.atan2(v.x) <= 1.5 * 0.02 + 1e-9);
+        // Braking straight back may use twice the slew.
+        let b = mem.shape(&o, Vector3::zeros(), 3.0, 1.5, 3.0, 0.02);
+        assert!((v.norm() - b.norm() - 0.12).abs() < 1e-6, "{v:?} → {b:?}");
+        // Pointing behind the nose caps the speed.
+        let mut mem = Memory::default();
+        o.velocity_enu = Vector3::new(-0.5, 0.0, 0.0);
+        let v = mem.shape(&o, Vector3::new(-3.0, 0.0, 0.0), 100.0, 100.0, 3.0, 0.02);
+        assert!((v.norm() - TURN_SPEED_M_S).abs() < 1e-9, "{v:?}");
+    }
+
+    #[test]
+    fn obstacle_points_are_local_minima_of_the_scan() {
+        let m = mission();
+        let mut o = alone(&m);
+        o.rays_m[3] = 2.0;
+        o.rays_m[4] = 1.5;
+        o.rays_m[5] = 2.5;
+        o.rays_m[12] = 4.0;
+        let mut pts = Vec::new();
+        obstacle_points(&m, &o, &mut pts);
+        assert_eq!(pts.len(), 2);
+        assert_eq!(pts[0].0, 1.5);
+        assert!((pts[0].1 - m.ray_direction(0.0, 4)).norm() < 1e-12);
+        assert_eq!(pts[1].0, 4.0);
+    }
+
+    #[test]
+    fn by_name_knows_the_three_baselines() {
+        for n in NAMES {
+            let s = crate::scenario::Scenario::load(std::path::Path::new(
+                "../configs/scenarios/open-5.toml",
+            ))
+            .expect("scenario");
+            assert_eq!(by_name(n, &s).expect("known").name(), n);
+        }
+    }
+}

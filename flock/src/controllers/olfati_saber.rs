@@ -272,3 +272,55 @@ impl Controller for OlfatiSaber {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controllers::testutil::*;
+
+    #[test]
+    fn common_behaviour_holds() {
+        common_behaviour(|m| Box::new(OlfatiSaber::new(m)));
+    }
+
+    #[test]
+    fn sigma_norm_bump_and_phi_match_hand_values() {
+        // ‖2‖_σ = (√(1 + 0.1·4) − 1)/0.1 = (√1.4 − 1)·10.
+        assert!((sigma_norm(2.0) - (1.4f64.sqrt() - 1.0) * 10.0).abs() < 1e-12);
+        assert!((sigma_norm(2.0) - 1.832_159_566).abs() < 1e-9);
+        assert_eq!(sigma_norm(0.0), 0.0);
+        // Bump: 1 below h, ½ half-way through [h, 1], 0 beyond 1.
+        assert_eq!(bump(0.1, 0.2), 1.0);
+        assert!((bump(0.6, 0.2) - 0.5).abs() < 1e-12);
+        assert!((bump(0.95, 0.9) - 0.5).abs() < 1e-12);
+        assert_eq!(bump(1.0, 0.2), 0.0);
+        assert_eq!(bump(1.5, 0.2), 0.0);
+        // φ with a = b = 5: c = 0, φ(0) = 0, φ(1) = 5/√2, odd, bounded by ±5.
+        assert!(phi(0.0).abs() < 1e-12);
+        assert!((phi(1.0) - 5.0 / 2f64.sqrt()).abs() < 1e-12);
+        assert!((phi(-1.0) + phi(1.0)).abs() < 1e-12);
+        assert!(phi(1e6) < 5.0 && phi(1e6) > 4.999);
+        // φ_α vanishes at the desired distance and beyond the range; repulsive inside.
+        let (r_a, d_a) = (sigma_norm(3.0), sigma_norm(2.5));
+        assert!(phi_alpha(d_a, r_a, d_a).abs() < 1e-12);
+        assert_eq!(phi_alpha(1.01 * r_a, r_a, d_a), 0.0);
+        assert!(phi_alpha(0.5 * d_a, r_a, d_a) < 0.0);
+        // φ_β: σ₁(−d_β/2) − 1 at half the range (bump = 1), 0 at the range.
+        let d_b = sigma_norm(1.5);
+        let want = -0.5 * d_b / (1.0 + 0.25 * d_b * d_b).sqrt() - 1.0;
+        assert!((phi_beta(0.5 * d_b, d_b) - want).abs() < 1e-12);
+        assert_eq!(phi_beta(d_b, d_b), 0.0);
+        // σ₁ of a vector keeps the direction, norm ‖z‖/√(1 + ‖z‖²).
+        let z = Vector3::new(3.0, 4.0, 0.0);
+        assert!((sigma_1_vec(&z).norm() - 5.0 / 26f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn velocity_setpoint_asks_the_airframe_for_u() {
+        let m = mission();
+        let c = OlfatiSaber::new(m);
+        // τ = 1/k_p: the velocity loop's a = k_p (v_sp − v) then equals u.
+        assert!((c.tau_s * m.velocity_gain_1_s - 1.0).abs() < 1e-12);
+        assert!((c.d_m - 2.5).abs() < 1e-12 && (c.d_obs_m - 1.5).abs() < 1e-12);
+    }
+}

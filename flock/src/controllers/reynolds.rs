@@ -5,13 +5,16 @@
 //! baseline.
 //!
 //! # Model (a desired velocity, horizontal)
-//! v = v_cruise ê                                              seek (ê: goal direction, detoured)
-//!   + k_sep Σ_{d_j < r_sep} (r_sep − d_j)/r_sep · (−r̂_j)      separation
-//!   + k_ali (v̄ − v)                                           alignment (v̄: mean neighbour velocity)
-//!   + k_coh c                                                 cohesion (c: neighbour centroid, relative)
-//!   + k_obs Σ_rays (1 − s/d_obs)² · (−ray)                    obstacle repulsion (s: surface distance
-//!                                                             beyond the body, per ray, s < d_obs)
-//!   + corridor push (containment, see [`super::corridor_push`]),
+//! ```text
+//! v = v_cruise ê                                        seek (ê: goal direction, detoured)
+//!   + k_sep Σ_{d_j < r_sep} (r_sep − d_j)/r_sep (−r̂_j)   separation
+//!   + k_ali (v̄ − v)                                     alignment (v̄: mean neighbour velocity)
+//!   + k_coh c                                           cohesion (c: neighbour centroid, relative)
+//!   + k_obs Σ_{rays, s < d_obs} (1 − s/d_obs)² (−ray)   obstacle repulsion (s: surface
+//!                                                       distance beyond the body)
+//!   + corridor push                                     containment (super::corridor_push)
+//! ```
+//!
 //! then the speed towards each perceived obstacle point is capped at √(2 a_brake s')
 //! (s' the free distance beyond a d_min^b − body margin: Reynolds' "brake as well as
 //! steer"), and ‖v‖ ≤ v_max.
@@ -175,5 +178,16 @@ impl Controller for Reynolds {
                 a.velocity_enu = self.one(o);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controllers::testutil::*;
+
+    #[test]
+    fn common_behaviour_holds() {
+        common_behaviour(|m| Box::new(Reynolds::new(m)));
     }
 }

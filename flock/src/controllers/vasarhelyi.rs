@@ -245,9 +245,51 @@ impl Controller for Vasarhelyi {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::controllers::testutil::*;
+
+    #[test]
+    fn common_behaviour_holds() {
+        common_behaviour(|m| Box::new(Vasarhelyi::new(m)));
+    }
+
+    #[test]
+    fn published_parameters_scale_as_documented() {
+        let m = mission();
+        let c = Vasarhelyi::new(m);
+        let (kd, kv) = (3.0 / 25.6668, 0.6);
+        assert!((c.v_flock - 2.4).abs() < 1e-12);
+        assert!((c.v_rep - 6.19664 * kv).abs() < 1e-12);
+        assert!((c.v_shill - 6.52174 * kv).abs() < 1e-12);
+        assert!((c.p_rep - 0.4 * kv / kd).abs() < 1e-12);
+        assert!((c.r0_frict - (3.0 + 10.0 * kd)).abs() < 1e-12);
+        // 2.5 k_v²/k_d = 7.7 m/s² is capped at the airframe's 6 m/s².
+        assert!((c.a_shill - 6.0).abs() < 1e-12 && (c.a_frict - 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn shill_brakes_only_beyond_the_braking_curve() {
+        let c = Vasarhelyi::new(mission());
+        let away = Vector3::new(-1.0, 0.0, 0.0);
+        // Far from the wall, flying along it: no shill.
+        let v = Vector3::new(0.0, 1.0, 0.0);
+        assert_eq!(c.shill(&v, 20.0, away), Vector3::zeros());
+        // Close, flying at it: the shill pulls the velocity back by v_is − D.
+        let v = Vector3::new(2.0, 0.0, 0.0);
+        let d = 1.0;
+        let want = c.v_shill + 2.0 - braking_curve(d - c.r0_shill, c.a_shill, c.p_shill);
+        let s = c.shill(&v, d, away);
+        assert!((s.x + want).abs() < 1e-9 && s.y.abs() < 1e-12, "{s:?}");
+    }
 
     #[test]
     fn braking_curve_matches_piecewise_definition() {
+        // Zero for non-positive distance or parameters.
+        assert_eq!(braking_curve(1.0, 0.0, 1.0), 0.0);
+        assert_eq!(braking_curve(1.0, 1.0, 0.0), 0.0);
+        // Published a = 2.5, p = 0.4: linear up to r = a/p² = 15.625 m (v = 6.25 m/s);
+        // at r = 20 m: √(2·2.5·20 − 2.5²/0.16) = √(100 − 39.0625).
+        assert!((braking_curve(10.0, 2.5, 0.4) - 4.0).abs() < 1e-12);
+        assert!((braking_curve(20.0, 2.5, 0.4) - 60.9375f64.sqrt()).abs() < 1e-12);
         // a = 2, p = 1: linear below r = a/p² = 2, then √(2ar − a²/p²).
         assert_eq!(braking_curve(-1.0, 2.0, 1.0), 0.0);
         assert!((braking_curve(1.0, 2.0, 1.0) - 1.0).abs() < 1e-12);

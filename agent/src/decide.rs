@@ -1,0 +1,363 @@
+//! The agent's loop: Zenoh callbacks feed one channel (so messages keep their
+//! arrival order); one thread builds observations, decides and publishes.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::Instant;
+
+use anyhow::{anyhow, Context};
+use flock::controllers::{self, Action, Controller};
+use flock::dynamics::QuadState;
+use flock::env::Env;
+use flock::obs::{CommModel, NeighbourObs, Observation};
+use flock::scenario::Scenario;
+use flock::world::Corridor;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use wire::{
+    cells, ClockMsg, ClockPhase, DroneStateMsg, Keys, MissionMsg, Role, ScanMsg, SessionOptions,
+    SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg,
+};
+use zenoh::pubsub::Subscriber;
+use zenoh::Wait;
+
+use crate::Args;
+
+/// What the callbacks hand to the decision thread.
+enum Inbound {
+    Mission(Box<MissionMsg>),
+    Batch(StateBatchMsg),
+    Scan(ScanMsg),
+    Clock(ClockMsg),
+}
+
+/// The current mission, ready to fly.
+struct Flight {
+    episode: u32,
+    scenario: Scenario,
+    comm: CommModel,
+    corridor: Corridor,
+    goal: Vector3<f64>,
+    controller: Box<dyn Controller>,
+}
+
+/// Cell subscriptions: either every cell (until the drone has found itself) or the
+/// 3 × 3 block around its cell.
+struct Cells {
+    center: Option<(i32, i32)>,
+    subs: Vec<Subscriber<()>>,
+}
+
+fn state_of(s: &DroneStateMsg) -> QuadState {
+    let [w, i, j, k] = s.attitude_wxyz;
+    QuadState {
+        position_enu: Vector3::from(s.position_enu_m),
+        velocity_enu: Vector3::from(s.velocity_enu_m_s),
+        attitude: UnitQuaternion::new_unchecked(Quaternion::new(w, i, j, k)),
+        angular_velocity_flu: Vector3::from(s.angular_velocity_flu_rad_s),
+        rotor_speed_rad_s: [0.0; 4],
+    }
+}
+
+/// Runs the agent until the shutdown clock.
+pub async fn run(args: Args) -> anyhow::Result<()> {
+    let keys =
+        Keys::new(&args.prefix, &args.swarm).map_err(|e| anyhow!("--prefix/--swarm: {e}"))?;
+    let opts = SessionOptions {
+        mode: args.mode.parse().map_err(|e| anyhow!("--mode: {e}"))?,
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
+        config_file: args.zenoh_config.clone(),
+    };
+    let config = opts
+        .to_config()
+        .map_err(|e| anyhow!("zenoh configuration: {e}"))?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
+    let (tx, rx) = mpsc::channel::<Inbound>();
+
+    let t = tx.clone();
+    let _mission_sub = session
+        .declare_subscriber(keys.mission())
+        .callback(move |s| match MissionMsg::decode(&s.payload().to_bytes()) {
+            Ok(m) => {
+                let _ = t.send(Inbound::Mission(Box::new(m)));
+            }
+            Err(e) => eprintln!("agent: bad mission message: {e}"),
+        })
+        .await
+        .map_err(|e| anyhow!("subscribing to the mission: {e}"))?;
+    let t = tx.clone();
+    let _clock_sub = session
+        .declare_subscriber(keys.clock())
+        .callback(move |s| match ClockMsg::decode(&s.payload().to_bytes()) {
+            Ok(m) => {
+                let _ = t.send(Inbound::Clock(m));
+            }
+            Err(e) => eprintln!("agent: bad clock message: {e}"),
+        })
+        .await
+        .map_err(|e| anyhow!("subscribing to the clock: {e}"))?;
+    let t = tx.clone();
+    let _scan_sub = session
+        .declare_subscriber(keys.scan(args.id))
+        .callback(move |s| match ScanMsg::decode(&s.payload().to_bytes()) {
+            Ok(m) => {
+                let _ = t.send(Inbound::Scan(m));
+            }
+            Err(e) => eprintln!("agent: bad scan message: {e}"),
+        })
+        .await
+        .map_err(|e| anyhow!("subscribing to the scan: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(Role::Agent, args.id))
+        .await
+        .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+    // A server already running answers the mission query; a server that starts
+    // later puts the mission on its key.
+    if let Ok(replies) = session.get(keys.mission()).await {
+        while let Ok(r) = replies.recv_async().await {
+            if let Ok(s) = r.result() {
+                if let Ok(m) = MissionMsg::decode(&s.payload().to_bytes()) {
+                    let _ = tx.send(Inbound::Mission(Box::new(m)));
+                }
+            }
+        }
+    }
+    let sess = session.clone();
+    let res = tokio::task::spawn_blocking(move || decide_loop(&sess, &keys, &args, rx, tx))
+        .await
+        .context("decision thread panicked")?;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow!("closing the zenoh session: {e}"))?;
+    res
+}
+
+fn subscribe_cells(
+    session: &zenoh::Session,
+    keys: &Keys,
+    tx: &mpsc::Sender<Inbound>,
+    center: Option<(i32, i32)>,
+) -> anyhow::Result<Vec<Subscriber<()>>> {
+    let exprs: Vec<String> = match center {
+        None => vec![keys.cell_state_all()],
+        Some(c) => cells::block(c, 1)
+            .into_iter()
+            .map(|(x, y)| keys.cell_state(x, y))
+            .collect(),
+    };
+    let mut subs = Vec::with_capacity(exprs.len());
+    for e in exprs {
+        let t = tx.clone();
+        let s = session
+            .declare_subscriber(e.clone())
+            .callback(
+                move |s| match StateBatchMsg::decode(&s.payload().to_bytes()) {
+                    Ok(m) => {
+                        let _ = t.send(Inbound::Batch(m));
+                    }
+                    Err(err) => eprintln!("agent: bad state batch: {err}"),
+                },
+            )
+            .wait()
+            .map_err(|err| anyhow!("subscribing to {e}: {err}"))?;
+        subs.push(s);
+    }
+    Ok(subs)
+}
+
+fn decide_loop(
+    session: &zenoh::Session,
+    keys: &Keys,
+    args: &Args,
+    rx: mpsc::Receiver<Inbound>,
+    tx: mpsc::Sender<Inbound>,
+) -> anyhow::Result<()> {
+    let me = args.id;
+    let mut flight: Option<Flight> = None;
+    let mut cells = Cells {
+        center: None,
+        subs: subscribe_cells(session, keys, &tx, None)?,
+    };
+    // Latest batch per cell (tick-tagged), own scan, and past neighbour snapshots for
+    // the communication delay.
+    let mut batches: BTreeMap<(i32, i32), StateBatchMsg> = BTreeMap::new();
+    let mut scan: Option<ScanMsg> = None;
+    let mut history: VecDeque<(u64, Vec<DroneStateMsg>)> = VecDeque::new();
+    let mut latencies: Vec<f64> = Vec::new();
+    let mut cands: Vec<(f64, usize)> = Vec::new();
+    let setpoint_key = keys.setpoint(me);
+    let publish = |m: &SetpointMsg| -> anyhow::Result<()> {
+        session
+            .put(setpoint_key.clone(), m.to_bytes())
+            .encoding(wire::encoding())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow!("publishing the setpoint: {e}"))
+    };
+    while let Ok(msg) = rx.recv() {
+        match msg {
+            Inbound::Mission(m) => {
+                let scenario = Scenario::parse_with_airframe(
+                    &m.scenario_toml,
+                    &m.airframe_toml,
+                    Path::new("<mission>"),
+                )
+                .map_err(|e| anyhow!("the mission's scenario is invalid: {e}"))?;
+                if (me as usize) >= scenario.config.agents {
+                    anyhow::bail!(
+                        "--id {me} but the mission has {} drones",
+                        scenario.config.agents
+                    );
+                }
+                let controller = controllers::by_name(&args.controller, &scenario)?;
+                // Our own start cell: where the episode's drones start is part of the
+                // mission (the drone knows where it is before take-off).
+                let start = Env::world_of(&scenario, m.episode_seed).starts[me as usize];
+                let side = scenario.config.sensing.d_com_m;
+                let c = cells::cell_of(start.x, start.y, side);
+                cells.subs = subscribe_cells(session, keys, &tx, Some(c))?;
+                cells.center = Some(c);
+                batches.clear();
+                history.clear();
+                scan = None;
+                flight = Some(Flight {
+                    episode: m.episode,
+                    comm: CommModel::new(&scenario.config.sensing, m.episode_seed),
+                    corridor: Corridor::of(&scenario),
+                    goal: Vector3::from(scenario.config.goal.position_enu_m),
+                    scenario,
+                    controller,
+                });
+                publish(&SetpointMsg {
+                    episode: m.episode,
+                    tick: wire::READY_TICK,
+                    id: me,
+                    setpoint: SetpointKindMsg::Velocity {
+                        velocity_enu_m_s: [0.0; 3],
+                        yaw: YawMsg::FollowVelocity,
+                    },
+                })?;
+            }
+            Inbound::Batch(b) => {
+                let newer = batches.get(&b.cell).is_none_or(|old| {
+                    (old.episode, old.tick) <= (b.episode, b.tick) || old.episode != b.episode
+                });
+                if newer {
+                    batches.insert(b.cell, b);
+                }
+            }
+            Inbound::Scan(s) => scan = Some(s),
+            Inbound::Clock(c) => match c.phase {
+                ClockPhase::Shutdown => break,
+                ClockPhase::EpisodeEnd => {}
+                ClockPhase::Running => {
+                    let t0 = Instant::now();
+                    let Some(f) = flight.as_mut().filter(|f| f.episode == c.episode) else {
+                        continue;
+                    };
+                    let k = c.tick;
+                    let current: Vec<&DroneStateMsg> = batches
+                        .values()
+                        .filter(|b| b.episode == c.episode && b.tick == k)
+                        .flat_map(|b| b.states.iter())
+                        .collect();
+                    let Some(own) = current.iter().find(|s| s.id == me).copied() else {
+                        // Not found where we looked (we joined late or moved far): look
+                        // everywhere until we find ourselves.
+                        if cells.center.is_some() {
+                            cells.subs = subscribe_cells(session, keys, &tx, None)?;
+                            cells.center = None;
+                        }
+                        continue;
+                    };
+                    if !own.flying {
+                        continue;
+                    }
+                    let d = f.scenario.config.sensing.delay_ticks;
+                    if d > 0 {
+                        history.push_back((k, current.iter().map(|s| (*s).clone()).collect()));
+                        while history.len() > d + 1 {
+                            history.pop_front();
+                        }
+                    }
+                    let st = state_of(own);
+                    let p = st.position_enu;
+                    let mut o = Observation::default();
+                    o.reset_from_state(me as usize, true, &st, &f.corridor, &f.goal);
+                    // Neighbours: current flying status, positions as old as the delay.
+                    let flying_now = |id: u32| current.iter().any(|s| s.id == id && s.flying);
+                    let snapshot: Vec<&DroneStateMsg> = match history.front() {
+                        Some((_, snap)) if d > 0 => snap.iter().collect(),
+                        _ => current.clone(),
+                    };
+                    cands.clear();
+                    let r2 = f.comm.d_com_m * f.comm.d_com_m;
+                    for s in &snapshot {
+                        if s.id != me && flying_now(s.id) {
+                            let d2 = (Vector3::from(s.position_enu_m) - p).norm_squared();
+                            if d2 <= r2 && f.comm.heard(k, me as usize, s.id as usize) {
+                                cands.push((d2, s.id as usize));
+                            }
+                        }
+                    }
+                    f.comm.keep_nearest(&mut cands);
+                    for &(d2, j) in &cands {
+                        if let Some(s) = snapshot.iter().find(|s| s.id as usize == j) {
+                            o.neighbours.push(NeighbourObs {
+                                id: j,
+                                rel_position_enu: Vector3::from(s.position_enu_m) - p,
+                                rel_velocity_enu: Vector3::from(s.velocity_enu_m_s)
+                                    - st.velocity_enu,
+                                distance_m: d2.sqrt(),
+                            });
+                        }
+                    }
+                    match &scan {
+                        Some(s) if s.episode == c.episode && s.tick == k => {
+                            o.rays_m.extend_from_slice(&s.rays_m)
+                        }
+                        _ => o.rays_m.resize(
+                            f.scenario.config.sensing.rays,
+                            f.scenario.config.sensing.d_scan_m,
+                        ),
+                    }
+                    let mut a = [Action::default()];
+                    f.controller.act(std::slice::from_ref(&o), &mut a);
+                    // Move the cell subscriptions before answering (see the crate docs).
+                    let cell = cells::cell_of(p.x, p.y, f.scenario.config.sensing.d_com_m);
+                    if cells.center != Some(cell) {
+                        cells.subs = subscribe_cells(session, keys, &tx, Some(cell))?;
+                        cells.center = Some(cell);
+                    }
+                    let v = a[0].velocity_enu;
+                    publish(&SetpointMsg {
+                        episode: c.episode,
+                        tick: k,
+                        id: me,
+                        setpoint: SetpointKindMsg::Velocity {
+                            velocity_enu_m_s: [v.x, v.y, v.z],
+                            yaw: YawMsg::FollowVelocity,
+                        },
+                    })?;
+                    latencies.push(t0.elapsed().as_secs_f64());
+                }
+            },
+        }
+    }
+    if !latencies.is_empty() {
+        latencies.sort_by(f64::total_cmp);
+        let q = |x: f64| latencies[((latencies.len() - 1) as f64 * x).round() as usize] * 1e6;
+        eprintln!(
+            "agent {me}: {} decisions, decision latency p50 {:.1} µs, p99 {:.1} µs",
+            latencies.len(),
+            q(0.5),
+            q(0.99)
+        );
+    }
+    Ok(())
+}

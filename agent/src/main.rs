@@ -1,0 +1,74 @@
+//! `agent`: one drone's decision loop, the same binary in simulation and onboard.
+//!
+//! ```text
+//! agent --id I [--swarm NAME] --controller NAME [--connect ENDPOINT | --zenoh-config FILE]
+//! ```
+//!
+//! It gets the mission (scenario and episode seed) from the sim-server's
+//! queryable and mission key, subscribes to its own scan, the clock, and the state
+//! cells its d_com disc touches (3 × 3 cells of side d_com around its own cell,
+//! moved when it changes cell; all cells until it has found itself), builds its
+//! observation with the model crate (`flock::obs`: the same communication model —
+//! range, K nearest, seeded packet loss, delay — as the in-process environment),
+//! decides with its controller and publishes its setpoint tagged with the tick.
+//!
+//! Subscriptions move before the setpoint of the tick is published: declarations
+//! and data travel in order on the link to the server, which publishes the next
+//! tick only after that setpoint, so in lockstep no sample is missed. On every new
+//! mission it answers `READY` ([`wire::READY_TICK`]) once its subscriptions are in
+//! place. It exits on the shutdown clock and prints its decision latency.
+
+mod decide;
+
+use std::path::PathBuf;
+
+use anyhow::{anyhow, Context};
+use clap::Parser;
+
+/// A Starling drone agent.
+#[derive(Debug, Parser, Clone)]
+#[command(name = "agent", version, about)]
+pub struct Args {
+    /// Drone id (0-based).
+    #[arg(long)]
+    pub id: u32,
+    /// Swarm name.
+    #[arg(long, default_value = "swarm")]
+    pub swarm: String,
+    /// Key prefix.
+    #[arg(long, default_value = wire::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Controller: reynolds | olfati-saber | vasarhelyi.
+    #[arg(long)]
+    pub controller: String,
+    /// Endpoint to connect to (the sim-server, a router, or the bridge's peer).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on (none by default).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Zenoh session mode: peer, client or router.
+    #[arg(long, default_value = "peer")]
+    pub mode: String,
+    /// A zenoh JSON5 configuration file.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    if !flock::controllers::NAMES.contains(&args.controller.as_str()) {
+        anyhow::bail!(
+            "unknown controller `{}`: expected one of {}",
+            args.controller,
+            flock::controllers::NAMES.join(", ")
+        );
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    rt.block_on(decide::run(args))
+        .map_err(|e| anyhow!("agent: {e:#}"))
+}

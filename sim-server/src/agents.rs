@@ -1,0 +1,97 @@
+//! Spawned agent processes: started beside this executable, stopped at the end
+//! (or when the server fails: the guard kills them on drop).
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+/// The agent processes of one run.
+pub struct Agents {
+    children: Vec<Child>,
+}
+
+/// Where the `agent` binary is: beside this executable.
+pub fn agent_binary() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating sim-server's executable")?;
+    let dir = exe
+        .parent()
+        .context("sim-server's executable has no directory")?;
+    let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
+    if !p.exists() {
+        anyhow::bail!(
+            "--spawn-agents: no agent binary at {} (build it with `cargo build -p agent`)",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+impl Agents {
+    /// Starts `n` agents connecting to `endpoint`.
+    pub fn spawn(
+        n: usize,
+        endpoint: &str,
+        swarm: &str,
+        prefix: &str,
+        controller: &str,
+    ) -> anyhow::Result<Self> {
+        let bin = agent_binary()?;
+        let mut children = Vec::with_capacity(n);
+        for i in 0..n {
+            let child = Command::new(&bin)
+                .args([
+                    "--id",
+                    &i.to_string(),
+                    "--swarm",
+                    swarm,
+                    "--prefix",
+                    prefix,
+                    "--controller",
+                    controller,
+                    "--connect",
+                    endpoint,
+                ])
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit())
+                .spawn()
+                .with_context(|| format!("starting agent {i} ({})", bin.display()))?;
+            children.push(child);
+        }
+        Ok(Self { children })
+    }
+
+    /// Waits up to `grace` for the agents to exit on their own (after the shutdown
+    /// clock), then kills the rest.
+    pub fn stop(mut self, grace: Duration) {
+        let t = Instant::now();
+        while t.elapsed() < grace {
+            if self
+                .children
+                .iter_mut()
+                .all(|c| matches!(c.try_wait(), Ok(Some(_))))
+            {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.kill_all();
+    }
+
+    fn kill_all(&mut self) {
+        for c in &mut self.children {
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = c.kill();
+            }
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Agents {
+    fn drop(&mut self) {
+        self.kill_all();
+    }
+}

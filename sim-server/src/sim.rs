@@ -1,0 +1,650 @@
+//! The server loop: Zenoh declarations, publishing a tick, collecting setpoints,
+//! failsafe, and the episode loop for lockstep and real-time modes.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context};
+use flock::controllers::Action;
+use flock::env::{Env, Status};
+use flock::episode::{EpisodeResult, Trajectory};
+use flock::metrics::{Event, EventKind, Summary};
+use flock::rng::episode_seed;
+use flock::scenario::Scenario;
+use nalgebra::Vector3;
+use wire::{
+    cells, ClockMsg, ClockPhase, DroneStateMsg, EventKindMsg, EventMsg, Keys, MissionMsg, Role,
+    ScanMsg, SessionOptions, SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg,
+};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+use zenoh::Wait;
+
+use crate::agents::Agents;
+use crate::Args;
+
+/// Speed (m/s) and gain (1/s) of the position hold a failsafe drone flies.
+const HOLD_GAIN_PER_S: f64 = 1.0;
+const HOLD_MAX_SPEED_M_S: f64 = 1.0;
+
+/// A setpoint as received.
+#[derive(Debug, Clone, Copy)]
+struct Received {
+    tick: u64,
+    velocity_enu: [f64; 3],
+}
+
+/// What the Zenoh callbacks share with the loop.
+struct Inbox {
+    episode: u32,
+    latest: Vec<Option<Received>>,
+    alive: BTreeSet<u32>,
+    /// Agents that have taken the current episode's mission.
+    ready: BTreeSet<u32>,
+    /// Tick being collected and when its states were published (latency).
+    current: Option<(u64, Instant)>,
+    latencies_s: Vec<f64>,
+}
+
+struct Shared {
+    inbox: Mutex<Inbox>,
+    cv: Condvar,
+    rejected: AtomicU64,
+    mission: Mutex<Vec<u8>>,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Inbox> {
+        self.inbox.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+fn reject(shared: &Shared, key: &str, why: &str) {
+    let c = shared.rejected.fetch_add(1, Ordering::Relaxed) + 1;
+    if c <= 5 || c.is_power_of_two() {
+        eprintln!("sim-server: rejected setpoint on {key}: {why} ({c} rejected so far)");
+    }
+}
+
+/// Checks a decoded setpoint against what the simulator accepts.
+fn accept(m: &SetpointMsg, key_id: Option<u32>, n: usize) -> Result<[f64; 3], String> {
+    if key_id != Some(m.id) {
+        return Err(format!("id {} does not match the key", m.id));
+    }
+    if m.id as usize >= n {
+        return Err(format!("id {} out of range (swarm of {n})", m.id));
+    }
+    match m.setpoint {
+        SetpointKindMsg::Velocity {
+            velocity_enu_m_s,
+            yaw: YawMsg::FollowVelocity,
+        } => Ok(velocity_enu_m_s),
+        SetpointKindMsg::Velocity { .. } => Err("the simulated swarm flies yaw-follows-velocity; explicit yaw setpoints are not supported".into()),
+        SetpointKindMsg::Attitude { .. } => Err("attitude setpoints are not supported by the simulated swarm".into()),
+    }
+}
+
+/// Outcome of the whole run.
+struct RunOutcome {
+    results: Vec<EpisodeResult>,
+    ticks: u64,
+    wall_s: f64,
+    missed_deadlines: u64,
+    latencies_s: Vec<f64>,
+    failsafes: usize,
+}
+
+/// Runs the server.
+pub async fn run(args: Args) -> anyhow::Result<()> {
+    let mut scenario = Scenario::load(&args.scenario).map_err(anyhow::Error::new)?;
+    if let Some(n) = args.agents {
+        scenario = scenario
+            .with_agents(n)
+            .map_err(|e| anyhow!("--agents {n}: {e}"))?;
+    }
+    if args.episodes == 0 {
+        anyhow::bail!("--episodes must be at least 1");
+    }
+    if let Some(c) = &args.controller {
+        flock::controllers::by_name(c, &scenario)?;
+    }
+    let n = scenario.config.agents;
+    let keys =
+        Keys::new(&args.prefix, &args.swarm).map_err(|e| anyhow!("--prefix/--swarm: {e}"))?;
+    let mut listen = args.listen.clone();
+    if args.spawn_agents && listen.is_empty() {
+        listen.push(format!("tcp/127.0.0.1:{}", wire::free_tcp_port()));
+    }
+    let opts = SessionOptions {
+        mode: args.mode.parse().map_err(|e| anyhow!("--mode: {e}"))?,
+        listen: listen.clone(),
+        connect: args.connect.clone(),
+        config_file: args.zenoh_config.clone(),
+    };
+    let config = opts
+        .to_config()
+        .map_err(|e| anyhow!("zenoh configuration: {e}"))?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
+
+    let shared = Arc::new(Shared {
+        inbox: Mutex::new(Inbox {
+            episode: 0,
+            latest: vec![None; n],
+            alive: BTreeSet::new(),
+            ready: BTreeSet::new(),
+            current: None,
+            latencies_s: Vec::new(),
+        }),
+        cv: Condvar::new(),
+        rejected: AtomicU64::new(0),
+        mission: Mutex::new(Vec::new()),
+    });
+
+    let sh = Arc::clone(&shared);
+    let k2 = keys.clone();
+    let _setpoints = session
+        .declare_subscriber(keys.setpoint_all())
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str().to_string();
+            let bytes = sample.payload().to_bytes();
+            let m = match SetpointMsg::decode(&bytes) {
+                Ok(m) => m,
+                Err(e) => return reject(&sh, &key, &e.to_string()),
+            };
+            let v = match accept(&m, k2.parse_uav_id(&key), n) {
+                Ok(v) => v,
+                Err(why) => return reject(&sh, &key, &why),
+            };
+            let now = Instant::now();
+            let mut ib = sh.lock();
+            if m.episode != ib.episode {
+                return; // a late answer from the previous episode
+            }
+            if m.tick == wire::READY_TICK {
+                ib.ready.insert(m.id);
+                drop(ib);
+                sh.cv.notify_all();
+                return;
+            }
+            if let Some((t, at)) = ib.current {
+                if t == m.tick {
+                    ib.latencies_s.push(now.duration_since(at).as_secs_f64());
+                }
+            }
+            let slot = &mut ib.latest[m.id as usize];
+            if slot.is_none_or(|r| r.tick <= m.tick) {
+                *slot = Some(Received {
+                    tick: m.tick,
+                    velocity_enu: v,
+                });
+            }
+            drop(ib);
+            sh.cv.notify_all();
+        })
+        .await
+        .map_err(|e| anyhow!("declaring the setpoint subscriber: {e}"))?;
+
+    let sh = Arc::clone(&shared);
+    let k2 = keys.clone();
+    let _alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all(Role::Agent))
+        .history(true)
+        .callback(move |sample| {
+            if let Some((Role::Agent, id)) = k2.parse_alive(sample.key_expr().as_str()) {
+                let mut ib = sh.lock();
+                match sample.kind() {
+                    SampleKind::Put => ib.alive.insert(id),
+                    SampleKind::Delete => ib.alive.remove(&id),
+                };
+                drop(ib);
+                sh.cv.notify_all();
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("declaring the liveliness subscriber: {e}"))?;
+
+    let sh = Arc::clone(&shared);
+    let mission_key = keys.mission();
+    let _mission = session
+        .declare_queryable(keys.mission())
+        .callback(move |query| {
+            let bytes = sh.mission.lock().unwrap_or_else(|e| e.into_inner()).clone();
+            if !bytes.is_empty() {
+                if let Err(e) = query
+                    .reply(mission_key.clone(), bytes)
+                    .encoding(wire::encoding())
+                    .wait()
+                {
+                    eprintln!("sim-server: mission reply failed: {e}");
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("declaring the mission queryable: {e}"))?;
+
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(Role::Sim, 0))
+        .await
+        .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+
+    let agents = match (&args.spawn_agents, &args.controller) {
+        (true, Some(c)) => Some(Agents::spawn(n, &listen[0], &args.swarm, &args.prefix, c)?),
+        _ => None,
+    };
+
+    let sess = session.clone();
+    let sc = scenario.clone();
+    let a2 = args.clone();
+    let sh = Arc::clone(&shared);
+    let outcome = tokio::task::spawn_blocking(move || serve(&sess, &keys, &sc, &a2, &sh))
+        .await
+        .context("the simulation thread panicked")??;
+    if let Some(a) = agents {
+        a.stop(Duration::from_secs(3));
+    }
+    let rejected = shared.rejected.load(Ordering::Relaxed);
+    report(&args, &scenario, &outcome, rejected)?;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow!("closing the zenoh session: {e}"))?;
+    Ok(())
+}
+
+fn put(
+    session: &zenoh::Session,
+    key: String,
+    bytes: Vec<u8>,
+    realtime: bool,
+) -> anyhow::Result<()> {
+    let b = session.put(key.clone(), bytes).encoding(wire::encoding());
+    let b = if realtime {
+        b.congestion_control(CongestionControl::Drop)
+    } else {
+        b.congestion_control(CongestionControl::Block)
+    };
+    b.wait().map_err(|e| anyhow!("publishing on {key}: {e}"))
+}
+
+/// Publishes the states (one batch per occupied cell), scans and clock of the
+/// current tick.
+fn publish_tick(
+    session: &zenoh::Session,
+    keys: &Keys,
+    env: &Env,
+    episode: u32,
+    phase: ClockPhase,
+    realtime: bool,
+) -> anyhow::Result<()> {
+    let tick = env.tick();
+    let time_s = env.time_s();
+    let side = env.scenario().config.sensing.d_com_m;
+    let mut by_cell: BTreeMap<(i32, i32), Vec<DroneStateMsg>> = BTreeMap::new();
+    for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
+        let p = s.position_enu;
+        let q = s.attitude.quaternion();
+        by_cell
+            .entry(cells::cell_of(p.x, p.y, side))
+            .or_default()
+            .push(DroneStateMsg {
+                id: i as u32,
+                flying: *st == Status::Flying,
+                position_enu_m: [p.x, p.y, p.z],
+                velocity_enu_m_s: [s.velocity_enu.x, s.velocity_enu.y, s.velocity_enu.z],
+                attitude_wxyz: [q.w, q.i, q.j, q.k],
+                angular_velocity_flu_rad_s: [
+                    s.angular_velocity_flu.x,
+                    s.angular_velocity_flu.y,
+                    s.angular_velocity_flu.z,
+                ],
+            });
+    }
+    for (cell, states) in by_cell {
+        let m = StateBatchMsg {
+            episode,
+            tick,
+            time_s,
+            cell,
+            states,
+        };
+        put(
+            session,
+            keys.cell_state(cell.0, cell.1),
+            m.to_bytes(),
+            realtime,
+        )?;
+    }
+    if phase == ClockPhase::Running {
+        for (o, st) in env.observations().iter().zip(env.status()) {
+            if *st == Status::Flying {
+                let m = ScanMsg {
+                    episode,
+                    tick,
+                    id: o.id as u32,
+                    rays_m: o.rays_m.clone(),
+                };
+                put(session, keys.scan(o.id as u32), m.to_bytes(), realtime)?;
+            }
+        }
+    }
+    let c = ClockMsg {
+        episode,
+        tick,
+        time_s,
+        phase,
+    };
+    put(session, keys.clock(), c.to_bytes(), realtime)
+}
+
+fn event_msg(episode: u32, e: &Event) -> EventMsg {
+    let kind = match e.kind {
+        EventKind::Arrival => EventKindMsg::Arrival,
+        EventKind::CollisionObstacle => EventKindMsg::CollisionObstacle,
+        EventKind::CollisionDrone(_) => EventKindMsg::CollisionDrone,
+        EventKind::CollisionGround => EventKindMsg::CollisionGround,
+        EventKind::CollisionCeiling => EventKindMsg::CollisionCeiling,
+        EventKind::LossOfSeparation(_) => EventKindMsg::LossOfSeparation,
+        EventKind::CorridorExit => EventKindMsg::CorridorExit,
+        EventKind::Timeout => EventKindMsg::Timeout,
+        EventKind::Failsafe => EventKindMsg::Failsafe,
+        EventKind::AgentRejoined => EventKindMsg::AgentRejoined,
+    };
+    EventMsg {
+        episode,
+        tick: e.tick,
+        id: e.agent as u32,
+        kind,
+        other: e.kind.other().map(|j| j as u32),
+        position_enu_m: e.position_enu,
+    }
+}
+
+fn hold_action(hold: &Vector3<f64>, p: &Vector3<f64>) -> Action {
+    let v = (hold - p) * HOLD_GAIN_PER_S;
+    let s = v.norm();
+    Action {
+        velocity_enu: if s > HOLD_MAX_SPEED_M_S {
+            v * (HOLD_MAX_SPEED_M_S / s)
+        } else {
+            v
+        },
+    }
+}
+
+/// The episode loop (blocking; zenoh's synchronous API).
+fn serve(
+    session: &zenoh::Session,
+    keys: &Keys,
+    scenario: &Scenario,
+    args: &Args,
+    shared: &Shared,
+) -> anyhow::Result<RunOutcome> {
+    let n = scenario.config.agents;
+    let realtime = args.realtime;
+    // Wait for the agents (those that never come fly the failsafe).
+    let deadline = Instant::now() + Duration::from_secs_f64(args.wait_agents_s);
+    {
+        let mut ib = shared.lock();
+        while ib.alive.len() < n && Instant::now() < deadline {
+            let left = deadline.saturating_duration_since(Instant::now());
+            ib = shared
+                .cv
+                .wait_timeout(ib, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+        if ib.alive.len() < n {
+            eprintln!(
+                "sim-server: {} of {n} agents present after {} s; the others fly the failsafe",
+                ib.alive.len(),
+                args.wait_agents_s
+            );
+        }
+    }
+    let (scenario_toml, airframe_toml) = scenario.to_toml();
+    let timeout = Duration::from_secs_f64(args.agent_timeout_s);
+    let stale_ticks = (args.agent_timeout_s * f64::from(scenario.config.control_hz)).ceil() as u64;
+    let period = Duration::from_secs_f64(scenario.control_dt_s() / args.speed);
+    let mut results = Vec::with_capacity(args.episodes);
+    let mut total_ticks = 0u64;
+    let mut missed = 0u64;
+    let mut failsafes = 0usize;
+    let t_run = Instant::now();
+    for ep in 0..args.episodes {
+        let episode = ep as u32;
+        let seed = episode_seed(args.seed, ep as u64);
+        let mut env = Env::new(scenario, seed);
+        {
+            let mut ib = shared.lock();
+            ib.episode = episode;
+            ib.latest.iter_mut().for_each(|x| *x = None);
+            ib.ready.clear();
+        }
+        let mission = MissionMsg {
+            episode,
+            episode_seed: seed,
+            agents: n as u32,
+            control_hz: scenario.config.control_hz,
+            lockstep: !realtime,
+            scenario_toml: scenario_toml.clone(),
+            airframe_toml: airframe_toml.clone(),
+        }
+        .to_bytes();
+        *shared.mission.lock().unwrap_or_else(|e| e.into_inner()) = mission.clone();
+        put(session, keys.mission(), mission, false)?;
+        // Wait until every live agent has taken the mission (its subscriptions are
+        // then in place, so it misses nothing of tick 0).
+        {
+            let deadline = Instant::now() + Duration::from_secs_f64(args.wait_agents_s);
+            let mut ib = shared.lock();
+            while !ib
+                .alive
+                .iter()
+                .all(|id| ib.ready.contains(id) || *id as usize >= n)
+                && Instant::now() < deadline
+            {
+                let left = deadline.saturating_duration_since(Instant::now());
+                ib = shared
+                    .cv
+                    .wait_timeout(ib, left)
+                    .unwrap_or_else(|e| e.into_inner())
+                    .0;
+            }
+        }
+        let mut traj =
+            (args.out.is_some() && ep == 0).then(|| Trajectory::new(5, scenario.control_dt_s()));
+        if let Some(t) = traj.as_mut() {
+            t.observe(&env);
+        }
+        let mut runtime_events: Vec<Event> = Vec::new();
+        let mut hold: Vec<Option<Vector3<f64>>> = vec![None; n];
+        let mut published_events = 0usize;
+        let mut actions = vec![Action::default(); n];
+        let mut next = Instant::now();
+        while !env.done() {
+            let k = env.tick();
+            let t_pub = Instant::now();
+            shared.lock().current = Some((k, t_pub));
+            publish_tick(session, keys, &env, episode, ClockPhase::Running, realtime)?;
+            let flying: Vec<bool> = env.status().iter().map(|s| *s == Status::Flying).collect();
+            let mut ib = if realtime {
+                next += period;
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                } else {
+                    next = now; // fell behind: do not try to catch up
+                }
+                shared.lock()
+            } else {
+                let deadline = t_pub + timeout;
+                let mut ib = shared.lock();
+                loop {
+                    let pending = (0..n).any(|i| {
+                        flying[i]
+                            && ib.alive.contains(&(i as u32))
+                            && ib.latest[i].is_none_or(|r| r.tick != k)
+                            && (hold[i].is_none() || ib.latest[i].is_some_and(|r| r.tick + 1 >= k))
+                    });
+                    let now = Instant::now();
+                    if !pending || now >= deadline {
+                        break ib;
+                    }
+                    ib = shared
+                        .cv
+                        .wait_timeout(ib, deadline - now)
+                        .unwrap_or_else(|e| e.into_inner())
+                        .0;
+                }
+            };
+            ib.current = None;
+            for i in 0..n {
+                if !flying[i] {
+                    continue;
+                }
+                let p = env.states()[i].position_enu;
+                let fresh = if ib.alive.contains(&(i as u32)) {
+                    ib.latest[i].filter(|r| {
+                        if realtime {
+                            r.tick + stale_ticks >= k
+                        } else {
+                            r.tick == k
+                        }
+                    })
+                } else {
+                    None
+                };
+                match fresh {
+                    Some(r) => {
+                        if realtime && r.tick != k {
+                            missed += 1;
+                        }
+                        if hold[i].take().is_some() {
+                            runtime_events.push(Event {
+                                tick: k,
+                                agent: i,
+                                kind: EventKind::AgentRejoined,
+                                position_enu: [p.x, p.y, p.z],
+                            });
+                        }
+                        actions[i] = Action {
+                            velocity_enu: Vector3::from(r.velocity_enu),
+                        };
+                    }
+                    None => {
+                        if realtime {
+                            missed += 1;
+                        }
+                        if hold[i].is_none() {
+                            hold[i] = Some(p);
+                            failsafes += 1;
+                            runtime_events.push(Event {
+                                tick: k,
+                                agent: i,
+                                kind: EventKind::Failsafe,
+                                position_enu: [p.x, p.y, p.z],
+                            });
+                        }
+                        actions[i] = hold_action(&hold[i].unwrap_or(p), &p);
+                    }
+                }
+            }
+            drop(ib);
+            env.step(&actions);
+            total_ticks += 1;
+            if let Some(t) = traj.as_mut() {
+                t.observe(&env);
+            }
+            let mut evs: Vec<&Event> = env.events()[published_events..].iter().collect();
+            published_events = env.events().len();
+            evs.extend(runtime_events.iter().filter(|e| e.tick == k));
+            for e in evs {
+                put(
+                    session,
+                    keys.event(e.agent as u32),
+                    event_msg(episode, e).to_bytes(),
+                    realtime,
+                )?;
+            }
+        }
+        publish_tick(
+            session,
+            keys,
+            &env,
+            episode,
+            ClockPhase::EpisodeEnd,
+            realtime,
+        )?;
+        results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
+    }
+    let c = ClockMsg {
+        episode: args.episodes.saturating_sub(1) as u32,
+        tick: 0,
+        time_s: 0.0,
+        phase: ClockPhase::Shutdown,
+    };
+    put(session, keys.clock(), c.to_bytes(), false)?;
+    let latencies_s = std::mem::take(&mut shared.lock().latencies_s);
+    Ok(RunOutcome {
+        results,
+        ticks: total_ticks,
+        wall_s: t_run.elapsed().as_secs_f64(),
+        missed_deadlines: missed,
+        latencies_s,
+        failsafes,
+    })
+}
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let idx = ((sorted.len() - 1) as f64 * q).round() as usize;
+    Some(sorted[idx])
+}
+
+fn report(args: &Args, scenario: &Scenario, o: &RunOutcome, rejected: u64) -> anyhow::Result<()> {
+    let summary = Summary::of(&o.results.iter().map(|r| r.metrics).collect::<Vec<_>>());
+    let info = report::RunInfo {
+        controller: args.controller.clone().unwrap_or_else(|| "external".into()),
+        seed: args.seed,
+    };
+    if let Some(dir) = &args.out {
+        report::write_outputs(dir, scenario, &info, &o.results, &summary)?;
+    }
+    let mut lat = o.latencies_s.clone();
+    lat.sort_by(f64::total_cmp);
+    let ms = |v: Option<f64>| v.map(|x| x * 1e3);
+    let runtime = serde_json::json!({
+        "mode": if args.realtime { "realtime" } else { "lockstep" },
+        "ticks": o.ticks,
+        "wall_s": o.wall_s,
+        "ticks_per_s": o.ticks as f64 / o.wall_s.max(1e-9),
+        "latency_p50_ms": ms(percentile(&lat, 0.5)),
+        "latency_p99_ms": ms(percentile(&lat, 0.99)),
+        "latency_samples": lat.len(),
+        "missed_deadlines": o.missed_deadlines,
+        "failsafe_events": o.failsafes,
+        "rejected_setpoints": rejected,
+    });
+    if args.json {
+        let mut j = report::summary_json(&summary, scenario, &info);
+        if let (Some(obj), Some(rt)) = (j.as_object_mut(), runtime.as_object()) {
+            obj.extend(rt.clone());
+        }
+        println!("{}", serde_json::to_string(&j)?);
+    } else {
+        report::print_table(&summary, scenario, &info);
+        println!("{}", serde_json::to_string_pretty(&runtime)?);
+        if let Some(dir) = &args.out {
+            println!("wrote {}", dir.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,52 @@
+//! `wire`: the Zenoh contract between Starling's `sim-server`, the per-drone `agent` processes
+//! and `bridge-mavlink` (DESIGN.md §7).
+//!
+//! It owns what travels, not what anyone does with it — no control logic, no dependency on
+//! `flock` (plain `f64` arrays, SI units, frames in the field names):
+//!
+//! | module | owns |
+//! |---|---|
+//! | [`keys`] | the key expressions, built by [`Keys`] from a validated prefix and swarm name |
+//! | [`cells`] | the horizontal grid that state batches travel in |
+//! | [`msg`] | the message types ([`StateBatchMsg`], [`SetpointMsg`], …) |
+//! | [`codec`] | the versioned binary layout ([`WireMsg`]), byte tables and Python `struct` formats |
+//! | [`session`] | zenoh session options with Starling's defaults (loopback, no multicast) |
+//!
+//! ```
+//! use wire::{cells, DroneStateMsg, Keys, StateBatchMsg, WireMsg};
+//! let keys = Keys::new("starling", "demo").unwrap();
+//! let drone = DroneStateMsg {
+//!     id: 0,
+//!     flying: true,
+//!     position_enu_m: [12.0, -3.0, 10.0],
+//!     velocity_enu_m_s: [1.0, 0.0, 0.0],
+//!     attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
+//!     angular_velocity_flu_rad_s: [0.0; 3],
+//! };
+//! let cell = cells::cell_of(drone.position_enu_m[0], drone.position_enu_m[1], 20.0);
+//! let batch = StateBatchMsg { episode: 0, tick: 1, time_s: 0.02, cell, states: vec![drone] };
+//! let key = keys.cell_state(cell.0, cell.1);
+//! assert_eq!(key, "starling/demo/cell/0/-1/state");
+//! let bytes = batch.to_bytes(); // put with `.encoding(wire::encoding())`
+//! assert_eq!(bytes.len(), 36 + 109);
+//! assert_eq!(StateBatchMsg::decode(&bytes).unwrap(), batch);
+//! ```
+
+pub mod cells;
+pub mod codec;
+mod error;
+pub mod keys;
+pub mod msg;
+pub mod session;
+
+pub use codec::{
+    encoding, is_wire_encoding, peek_kind, WireMsg, ENCODING, ENCODING_SCHEMA,
+    QUATERNION_NORM_TOLERANCE, WIRE_VERSION,
+};
+pub use error::{DecodeError, WireError};
+pub use keys::{Keys, Role, DEFAULT_PREFIX};
+pub use msg::{
+    ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg,
+    MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, YawMsg, READY_TICK,
+};
+pub use session::{free_tcp_port, parse_endpoint, Mode, SessionOptions};

@@ -1,0 +1,385 @@
+//! Opening zenoh sessions with Starling's defaults (DESIGN.md §7, ECOSYSTEM.md).
+//!
+//! [`SessionOptions`] is what a binary's command line fills in; [`SessionOptions::to_config`]
+//! turns it into a [`zenoh::Config`]:
+//!
+//! - without a config file: `mode` as given (default peer), multicast scouting **off**
+//!   (`scouting/multicast/enabled = false`), gossip **off** (`scouting/gossip/enabled = false`),
+//!   `listen/endpoints` **exactly** `listen` — an empty list listens on nothing (zenoh's own default
+//!   for a peer is `tcp/[::]:0`, which with gossip builds a full mesh) — and `connect/endpoints`
+//!   exactly `connect`. Typical use: the sim-server listens on `tcp/127.0.0.1:7447`, agents
+//!   connect to it and listen on nothing.
+//! - with `config_file` (zenoh's JSON5, loaded with [`zenoh::Config::from_file`]; TLS, access
+//!   control, routers…): the file is the base. `mode` is always set from the options (pass the
+//!   file's mode on the command line too). A non-empty `listen` or `connect` replaces the file's
+//!   list; an empty one leaves the file's list alone. Scouting (multicast and gossip) stays as
+//!   the file says.
+//!
+//! Sessions need a tokio **multi-thread** runtime: zenoh panics on the current-thread flavour.
+//!
+//! ```
+//! use wire::session::{Mode, SessionOptions};
+//! let opts = SessionOptions {
+//!     connect: vec!["tcp/127.0.0.1:7447".into()],
+//!     ..SessionOptions::default()
+//! };
+//! let config = opts.to_config().unwrap();
+//! assert_eq!(config.get_json("listen/endpoints").unwrap(), "[]");
+//! assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
+//! assert_eq!(opts.mode, Mode::Peer);
+//! ```
+
+use std::fmt;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+use zenoh::config::EndPoint;
+
+use crate::WireError;
+
+/// Transport protocols compiled into this build (zenoh features `transport_tcp`,
+/// `transport_udp`).
+pub const PROTOCOLS: &[&str] = &["tcp", "udp"];
+
+/// zenoh session mode.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Peer (default): talks directly to the peers it connects to or that connect to it.
+    #[default]
+    Peer,
+    /// Client: talks only through the router or peer it connects to.
+    Client,
+    /// Router: routes for clients and peers (any Starling binary can be the router).
+    Router,
+}
+
+impl Mode {
+    /// zenoh's name: `"peer"`, `"client"` or `"router"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+impl fmt::Display for Mode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Mode {
+    type Err = WireError;
+
+    fn from_str(s: &str) -> Result<Mode, WireError> {
+        match s {
+            "peer" => Ok(Mode::Peer),
+            "client" => Ok(Mode::Client),
+            "router" => Ok(Mode::Router),
+            _ => Err(WireError::InvalidMode { mode: s.to_owned() }),
+        }
+    }
+}
+
+/// How to open a zenoh session (see the [module docs](self) for the resulting configuration).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SessionOptions {
+    /// Session mode (default peer).
+    pub mode: Mode,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`; empty = none (or the file's).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to; empty = none (or the file's).
+    pub connect: Vec<String>,
+    /// A zenoh JSON5 configuration file to start from.
+    pub config_file: Option<PathBuf>,
+}
+
+/// Formats endpoints (already checked by [`parse_endpoint`]) as a JSON array.
+fn json_list(endpoints: &[String]) -> String {
+    let items: Vec<String> = endpoints.iter().map(|e| format!("\"{e}\"")).collect();
+    format!("[{}]", items.join(","))
+}
+
+fn set(config: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), WireError> {
+    config
+        .insert_json5(key, &value)
+        .map_err(|e| WireError::Config {
+            key,
+            value,
+            reason: e.to_string(),
+        })
+}
+
+impl SessionOptions {
+    /// A peer that listens on `endpoint` and connects to nothing (the sim-server's default).
+    pub fn listening(endpoint: &str) -> SessionOptions {
+        SessionOptions {
+            listen: vec![endpoint.to_owned()],
+            ..SessionOptions::default()
+        }
+    }
+
+    /// A peer that connects to `endpoint` and listens on nothing (an agent's default).
+    pub fn connecting(endpoint: &str) -> SessionOptions {
+        SessionOptions {
+            connect: vec![endpoint.to_owned()],
+            ..SessionOptions::default()
+        }
+    }
+
+    /// The zenoh configuration these options describe. Every endpoint is checked with
+    /// [`parse_endpoint`] first; errors name the endpoint, the file or the configuration key.
+    pub fn to_config(&self) -> Result<zenoh::Config, WireError> {
+        let listen = self
+            .listen
+            .iter()
+            .map(|e| parse_endpoint(e))
+            .collect::<Result<Vec<_>, _>>()?;
+        let connect = self
+            .connect
+            .iter()
+            .map(|e| parse_endpoint(e))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| WireError::ConfigFile {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            })?,
+            None => zenoh::Config::default(),
+        };
+        let from_file = self.config_file.is_some();
+        set(&mut config, "mode", format!("\"{}\"", self.mode))?;
+        if !from_file {
+            set(&mut config, "scouting/multicast/enabled", "false".into())?;
+            set(&mut config, "scouting/gossip/enabled", "false".into())?;
+        }
+        if !from_file || !listen.is_empty() {
+            set(&mut config, "listen/endpoints", json_list(&listen))?;
+        }
+        if !from_file || !connect.is_empty() {
+            set(&mut config, "connect/endpoints", json_list(&connect))?;
+        }
+        Ok(config)
+    }
+
+    /// Opens a session with [`SessionOptions::to_config`]. Needs a tokio multi-thread runtime.
+    pub async fn open(&self) -> Result<zenoh::Session, WireError> {
+        let config = self.to_config()?;
+        zenoh::open(config).await.map_err(|e| WireError::Open {
+            mode: self.mode.to_string(),
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+            reason: e.to_string(),
+        })
+    }
+}
+
+fn bad(endpoint: &str, reason: impl Into<String>) -> WireError {
+    WireError::InvalidEndpoint {
+        endpoint: endpoint.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+/// Checks a zenoh endpoint such as `tcp/127.0.0.1:7447`, `udp/[::1]:7447` or
+/// `tcp/localhost:7447` and returns it in zenoh's canonical form.
+///
+/// Accepted: `<protocol>/<host>:<port>` with a protocol of [`PROTOCOLS`], a host that is an IPv4
+/// address, a bracketed IPv6 address or a DNS name, and a port 0–65535; zenoh's optional
+/// `?metadata` and `#config` suffixes are passed through. Anything else is an
+/// [`WireError::InvalidEndpoint`] saying what is wrong.
+pub fn parse_endpoint(s: &str) -> Result<String, WireError> {
+    if s.is_empty() {
+        return Err(bad(
+            s,
+            "empty endpoint; expected e.g. \"tcp/127.0.0.1:7447\"",
+        ));
+    }
+    if s.chars()
+        .any(|c| c.is_whitespace() || c.is_control() || c == '"' || c == '\\')
+    {
+        return Err(bad(
+            s,
+            "must not contain whitespace, control characters, quotes or backslashes",
+        ));
+    }
+    let Some((protocol, rest)) = s.split_once('/') else {
+        return Err(bad(
+            s,
+            "missing protocol; expected <protocol>/<host>:<port>, e.g. \"tcp/127.0.0.1:7447\"",
+        ));
+    };
+    if !PROTOCOLS.contains(&protocol) {
+        return Err(bad(
+            s,
+            format!(
+                "protocol {protocol:?} is not supported by this build (supported: {})",
+                PROTOCOLS.join(", ")
+            ),
+        ));
+    }
+    if rest.is_empty() || rest.starts_with(['?', '#']) {
+        return Err(bad(
+            s,
+            "missing address; expected <host>:<port> after the protocol",
+        ));
+    }
+    // zenoh's own message carries a source location; say what the form is instead.
+    let endpoint = EndPoint::from_str(s).map_err(|_| {
+        bad(
+            s,
+            "not of the form <protocol>/<address>[?<metadata>][#<config>]",
+        )
+    })?;
+    let address = endpoint.address();
+    let address = address.as_str();
+    if address.parse::<SocketAddr>().is_err() {
+        let Some((host, port)) = address.rsplit_once(':') else {
+            return Err(bad(s, "missing port; expected <host>:<port>"));
+        };
+        if port.parse::<u16>().is_err() {
+            return Err(bad(
+                s,
+                format!("port {port:?} is not a number in 0..=65535"),
+            ));
+        }
+        let host_ok = !host.is_empty()
+            && host.len() <= 253
+            && host.split('.').all(|label| {
+                !label.is_empty()
+                    && !label.starts_with('-')
+                    && !label.ends_with('-')
+                    && label
+                        .bytes()
+                        .all(|b| b.is_ascii_alphanumeric() || b == b'-')
+            });
+        if !host_ok {
+            return Err(bad(
+                s,
+                format!(
+                    "host {host:?} is not an IPv4 address, a bracketed IPv6 address or a DNS name"
+                ),
+            ));
+        }
+    }
+    Ok(endpoint.to_string())
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0, read the port, release
+/// it). For tests; another process may take it in between.
+///
+/// # Panics
+/// If no socket can be bound on 127.0.0.1 at all.
+pub fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind(("127.0.0.1", 0))
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("binding a TCP socket on 127.0.0.1:0")
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accepts_good_endpoints() {
+        for ok in [
+            "tcp/127.0.0.1:7447",
+            "udp/127.0.0.1:0",
+            "tcp/[::1]:7447",
+            "tcp/localhost:7447",
+            "tcp/my-host.example.org:65535",
+        ] {
+            assert_eq!(parse_endpoint(ok).unwrap(), ok);
+        }
+    }
+
+    #[test]
+    fn rejects_garbage_with_a_reason() {
+        for (badep, why) in [
+            ("", "empty"),
+            ("127.0.0.1:7447", "missing protocol"),
+            ("tcp/", "missing address"),
+            ("tcp/?a=b", "missing address"),
+            ("tcp/127.0.0.1", "missing port"),
+            ("tcp/127.0.0.1:99999", "port"),
+            ("tcp/127.0.0.1:http", "port"),
+            ("tcp/:7447", "host"),
+            ("tcp/bad_host:1", "host"),
+            ("tcp/a..b:1", "host"),
+            ("foo/1.2.3.4:5", "not supported"),
+            ("tls/127.0.0.1:7447", "not supported"),
+            ("tcp/127.0.0.1 :7447", "whitespace"),
+            ("tcp/\"x\":1", "quotes"),
+            ("garbage", "missing protocol"),
+        ] {
+            let err = parse_endpoint(badep).unwrap_err();
+            let msg = err.to_string();
+            assert!(matches!(err, WireError::InvalidEndpoint { .. }), "{badep}");
+            assert!(msg.contains(why), "{badep:?}: {msg}");
+            assert!(msg.contains(&format!("{badep:?}")), "{msg}");
+        }
+    }
+
+    #[test]
+    fn mode_names() {
+        for m in [Mode::Peer, Mode::Client, Mode::Router] {
+            assert_eq!(m.as_str().parse::<Mode>().unwrap(), m);
+        }
+        assert!("Peer".parse::<Mode>().is_err());
+        assert_eq!(Mode::default(), Mode::Peer);
+    }
+
+    #[test]
+    fn default_config() {
+        let c = SessionOptions::default().to_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"peer\"");
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(c.get_json("connect/endpoints").unwrap(), "[]");
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(c.get_json("scouting/gossip/enabled").unwrap(), "false");
+    }
+
+    #[test]
+    fn explicit_endpoints_and_mode() {
+        let opts = SessionOptions {
+            mode: Mode::Router,
+            listen: vec!["tcp/127.0.0.1:7447".into(), "udp/127.0.0.1:7448".into()],
+            connect: vec!["tcp/127.0.0.1:7449".into()],
+            config_file: None,
+        };
+        let c = opts.to_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"router\"");
+        assert_eq!(
+            c.get_json("listen/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:7447","udp/127.0.0.1:7448"]"#
+        );
+        assert_eq!(
+            c.get_json("connect/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:7449"]"#
+        );
+        let bad = SessionOptions::connecting("tcp/127.0.0.1:x").to_config();
+        assert!(bad.unwrap_err().to_string().contains("tcp/127.0.0.1:x"));
+    }
+
+    #[test]
+    fn missing_config_file_names_the_path() {
+        let opts = SessionOptions {
+            config_file: Some(PathBuf::from("/nonexistent/zenoh.json5")),
+            ..SessionOptions::default()
+        };
+        let err = opts.to_config().unwrap_err();
+        assert!(matches!(err, WireError::ConfigFile { .. }));
+        assert!(
+            err.to_string().contains("/nonexistent/zenoh.json5"),
+            "{err}"
+        );
+    }
+}
