@@ -14,7 +14,7 @@
 //!   vertical corridor offset at which it was first seen (clamped 1 m inside the
 //!   corridor) with v_z = 1 1/s · error, |v_z| ≤ ½ v_max, and the vertical channel is
 //!   served first when the norm is clipped to v_max.
-//! - **Detour** ([`detour`]): the goal-seeking direction slides around obstacle
+//! - **Detour** (`detour`): the goal-seeking direction slides around obstacle
 //!   points ahead (weight 0 at d_scan to 1 at d_min^b), passing on the side it
 //!   already leans to (head-on: towards the corridor axis).
 //! - **Setpoint shaping** (`Memory::shape`): slew limit ½ a_max of the airframe

@@ -41,7 +41,7 @@
 //! - altitude: the neighbour terms use true 3-D distances, but their vertical part is
 //!   replaced by holding the altitude at which the drone was first seen (obstacles are
 //!   full height; the rays are horizontal);
-//! - the γ-agent's direction slides around perceived obstacles ([`super::detour`]),
+//! - the γ-agent's direction slides around perceived obstacles (`controllers::detour`),
 //!   so that the drone does not stop head-on in the local minimum between γ
 //!   attraction and β repulsion;
 //! - the setpoint is slew- and turn-rate limited like the other baselines.

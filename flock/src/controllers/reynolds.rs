@@ -28,7 +28,7 @@
 //! - the neighbour terms use true 3-D offsets but only their horizontal part steers;
 //!   each drone holds the altitude at which it was first seen (obstacles are full
 //!   height, the rays horizontal);
-//! - seeking steers around perceived obstacles ([`super::detour`]): Reynolds'
+//! - seeking steers around perceived obstacles (`controllers::detour`): Reynolds'
 //!   obstacle avoidance turns laterally away from an obstacle in the path;
 //! - the setpoint is slew- and turn-rate limited like the other baselines.
 

@@ -42,7 +42,7 @@
 //!   it was first seen (clamped inside the corridor) with a proportional vertical
 //!   velocity, as the paper's drones did with their own altitude controller;
 //! - the self-propulsion direction ê slides around perceived obstacles
-//!   ([`super::detour`]): its component into an obstacle point ahead is turned onto
+//!   (`controllers::detour`): its component into an obstacle point ahead is turned onto
 //!   the obstacle's tangent, so the flock flows around obstacles instead of stalling
 //!   head-on against a shill agent (the paper's free flock slides along walls because
 //!   its propulsion follows its own velocity);
