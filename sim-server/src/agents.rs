@@ -7,6 +7,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
+/// zenoh runtime of spawned agents (unless `ZENOH_RUNTIME` is already set): every pool
+/// hands over to one app worker, so an agent runs 4 threads instead of 8; this cut the
+/// decision latency and the lockstep tick time with 50 agents on 2 cores (ECOSYSTEM.md).
+pub const AGENT_ZENOH_RUNTIME: &str = "(rx: (handover: app), acc: (handover: app), \
+     tx: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+
 /// The agent processes of one run.
 pub struct Agents {
     children: Vec<Child>,
@@ -40,7 +46,11 @@ impl Agents {
         let bin = agent_binary()?;
         let mut children = Vec::with_capacity(n);
         for i in 0..n {
-            let child = Command::new(&bin)
+            let mut cmd = Command::new(&bin);
+            if std::env::var_os("ZENOH_RUNTIME").is_none() {
+                cmd.env("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME);
+            }
+            let child = cmd
                 .args([
                     "--id",
                     &i.to_string(),
