@@ -72,7 +72,7 @@ for _ in $(seq 1 100); do
   sleep 0.2
   kids=$(pgrep -P "$sim" -x agent || true)
   if [ "$(echo "$kids" | wc -w)" -ge "$RT_AGENTS" ]; then
-    sleep "$(( RT_SECONDS / 2 + 2 ))" # mid-episode
+    sleep "$(( RT_SECONDS / 2 + 1 ))" # mid-episode
     pid=$(echo "$kids" | head -n1)
     rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
     sim_rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$sim/status" 2>/dev/null || true)
@@ -83,11 +83,17 @@ done
 wait "$sim"
 echo "${rss:-} ${sim_rss:-} ${threads:-}" >"$DIR/realtime.rss"
 
+# The release profile keeps line tables (debug = 1): also report the stripped size.
+stripped=""
+if command -v strip >/dev/null && strip -o "$DIR/agent.stripped" "$B/agent" 2>/dev/null; then
+  stripped=$(stat -c %s "$DIR/agent.stripped")
+fi
+
 # ---- 3. the report
-python3 - "$DIR" "$LOCKSTEP_AGENTS" "$B/agent" <<'EOF'
+python3 - "$DIR" "$LOCKSTEP_AGENTS" "$B/agent" "$stripped" <<'EOF'
 import json, os, re, statistics, sys
 
-d, ns, agent_bin = sys.argv[1], sys.argv[2].split(), sys.argv[3]
+d, ns, agent_bin, stripped = sys.argv[1], sys.argv[2].split(), sys.argv[3], sys.argv[4]
 
 def decisions(path):
     p50, p99 = [], []
@@ -153,6 +159,7 @@ out = {
     },
     "agent": {
         "binary_bytes": size,
+        "binary_stripped_bytes": int(stripped) if stripped else None,
         "rss_kib": int(rss[0]) if len(rss) > 0 else None,
         "threads": int(rss[2]) if len(rss) > 2 else None,
         "sim_server_rss_kib": int(rss[1]) if len(rss) > 1 else None,
