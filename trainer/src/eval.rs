@@ -3,8 +3,8 @@
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use anyhow::bail;
-use flock::controllers;
+use anyhow::{bail, Context};
+use flock::controllers::{self, Controller};
 use flock::episode::{self, EpisodeResult};
 use flock::metrics::Summary;
 use flock::rng::episode_seed;
@@ -24,14 +24,43 @@ pub fn load_scenario(path: &Path, agents: Option<usize>) -> anyhow::Result<Scena
     }
 }
 
+/// A controller by name: a rule-based baseline, or `policy:PATH` (a checkpoint,
+/// loaded once by the caller and cloned per episode).
+enum Maker {
+    Baseline,
+    Policy(Box<policy::PolicyController>),
+}
+
+impl Maker {
+    fn new(name: &str, scenario: &Scenario) -> anyhow::Result<Self> {
+        match name.strip_prefix("policy:") {
+            Some(path) => Ok(Maker::Policy(Box::new(
+                policy::PolicyController::load(Path::new(path), scenario)
+                    .with_context(|| format!("--controller {name}"))?,
+            ))),
+            None => {
+                // Fail early on a bad controller name.
+                controllers::by_name(name, scenario)?;
+                Ok(Maker::Baseline)
+            }
+        }
+    }
+
+    fn make(&self, name: &str, scenario: &Scenario) -> anyhow::Result<Box<dyn Controller>> {
+        Ok(match self {
+            Maker::Baseline => controllers::by_name(name, scenario)?,
+            Maker::Policy(p) => Box::new(p.as_ref().clone()),
+        })
+    }
+}
+
 /// Runs the evaluation.
 pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
     let scenario = load_scenario(&a.scenario, a.agents)?;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    // Fail early on a bad controller name.
-    controllers::by_name(&a.controller, &scenario)?;
+    let maker = Maker::new(&a.controller, &scenario)?;
     let bar = indicatif::ProgressBar::new(a.episodes as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -46,7 +75,7 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
     let results: Vec<anyhow::Result<EpisodeResult>> = (0..a.episodes)
         .into_par_iter()
         .map(|k| {
-            let mut c = controllers::by_name(&a.controller, &scenario)?;
+            let mut c = maker.make(&a.controller, &scenario)?;
             let r = episode::run(
                 &scenario,
                 c.as_mut(),

@@ -3,10 +3,12 @@
 //! ```text
 //! trainer eval  --scenario FILE --controller NAME [--episodes N] [--seed S] [--agents N] [--json] [--out DIR]
 //! trainer bench --scenario FILE [--agents N] [--steps K] [--json]
+//! trainer train --scenario FILE [--algo mappo] --out DIR [--steps N] [--seed S] [--resume] [--agents-range MIN..MAX]
 //! ```
 
 mod bench;
 mod eval;
+mod train;
 
 use std::path::PathBuf;
 
@@ -26,6 +28,8 @@ enum Command {
     Eval(EvalArgs),
     /// Measure the model step (single-threaded) and print agent-steps/s and physics steps/s.
     Bench(BenchArgs),
+    /// Train a MAPPO flocking policy (see `train` module docs for the outputs).
+    Train(train::TrainArgs),
 }
 
 /// Arguments of `trainer eval`.
@@ -34,7 +38,8 @@ pub struct EvalArgs {
     /// Scenario TOML file.
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Controller: reynolds | olfati-saber | vasarhelyi.
+    /// Controller: reynolds | olfati-saber | vasarhelyi | policy:PATH (a checkpoint
+    /// folder, `.json` or `.safetensors`).
     #[arg(long)]
     pub controller: String,
     /// Number of episodes.
@@ -76,5 +81,20 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Eval(a) => eval::run(&a),
         Command::Bench(a) => bench::run(&a),
+        Command::Train(a) => {
+            let out = train::run(&a)?;
+            println!("trained {} updates -> {}", out.curve.len(), a.out.display());
+            if let Some(s) = out.eval {
+                println!(
+                    "final evaluation ({} episodes): success {:.3}, collision {:.3}, deconfliction {:.3} -> {}",
+                    s.episodes,
+                    s.success_rate,
+                    s.collision_rate,
+                    s.deconfliction_rate,
+                    a.out.join("eval.json").display()
+                );
+            }
+            Ok(())
+        }
     }
 }

@@ -1,0 +1,362 @@
+//! The networks: a parameter-shared actor and a permutation-invariant centralised
+//! critic, built on candle from explicitly named [`Var`]s (so they can be saved,
+//! loaded and optimised by name).
+//!
+//! - **Actor** π(a | oᵢ): oᵢ → 64 → 64 (tanh) → μ (3, linear); a state-independent
+//!   log-std vector (3). Actions are in units of v_max and clipped to [−1, 1] per
+//!   component before scaling (the log-density is of the unclipped sample).
+//! - **Critic** V(s, oᵢ) (deep set, Zaheer et al. 2017): every flying drone j of the
+//!   same swarm at the same step is embedded, φ(oⱼ) = tanh(W_φ oⱼ + b), the
+//!   embeddings are mean-pooled, and [oᵢ, mean φ] → 64 → 64 (tanh) → value. Mean
+//!   pooling makes it independent of the drones' order and of their number, so one
+//!   critic serves any swarm size.
+//!
+//! Initialisation: orthogonal (gain √2 hidden, 0.01 for μ, 1 for the value), biases
+//! zero, from [`flock::rng::Rng`].
+
+use std::collections::BTreeMap;
+
+use candle_core::{DType, Device, Tensor, Var};
+use flock::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+use crate::init::orthogonal;
+
+/// Sizes of the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetConfig {
+    /// Flat observation length.
+    pub obs_dim: usize,
+    /// Action dimension (3: a velocity).
+    pub action_dim: usize,
+    /// Hidden width of the actor and critic.
+    pub hidden: usize,
+    /// Width of the critic's per-drone embedding φ.
+    pub embed: usize,
+    /// Initial log-std of the horizontal action components.
+    pub log_std_init: f32,
+    /// Initial log-std of the vertical component (smaller: random climbs and
+    /// descents put drones into the ground long before they learn anything).
+    pub log_std_init_z: f32,
+}
+
+impl NetConfig {
+    /// The default sizes for an observation length (MAPPO: hidden 64).
+    pub fn new(obs_dim: usize) -> Self {
+        Self {
+            obs_dim,
+            action_dim: 3,
+            hidden: 64,
+            embed: 64,
+            log_std_init: -1.0,
+            log_std_init_z: -1.7,
+        }
+    }
+
+    /// Name → shape of every parameter, actor first.
+    pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let (d, h, e, a) = (self.obs_dim, self.hidden, self.embed, self.action_dim);
+        let lin = |n: &str, i: usize, o: usize| {
+            [
+                (format!("{n}.weight"), vec![o, i]),
+                (format!("{n}.bias"), vec![o]),
+            ]
+        };
+        let mut v = Vec::new();
+        v.extend(lin("actor.l0", d, h));
+        v.extend(lin("actor.l1", h, h));
+        v.extend(lin("actor.mu", h, a));
+        v.push(("actor.log_std".to_string(), vec![a]));
+        v.extend(lin("critic.phi", d, e));
+        v.extend(lin("critic.l0", d + e, h));
+        v.extend(lin("critic.l1", h, h));
+        v.extend(lin("critic.v", h, 1));
+        v
+    }
+}
+
+/// How the samples of a batch form swarms (groups): the critic pools over a group.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Groups {
+    /// Number of groups G.
+    pub count: usize,
+    /// Largest group size.
+    pub max_size: usize,
+    /// G × max_size sample indices, padded with B (a zero row).
+    pub pad_index: Vec<u32>,
+    /// Size of each group.
+    pub sizes: Vec<f32>,
+    /// Group of each sample.
+    pub sample_group: Vec<u32>,
+}
+
+impl Groups {
+    /// Groups from the group id of each sample (ids need not be dense or sorted).
+    pub fn from_ids(ids: &[u64]) -> Self {
+        let mut dense: BTreeMap<u64, u32> = BTreeMap::new();
+        for id in ids {
+            let n = dense.len() as u32;
+            dense.entry(*id).or_insert(n);
+        }
+        let count = dense.len();
+        let sample_group: Vec<u32> = ids.iter().map(|id| dense[id]).collect();
+        let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
+        for (k, g) in sample_group.iter().enumerate() {
+            members[*g as usize].push(k as u32);
+        }
+        let max_size = members.iter().map(Vec::len).max().unwrap_or(0);
+        let pad = ids.len() as u32;
+        let mut pad_index = Vec::with_capacity(count * max_size);
+        for m in &members {
+            pad_index.extend_from_slice(m);
+            pad_index.extend(std::iter::repeat_n(pad, max_size - m.len()));
+        }
+        Self {
+            count,
+            max_size,
+            pad_index,
+            sizes: members.iter().map(|m| m.len() as f32).collect(),
+            sample_group,
+        }
+    }
+}
+
+/// Actor and critic parameters.
+#[derive(Debug, Clone)]
+pub struct ActorCritic {
+    /// Sizes.
+    pub config: NetConfig,
+    vars: BTreeMap<String, Var>,
+}
+
+fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    x.matmul(&w.t()?)?.broadcast_add(b)
+}
+
+impl ActorCritic {
+    /// Freshly initialised networks (orthogonal, from `seed`).
+    pub fn new(config: NetConfig, seed: u64) -> Result<Self> {
+        let mut rng = Rng::new(seed);
+        let mut vars = BTreeMap::new();
+        for (name, shape) in config.shapes() {
+            let data: Vec<f32> = if name.ends_with(".bias") {
+                vec![0.0; shape[0]]
+            } else if name == "actor.log_std" {
+                (0..shape[0])
+                    .map(|k| {
+                        if k == 2 {
+                            config.log_std_init_z
+                        } else {
+                            config.log_std_init
+                        }
+                    })
+                    .collect()
+            } else {
+                let gain = match name.as_str() {
+                    "actor.mu.weight" => 0.01,
+                    "critic.v.weight" => 1.0,
+                    _ => std::f64::consts::SQRT_2,
+                };
+                orthogonal(shape[0], shape[1], gain, &mut rng)
+            };
+            let t = Tensor::from_vec(data, shape.as_slice(), &Device::Cpu)?;
+            vars.insert(name, Var::from_tensor(&t)?);
+        }
+        Ok(Self { config, vars })
+    }
+
+    /// Networks from named tensors (a loaded checkpoint); `Err((name, msg))` names a
+    /// missing or misshapen tensor.
+    pub fn from_tensors(
+        config: NetConfig,
+        tensors: &std::collections::HashMap<String, Tensor>,
+    ) -> std::result::Result<Self, (String, String)> {
+        let mut vars = BTreeMap::new();
+        for (name, shape) in config.shapes() {
+            let t = tensors
+                .get(&name)
+                .ok_or_else(|| (name.clone(), "missing".to_string()))?;
+            if t.dims() != shape.as_slice() {
+                return Err((name, format!("shape {:?}, expected {shape:?}", t.dims())));
+            }
+            let t = t
+                .to_dtype(DType::F32)
+                .and_then(|t| Var::from_tensor(&t))
+                .map_err(|e| (name.clone(), e.to_string()))?;
+            vars.insert(name, t);
+        }
+        Ok(Self { config, vars })
+    }
+
+    /// All parameters by name (a deep copy of their current values).
+    pub fn tensors(&self) -> Result<BTreeMap<String, Tensor>> {
+        let mut out = BTreeMap::new();
+        for (k, v) in &self.vars {
+            out.insert(k.clone(), v.as_tensor().copy()?);
+        }
+        Ok(out)
+    }
+
+    /// The parameters by name.
+    pub fn vars(&self) -> &BTreeMap<String, Var> {
+        &self.vars
+    }
+
+    fn t(&self, name: &str) -> &Tensor {
+        // Every name used below is in `NetConfig::shapes`, inserted at construction.
+        self.vars[name].as_tensor()
+    }
+
+    /// Action means (B × A, units of v_max) for normalised observations (B × D).
+    pub fn actor_mean(&self, obs: &Tensor) -> Result<Tensor> {
+        let h = linear(obs, self.t("actor.l0.weight"), self.t("actor.l0.bias"))?.tanh()?;
+        let h = linear(&h, self.t("actor.l1.weight"), self.t("actor.l1.bias"))?.tanh()?;
+        Ok(linear(
+            &h,
+            self.t("actor.mu.weight"),
+            self.t("actor.mu.bias"),
+        )?)
+    }
+
+    /// The state-independent log-std (A).
+    pub fn log_std(&self) -> &Tensor {
+        self.t("actor.log_std")
+    }
+
+    /// Values (B, in the critic's normalised units) of normalised observations
+    /// (B × D) whose swarms are `groups`.
+    pub fn values(&self, obs: &Tensor, groups: &Groups) -> Result<Tensor> {
+        let dev = obs.device();
+        let b = obs.dim(0)?;
+        let e = self.config.embed;
+        let phi = linear(obs, self.t("critic.phi.weight"), self.t("critic.phi.bias"))?.tanh()?;
+        let phi = Tensor::cat(&[&phi, &Tensor::zeros((1, e), DType::F32, dev)?], 0)?;
+        let idx = Tensor::from_slice(&groups.pad_index, groups.pad_index.len(), dev)?;
+        let pooled = phi
+            .index_select(&idx, 0)?
+            .reshape((groups.count, groups.max_size, e))?
+            .sum(1)?;
+        let sizes = Tensor::from_slice(&groups.sizes, (groups.count, 1), dev)?;
+        let pooled = pooled.broadcast_div(&sizes)?;
+        let sg = Tensor::from_slice(&groups.sample_group, b, dev)?;
+        let per = pooled.index_select(&sg, 0)?;
+        let x = Tensor::cat(&[obs, &per], 1)?;
+        let h = linear(&x, self.t("critic.l0.weight"), self.t("critic.l0.bias"))?.tanh()?;
+        let h = linear(&h, self.t("critic.l1.weight"), self.t("critic.l1.bias"))?.tanh()?;
+        Ok(linear(&h, self.t("critic.v.weight"), self.t("critic.v.bias"))?.squeeze(1)?)
+    }
+
+    /// Plain-number copy of the actor for fast single-threaded inference.
+    pub fn actor_weights(&self) -> Result<ActorWeights> {
+        let mut layers = Vec::new();
+        for n in ["actor.l0", "actor.l1", "actor.mu"] {
+            let w = self.t(&format!("{n}.weight"));
+            let (o, i) = w.dims2()?;
+            layers.push(Dense {
+                inputs: i,
+                outputs: o,
+                weight: w.flatten_all()?.to_vec1()?,
+                bias: self.t(&format!("{n}.bias")).to_vec1()?,
+            });
+        }
+        Ok(ActorWeights {
+            layers,
+            log_std: self.log_std().to_vec1()?,
+        })
+    }
+}
+
+/// One dense layer on plain numbers (weight row-major, outputs × inputs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    /// Input width.
+    pub inputs: usize,
+    /// Output width.
+    pub outputs: usize,
+    /// Weights, row-major (outputs × inputs).
+    pub weight: Vec<f32>,
+    /// Biases.
+    pub bias: Vec<f32>,
+}
+
+/// The actor on plain numbers: the same function as [`ActorCritic::actor_mean`]
+/// without candle's per-call overhead (a decision takes a few µs on one core).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorWeights {
+    /// Hidden layers (tanh) then the mean layer (linear).
+    pub layers: Vec<Dense>,
+    /// Log-std.
+    pub log_std: Vec<f32>,
+}
+
+impl ActorWeights {
+    /// Action mean of one normalised observation into `out`; `scratch` is reused.
+    pub fn mean(&self, obs: &[f32], scratch: &mut [Vec<f32>; 2], out: &mut [f32]) {
+        let [a, b] = scratch;
+        a.clear();
+        a.extend_from_slice(obs);
+        let last = self.layers.len() - 1;
+        for (k, l) in self.layers.iter().enumerate() {
+            b.clear();
+            for o in 0..l.outputs {
+                let row = &l.weight[o * l.inputs..(o + 1) * l.inputs];
+                let s: f32 = row.iter().zip(a.iter()).map(|(w, x)| w * x).sum::<f32>() + l.bias[o];
+                b.push(if k < last { s.tanh() } else { s });
+            }
+            std::mem::swap(a, b);
+        }
+        out.copy_from_slice(&a[..out.len()]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plain_actor_matches_candle_and_critic_is_permutation_invariant() -> Result<()> {
+        let cfg = NetConfig::new(7);
+        let mut net = ActorCritic::new(cfg, 3)?;
+        // Make the mean layer non-trivial.
+        let t = net.tensors()?;
+        let mut map: std::collections::HashMap<String, Tensor> = t.into_iter().collect();
+        map.insert(
+            "actor.mu.weight".into(),
+            map["actor.mu.weight"].affine(100.0, 0.1)?,
+        );
+        net = ActorCritic::from_tensors(cfg, &map).map_err(|(n, m)| {
+            crate::PolicyError::Candle(candle_core::Error::Msg(format!("{n}: {m}")))
+        })?;
+        let obs: Vec<f32> = (0..21).map(|k| (k as f32 * 0.37).sin()).collect();
+        let x = Tensor::from_slice(&obs, (3, 7), &Device::Cpu)?;
+        let want: Vec<Vec<f32>> = net.actor_mean(&x)?.to_vec2()?;
+        let aw = net.actor_weights()?;
+        let mut scratch = [Vec::new(), Vec::new()];
+        for r in 0..3 {
+            let mut out = [0.0; 3];
+            aw.mean(&obs[r * 7..(r + 1) * 7], &mut scratch, &mut out);
+            for k in 0..3 {
+                assert!((out[k] - want[r][k]).abs() < 1e-5, "{out:?} {:?}", want[r]);
+            }
+        }
+        // Critic: one group of 3; permuting the rows permutes the values.
+        let g = Groups::from_ids(&[4, 4, 4]);
+        let v: Vec<f32> = net.values(&x, &g)?.to_vec1()?;
+        let perm = Tensor::new(&[2u32, 0, 1], &Device::Cpu)?;
+        let vp: Vec<f32> = net.values(&x.index_select(&perm, 0)?, &g)?.to_vec1()?;
+        for (a, b) in [(0, 2), (1, 0), (2, 1)] {
+            assert!((vp[a] - v[b]).abs() < 1e-5);
+        }
+        // Two groups: the first sample's value depends only on its own group.
+        let g2 = Groups::from_ids(&[1, 1, 2]);
+        assert_eq!(g2.count, 2);
+        assert_eq!(g2.pad_index, vec![0, 1, 2, 3]);
+        let v2: Vec<f32> = net.values(&x, &g2)?.to_vec1()?;
+        let x01 = x.narrow(0, 0, 2)?;
+        let v01: Vec<f32> = net.values(&x01, &Groups::from_ids(&[0, 0]))?.to_vec1()?;
+        assert!((v2[0] - v01[0]).abs() < 1e-5 && (v2[1] - v01[1]).abs() < 1e-5);
+        Ok(())
+    }
+}

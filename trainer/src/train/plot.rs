@@ -1,0 +1,87 @@
+//! `training.png`: mean episode return, success rate and collision rate against
+//! agent steps (the thesis's Figure 11), three panels.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+fn fonts() -> anyhow::Result<()> {
+    static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+    DONE.get_or_init(|| {
+        let reg = |style, bytes| {
+            plotters::style::register_font("sans-serif", style, bytes)
+                .map_err(|_| "invalid embedded DejaVu font".to_string())
+        };
+        reg(FontStyle::Normal, dejavu::sans::regular())?;
+        reg(FontStyle::Bold, dejavu::sans::bold())
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+/// Draws the curve (rows of (agent steps, return, success, collision)).
+pub fn training(path: &Path, curve: &[[f64; 4]], scenario: &str) -> anyhow::Result<()> {
+    fonts()?;
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing {}: {e}", path.display());
+    let root = BitMapBackend::new(path, (900, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root
+        .titled(
+            &format!("MAPPO training on {scenario}"),
+            ("sans-serif", 22).into_font(),
+        )
+        .map_err(|e| err(&e))?;
+    let panels = root.split_evenly((3, 1));
+    let x_max = curve.last().map_or(1.0, |r| r[0]).max(1.0);
+    let specs: [(&str, usize, RGBColor); 3] = [
+        ("mean episode return", 1, RGBColor(30, 80, 220)),
+        ("success rate", 2, RGBColor(0, 150, 0)),
+        ("collision rate", 3, RGBColor(214, 39, 40)),
+    ];
+    for (area, (label, col, colour)) in panels.iter().zip(specs) {
+        let (mut lo, mut hi) = if col == 1 {
+            curve
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
+                    (a.min(r[col]), b.max(r[col]))
+                })
+        } else {
+            (0.0, 1.0)
+        };
+        if !lo.is_finite() || !hi.is_finite() {
+            (lo, hi) = (0.0, 1.0);
+        }
+        if hi - lo < 1e-9 {
+            hi = lo + 1.0;
+        }
+        let pad = 0.05 * (hi - lo);
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("agent steps (millions)")
+            .x_label_formatter(&|x| {
+                let d = if x_max >= 1e7 { 0 } else { 2 };
+                format!("{:.*}", d, x / 1e6)
+            })
+            .y_label_formatter(&|y| format!("{y:.1}"))
+            .y_desc(label)
+            .label_style(("sans-serif", 14).into_font())
+            .draw()
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(LineSeries::new(
+                curve.iter().map(|r| (r[0], r[col])),
+                colour.stroke_width(2),
+            ))
+            .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}

@@ -1,0 +1,350 @@
+//! PPO (Schulman et al. 2017) in its MAPPO form (Yu et al. 2021): GAE advantages,
+//! the clipped surrogate, a Huber value loss on normalised returns (ValueNorm),
+//! an entropy bonus, global-norm gradient clipping per network and Adam, over
+//! epochs of minibatches. Minibatches are made of whole swarm-steps (groups), so
+//! the critic's pooling sees every drone of a group.
+
+use std::collections::BTreeMap;
+
+use anyhow::Context;
+use candle_core::{Device, Tensor, Var};
+use flock::rng::Rng;
+use policy::gaussian;
+use policy::net::{ActorCritic, Groups};
+use policy::norm::RunningMeanStd;
+use policy::optim::{clip_grad_norm, Adam};
+use serde::{Deserialize, Serialize};
+
+use super::rollout::Batch;
+
+/// PPO hyperparameters (defaults: MAPPO's, where measurement did not say otherwise).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hyper {
+    /// Discount γ (per decision).
+    pub gamma: f64,
+    /// GAE λ.
+    pub lambda: f64,
+    /// Surrogate clip ε.
+    pub clip: f64,
+    /// Entropy coefficient.
+    pub ent_coef: f64,
+    /// Value-loss coefficient.
+    pub vf_coef: f64,
+    /// Huber δ of the value loss.
+    pub huber_delta: f64,
+    /// Global-norm bound on each network's gradient.
+    pub max_grad_norm: f64,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam ε.
+    pub adam_eps: f64,
+    /// Epochs per update.
+    pub epochs: usize,
+    /// Minibatches per epoch.
+    pub minibatches: usize,
+    /// Episodes (environments) collected per update.
+    pub envs: usize,
+    /// Control ticks a decision is held.
+    pub action_repeat: u32,
+    /// Setpoint smoothing α (see `policy::controller`).
+    pub action_smoothing: f64,
+    /// Hidden width.
+    pub hidden: usize,
+    /// Initial log-std (horizontal).
+    pub log_std_init: f32,
+    /// Initial log-std (vertical).
+    pub log_std_init_z: f32,
+}
+
+impl Default for Hyper {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            lambda: 0.95,
+            clip: 0.2,
+            ent_coef: 0.01,
+            vf_coef: 1.0,
+            huber_delta: 10.0,
+            max_grad_norm: 10.0,
+            lr: 5e-4,
+            adam_eps: 1e-5,
+            epochs: 5,
+            minibatches: 4,
+            envs: 8,
+            action_repeat: 5,
+            action_smoothing: 0.5,
+            hidden: 64,
+            log_std_init: -1.6,
+            log_std_init_z: -2.0,
+        }
+    }
+}
+
+/// GAE(γ, λ) advantages of one agent's trajectory: `rewards[t]`, `values[t]` =
+/// V(s_t), and `bootstrap` = V(s_T) after the last step (0 when the trajectory
+/// ended in a terminal state: arrival or collision; V of the last observation when
+/// it was cut by the timeout).
+///
+/// δ_t = r_t + γ V(s_{t+1}) − V(s_t), A_t = δ_t + γλ A_{t+1}; returns = A + V.
+pub fn gae(rewards: &[f32], values: &[f32], bootstrap: f32, gamma: f64, lambda: f64) -> Vec<f32> {
+    let n = rewards.len();
+    let mut adv = vec![0.0f32; n];
+    let mut next_v = f64::from(bootstrap);
+    let mut next_a = 0.0f64;
+    for t in (0..n).rev() {
+        let v = f64::from(values[t]);
+        let delta = f64::from(rewards[t]) + gamma * next_v - v;
+        next_a = delta + gamma * lambda * next_a;
+        adv[t] = next_a as f32;
+        next_v = v;
+    }
+    adv
+}
+
+/// The clipped surrogate loss −mean(min(ρA, clip(ρ, 1 − ε, 1 + ε)A)), ρ = exp(new − old),
+/// and ρ itself.
+pub fn clipped_surrogate(
+    logp_new: &Tensor,
+    logp_old: &Tensor,
+    adv: &Tensor,
+    clip: f64,
+) -> candle_core::Result<(Tensor, Tensor)> {
+    let ratio = logp_new.sub(logp_old)?.exp()?;
+    let s1 = ratio.mul(adv)?;
+    let s2 = ratio.clamp(1.0 - clip, 1.0 + clip)?.mul(adv)?;
+    let loss = s1.minimum(&s2)?.mean_all()?.neg()?;
+    Ok((loss, ratio))
+}
+
+/// Huber loss (δ) of `err`, averaged.
+pub fn huber(err: &Tensor, delta: f64) -> candle_core::Result<Tensor> {
+    let a = err.abs()?;
+    let quad = a.clamp(0.0, delta)?;
+    let lin = a.sub(&quad)?;
+    (quad.sqr()?.affine(0.5, 0.0)? + lin.affine(delta, 0.0)?)?.mean_all()
+}
+
+/// Averages of one update.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss (normalised units).
+    pub value_loss: f64,
+    /// Entropy.
+    pub entropy: f64,
+    /// Approximate KL(old ‖ new), mean of (ρ − 1) − ln ρ.
+    pub approx_kl: f64,
+    /// Share of samples with |ρ − 1| > ε.
+    pub clip_frac: f64,
+    /// Actor gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Mean action std after the update.
+    pub std: f64,
+}
+
+fn shuffle(v: &mut [usize], rng: &mut Rng) {
+    for i in (1..v.len()).rev() {
+        let j = rng.below(i + 1);
+        v.swap(i, j);
+    }
+}
+
+/// One PPO update on `batch` (advantages and returns already computed; the value
+/// normaliser already updated with the returns).
+pub fn update(
+    net: &ActorCritic,
+    opt: &mut Adam,
+    batch: &Batch,
+    value_norm: &RunningMeanStd,
+    h: &Hyper,
+    rng: &mut Rng,
+) -> anyhow::Result<UpdateStats> {
+    let dev = Device::Cpu;
+    let n = batch.len();
+    let d = batch.obs_dim;
+    // Normalised advantages over the whole batch.
+    let mean = batch.advantages.iter().map(|x| f64::from(*x)).sum::<f64>() / n.max(1) as f64;
+    let var = batch
+        .advantages
+        .iter()
+        .map(|x| (f64::from(*x) - mean).powi(2))
+        .sum::<f64>()
+        / n.max(1) as f64;
+    let sd = var.sqrt() + 1e-8;
+    let adv: Vec<f32> = batch
+        .advantages
+        .iter()
+        .map(|x| ((f64::from(*x) - mean) / sd) as f32)
+        .collect();
+    let targets: Vec<f32> = batch
+        .returns
+        .iter()
+        .map(|r| value_norm.normalize_scalar(f64::from(*r)) as f32)
+        .collect();
+    // Samples of each group.
+    let mut by_group: BTreeMap<u64, Vec<usize>> = BTreeMap::new();
+    for (k, g) in batch.group.iter().enumerate() {
+        by_group.entry(*g).or_default().push(k);
+    }
+    let groups: Vec<&Vec<usize>> = by_group.values().collect();
+    let actor: Vec<&Var> = net
+        .vars()
+        .iter()
+        .filter(|(k, _)| k.starts_with("actor."))
+        .map(|(_, v)| v)
+        .collect();
+    let critic: Vec<&Var> = net
+        .vars()
+        .iter()
+        .filter(|(k, _)| k.starts_with("critic."))
+        .map(|(_, v)| v)
+        .collect();
+    let mut st = UpdateStats::default();
+    let mut count = 0usize;
+    let mbs = h.minibatches.clamp(1, groups.len().max(1));
+    for _ in 0..h.epochs {
+        let mut order: Vec<usize> = (0..groups.len()).collect();
+        shuffle(&mut order, rng);
+        for m in 0..mbs {
+            let idx: Vec<usize> = order
+                .iter()
+                .skip(m)
+                .step_by(mbs)
+                .flat_map(|g| groups[*g].iter().copied())
+                .collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let b = idx.len();
+            let mut x = Vec::with_capacity(b * d);
+            let mut a = Vec::with_capacity(b * 3);
+            let (mut lo, mut ad, mut tg, mut gid) = (
+                Vec::with_capacity(b),
+                Vec::with_capacity(b),
+                Vec::with_capacity(b),
+                Vec::with_capacity(b),
+            );
+            for &k in &idx {
+                x.extend_from_slice(&batch.obs[k * d..(k + 1) * d]);
+                a.extend_from_slice(&batch.actions[k * 3..(k + 1) * 3]);
+                lo.push(batch.logp[k]);
+                ad.push(adv[k]);
+                tg.push(targets[k]);
+                gid.push(batch.group[k]);
+            }
+            let x = Tensor::from_vec(x, (b, d), &dev)?;
+            let a = Tensor::from_vec(a, (b, 3), &dev)?;
+            let lo = Tensor::from_vec(lo, b, &dev)?;
+            let ad = Tensor::from_vec(ad, b, &dev)?;
+            let tg = Tensor::from_vec(tg, b, &dev)?;
+            let groups = Groups::from_ids(&gid);
+            let mu = net.actor_mean(&x)?;
+            let logp = gaussian::log_prob(&mu, net.log_std(), &a)?;
+            let (pl, ratio) = clipped_surrogate(&logp, &lo, &ad, h.clip)?;
+            let v = net.values(&x, &groups)?;
+            let vl = huber(&v.sub(&tg)?, h.huber_delta)?;
+            let ent = gaussian::entropy(net.log_std())?;
+            let loss =
+                (pl.clone() + vl.affine(h.vf_coef, 0.0)?)?.sub(&ent.affine(h.ent_coef, 0.0)?)?;
+            let mut grads = loss.backward().context("backward")?;
+            let gn = clip_grad_norm(&mut grads, actor.iter().copied(), h.max_grad_norm)?;
+            clip_grad_norm(&mut grads, critic.iter().copied(), h.max_grad_norm)?;
+            opt.step(net.vars(), &grads)?;
+            // Statistics.
+            let r: Vec<f32> = ratio.to_vec1()?;
+            let kl = r
+                .iter()
+                .map(|x| f64::from(*x) - 1.0 - f64::from(*x).ln())
+                .sum::<f64>()
+                / b as f64;
+            let cf = r
+                .iter()
+                .filter(|x| (f64::from(**x) - 1.0).abs() > h.clip)
+                .count() as f64
+                / b as f64;
+            st.policy_loss += f64::from(pl.to_scalar::<f32>()?);
+            st.value_loss += f64::from(vl.to_scalar::<f32>()?);
+            st.entropy += f64::from(ent.to_scalar::<f32>()?);
+            st.approx_kl += kl;
+            st.clip_frac += cf;
+            st.grad_norm += gn;
+            count += 1;
+        }
+    }
+    let c = count.max(1) as f64;
+    st.policy_loss /= c;
+    st.value_loss /= c;
+    st.entropy /= c;
+    st.approx_kl /= c;
+    st.clip_frac /= c;
+    st.grad_norm /= c;
+    let ls: Vec<f32> = net.log_std().to_vec1()?;
+    st.std = ls.iter().map(|s| f64::from(s.exp())).sum::<f64>() / ls.len().max(1) as f64;
+    Ok(st)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_hand_computed_values() {
+        // γ = 0.9, λ = 0.8; r = (1, 0, 2), V = (0.5, 1.0, 1.5).
+        // Terminal (bootstrap 0):
+        // δ₂ = 2 − 1.5 = 0.5                A₂ = 0.5
+        // δ₁ = 0 + 0.9·1.5 − 1.0 = 0.35      A₁ = 0.35 + 0.72·0.5 = 0.71
+        // δ₀ = 1 + 0.9·1.0 − 0.5 = 1.4       A₀ = 1.4 + 0.72·0.71 = 1.9112
+        let a = gae(&[1.0, 0.0, 2.0], &[0.5, 1.0, 1.5], 0.0, 0.9, 0.8);
+        for (x, y) in a.iter().zip([1.9112f32, 0.71, 0.5]) {
+            assert!((x - y).abs() < 1e-5, "{a:?}");
+        }
+        // Returns = A + V = (2.4112, 1.71, 2.0).
+        // Truncated with V(s_T) = 2: δ₂ = 2 + 1.8 − 1.5 = 2.3, A₁ = 0.35 + 0.72·2.3 = 2.006,
+        // A₀ = 1.4 + 0.72·2.006 = 2.84432.
+        let a = gae(&[1.0, 0.0, 2.0], &[0.5, 1.0, 1.5], 2.0, 0.9, 0.8);
+        for (x, y) in a.iter().zip([2.84432f32, 2.006, 2.3]) {
+            assert!((x - y).abs() < 1e-5, "{a:?}");
+        }
+        // λ = 1, V = 0: discounted returns. r = (1, 1), γ = 0.5 → (1.5, 1).
+        let a = gae(&[1.0, 1.0], &[0.0, 0.0], 0.0, 0.5, 1.0);
+        assert_eq!(a, vec![1.5, 1.0]);
+    }
+
+    #[test]
+    fn clipped_objective_and_its_gradient_on_a_tiny_batch() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        // Old log-probs 0; new ones give ratios (1.5, 0.5, 1.5, 1.1), A = (1, 1, −1, 2), ε = 0.2.
+        // min(ρA, clip(ρ)A) per sample: (1.2, 0.5, −1.5, 2.2) → loss = −(2.4)/4 = −0.6.
+        // d loss / d logp_new = −ρA/4 where the unclipped term is the minimum, else 0:
+        // sample 0: clipped (1.2 < 1.5) → 0; sample 1: 0.5 < 0.8 → −0.5/4 = −0.125;
+        // sample 2: −1.5 < −1.2 → +1.5/4 = 0.375; sample 3: inside the clip → −2.2/4 = −0.55.
+        let lp = Var::new(&[1.5f32.ln(), 0.5f32.ln(), 1.5f32.ln(), 1.1f32.ln()], &dev)?;
+        let old = Tensor::zeros(4, candle_core::DType::F32, &dev)?;
+        let adv = Tensor::new(&[1.0f32, 1.0, -1.0, 2.0], &dev)?;
+        let (loss, ratio) = clipped_surrogate(lp.as_tensor(), &old, &adv, 0.2)?;
+        assert!((loss.to_scalar::<f32>()? + 0.6).abs() < 1e-5);
+        let r: Vec<f32> = ratio.to_vec1()?;
+        assert!((r[0] - 1.5).abs() < 1e-5 && (r[1] - 0.5).abs() < 1e-5);
+        let g = loss.backward()?;
+        let gl: Vec<f32> = g
+            .get(lp.as_tensor())
+            .map(|t| t.to_vec1())
+            .transpose()?
+            .unwrap_or_default();
+        for (x, y) in gl.iter().zip([0.0f32, -0.125, 0.375, -0.55]) {
+            assert!((x - y).abs() < 1e-5, "{gl:?}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn huber_is_quadratic_then_linear() -> candle_core::Result<()> {
+        let e = Tensor::new(&[0.5f32, -3.0], &Device::Cpu)?;
+        // δ = 1: 0.5·0.25 = 0.125 and 1·(3 − 0.5) = 2.5 → mean 1.3125.
+        let l: f32 = huber(&e, 1.0)?.to_scalar()?;
+        assert!((l - 1.3125).abs() < 1e-6);
+        Ok(())
+    }
+}

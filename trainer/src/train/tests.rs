@@ -1,0 +1,81 @@
+//! Bounded end-to-end runs of the trainer on a tiny scenario.
+
+use super::*;
+
+fn args(out: &Path, steps: u64) -> TrainArgs {
+    TrainArgs {
+        scenario: PathBuf::from("../configs/scenarios/open-5.toml"),
+        algo: "mappo".into(),
+        out: out.to_path_buf(),
+        steps,
+        seed: 3,
+        resume: false,
+        agents_range: Some("3..3".into()),
+        max_time_s: Some(6.0),
+        threads: 2,
+        envs: Some(4),
+        epochs: Some(4),
+        minibatches: Some(2),
+        lr: Some(1e-3),
+        ent_coef: None,
+        action_repeat: None,
+        action_smoothing: None,
+        hidden: Some(32),
+        eval_episodes: 0,
+    }
+}
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("trainer-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn smoke_run_on_a_tiny_scenario_improves_the_return() {
+    // open-5 with 3 drones and a 6 s timeout: 900 agent steps per episode, 3600 per update.
+    let out = tmp("smoke");
+    let r = run(&args(&out, 3600 * 30)).expect("train");
+    let c = &r.curve;
+    assert!(c.len() >= 30, "{}", c.len());
+    let first: f64 = c[..3].iter().map(|r| r[1]).sum::<f64>() / 3.0;
+    let last: f64 = c[c.len() - 3..].iter().map(|r| r[1]).sum::<f64>() / 3.0;
+    assert!(last > first + 5.0, "return {first:.2} → {last:.2}");
+    for f in [
+        "metrics.csv",
+        "training.png",
+        "policy.json",
+        "policy.safetensors",
+        "train_state.json",
+    ] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn resume_after_n_updates_equals_an_uninterrupted_run() {
+    let (a, b) = (tmp("resume-a"), tmp("resume-b"));
+    let steps = 3600 * 2;
+    run(&args(&a, steps)).expect("uninterrupted");
+    run(&args(&b, 3600)).expect("first half");
+    let mut more = args(&b, steps);
+    more.resume = true;
+    run(&more).expect("resumed");
+    let wa = std::fs::read(a.join("policy.safetensors")).expect("a");
+    let wb = std::fs::read(b.join("policy.safetensors")).expect("b");
+    assert!(wa == wb, "weights differ after resume");
+    let sa = std::fs::read(a.join("train_state.safetensors")).expect("a");
+    let sb = std::fs::read(b.join("train_state.safetensors")).expect("b");
+    assert!(sa == sb, "optimiser state differs after resume");
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn parse_range_accepts_min_max_and_rejects_nonsense() {
+    assert_eq!(parse_range("5..20").expect("ok"), [5, 20]);
+    assert_eq!(parse_range("5..=5").expect("ok"), [5, 5]);
+    assert!(parse_range("20..5").is_err());
+    assert!(parse_range("x").is_err());
+}
