@@ -6,7 +6,7 @@
 //! limit and kills it on expiry, so no test can hang.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -65,4 +65,128 @@ pub fn run_bounded(mut cmd: Command, limit: Duration) -> Output {
             None => std::thread::sleep(Duration::from_millis(20)),
         }
     }
+}
+
+/// A fresh, empty directory `<suite>-<name>-<pid>` under the target's temp dir.
+pub fn fresh_dir(suite: &str, name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("starling-{suite}-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create temp dir");
+    d
+}
+
+/// A child process whose stdout/stderr go to files; killed on drop.
+pub struct Proc {
+    /// Name used in messages and file names.
+    pub name: String,
+    /// The process.
+    pub child: Child,
+    stdout: PathBuf,
+    stderr: PathBuf,
+}
+
+impl Proc {
+    /// Starts `cmd` in the repository root, stdout/stderr to `dir/<name>.stdout|stderr`.
+    pub fn start(mut cmd: Command, dir: &Path, name: &str) -> Proc {
+        let stdout = dir.join(format!("{name}.stdout"));
+        let stderr = dir.join(format!("{name}.stderr"));
+        cmd.current_dir(root())
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
+            .stderr(std::fs::File::create(&stderr).expect("stderr file"));
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        Proc {
+            name: name.to_string(),
+            child,
+            stdout,
+            stderr,
+        }
+    }
+
+    /// Everything written to stdout so far.
+    pub fn stdout(&self) -> String {
+        std::fs::read_to_string(&self.stdout).unwrap_or_default()
+    }
+
+    /// Everything written to stderr so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// Whether it has not exited yet.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Waits for the process to exit; kills it and panics past `limit`.
+    pub fn wait(&mut self, limit: Duration) -> ExitStatus {
+        let t = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().expect("try_wait") {
+                return st;
+            }
+            if t.elapsed() > limit {
+                self.kill();
+                panic!(
+                    "{} ran past {limit:?}; stderr:\n{}",
+                    self.name,
+                    self.stderr()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for a successful exit.
+    pub fn wait_ok(&mut self, limit: Duration) {
+        let st = self.wait(limit);
+        assert!(
+            st.success(),
+            "{} exited with {st}; stderr:\n{}",
+            self.name,
+            self.stderr()
+        );
+    }
+
+    /// SIGKILL (no goodbye on the wire) and reap.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// The Python interpreter with the test peers (eclipse-zenoh, pymavlink, mavsdk), or a
+/// failure that says how to get one: `$STARLING_PYTHON` if set, else `.venv/bin/python`
+/// in the repository root. `modules` are the imports the caller needs.
+///
+/// # Panics
+/// If the interpreter cannot import every module in `modules`.
+pub fn python(modules: &[&str]) -> PathBuf {
+    let (py, from) = match std::env::var_os("STARLING_PYTHON") {
+        Some(p) => (PathBuf::from(p), "$STARLING_PYTHON"),
+        None => (root().join(".venv/bin/python"), ".venv/bin/python"),
+    };
+    let imports = format!("import {}", modules.join(", "));
+    let ok = Command::new(&py)
+        .args(["-c", &imports])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{} ({from}) cannot `{imports}`: run `.ci/run`, or in the repository root \
+         `python3 -m venv .venv && .venv/bin/pip install -r tests/python/requirements.txt` \
+         (or point STARLING_PYTHON at an interpreter that has them)",
+        py.display()
+    );
+    py
 }

@@ -10,12 +10,12 @@
 //! leaves nothing behind; every wait has a hard limit.
 
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use starling_tests::{bin, root, run_bounded};
+use starling_tests::{bin, fresh_dir, root, run_bounded, Proc};
 use wire::{
     ClockMsg, ClockPhase, EventKindMsg, EventMsg, Keys, SessionOptions, SetpointKindMsg,
     SetpointMsg, WireMsg, YawMsg,
@@ -24,97 +24,6 @@ use zenoh::Wait;
 
 /// Hard limit of any single wait in these tests.
 const LIMIT: Duration = Duration::from_secs(120);
-
-/// A fresh, empty directory for one test.
-fn fresh_dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("zenoh-faults-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("create temp dir");
-    d
-}
-
-/// A child process whose stdout/stderr go to files; killed on drop.
-struct Proc {
-    name: String,
-    child: Child,
-    stdout: PathBuf,
-    stderr: PathBuf,
-}
-
-impl Proc {
-    fn start(mut cmd: Command, dir: &Path, name: &str) -> Proc {
-        let stdout = dir.join(format!("{name}.stdout"));
-        let stderr = dir.join(format!("{name}.stderr"));
-        cmd.current_dir(root())
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
-            .stderr(std::fs::File::create(&stderr).expect("stderr file"));
-        let child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
-        Proc {
-            name: name.to_string(),
-            child,
-            stdout,
-            stderr,
-        }
-    }
-
-    fn stdout(&self) -> String {
-        std::fs::read_to_string(&self.stdout).unwrap_or_default()
-    }
-
-    fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.stderr).unwrap_or_default()
-    }
-
-    fn running(&mut self) -> bool {
-        matches!(self.child.try_wait(), Ok(None))
-    }
-
-    /// Waits for the process to exit; kills it and panics past `limit`.
-    fn wait(&mut self, limit: Duration) -> ExitStatus {
-        let t = Instant::now();
-        loop {
-            if let Some(st) = self.child.try_wait().expect("try_wait") {
-                return st;
-            }
-            if t.elapsed() > limit {
-                self.kill();
-                panic!(
-                    "{} ran past {limit:?}; stderr:\n{}",
-                    self.name,
-                    self.stderr()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    /// Waits for a successful exit.
-    fn wait_ok(&mut self, limit: Duration) {
-        let st = self.wait(limit);
-        assert!(
-            st.success(),
-            "{} exited with {st}; stderr:\n{}",
-            self.name,
-            self.stderr()
-        );
-    }
-
-    /// SIGKILL (no goodbye on the wire) and reap.
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
 
 fn endpoint() -> String {
     format!("tcp/127.0.0.1:{}", wire::free_tcp_port())
@@ -255,7 +164,7 @@ fn scenario_copy(dir: &Path, base: &str, from: &str, to: &str) -> String {
 
 #[test]
 fn killed_agents_fall_to_failsafe_the_rest_fly_on_and_a_restarted_one_rejoins() {
-    let dir = fresh_dir("kill");
+    let dir = fresh_dir("zenoh-faults", "kill");
     let out = dir.join("out");
     let swarm = "faults-kill";
     let keys = Keys::with_default_prefix(swarm).expect("keys");
@@ -433,7 +342,7 @@ fn garbage(keys: &Keys) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn garbage_on_setpoint_keys_is_rejected_and_changes_nothing() {
-    let dir = fresh_dir("garbage");
+    let dir = fresh_dir("zenoh-faults", "garbage");
     let out = dir.join("out");
     let swarm = "faults-garbage";
     let keys = Keys::with_default_prefix(swarm).expect("keys");
@@ -517,7 +426,7 @@ fn garbage_on_setpoint_keys_is_rejected_and_changes_nothing() {
 
 #[test]
 fn agents_wait_for_a_restarted_sim_server_and_resume() {
-    let dir = fresh_dir("restart");
+    let dir = fresh_dir("zenoh-faults", "restart");
     let swarm = "faults-restart";
     let keys = Keys::with_default_prefix(swarm).expect("keys");
     let ep = endpoint();

@@ -9,8 +9,7 @@
 //! install it (`.ci/run` does).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use flock::controllers::{self, Action};
@@ -18,7 +17,7 @@ use flock::env::{Env, Status};
 use flock::rng::episode_seed;
 use flock::scenario::Scenario;
 use serde_json::Value;
-use starling_tests::{bin, root};
+use starling_tests::{bin, fresh_dir, python, root, Proc};
 
 const LIMIT: Duration = Duration::from_secs(120);
 const AGENTS: usize = 8;
@@ -26,100 +25,6 @@ const TICKS: u64 = 30;
 const SEED: u64 = 4;
 const SWARM: &str = "interop";
 const SCENARIO: &str = "configs/scenarios/open-5.toml";
-
-/// A child process whose stdout/stderr go to files; killed on drop.
-struct Proc {
-    name: String,
-    child: Child,
-    stdout: PathBuf,
-    stderr: PathBuf,
-}
-
-impl Proc {
-    fn start(mut cmd: Command, dir: &Path, name: &str) -> Proc {
-        let stdout = dir.join(format!("{name}.stdout"));
-        let stderr = dir.join(format!("{name}.stderr"));
-        cmd.current_dir(root())
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
-            .stderr(std::fs::File::create(&stderr).expect("stderr file"));
-        let child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
-        Proc {
-            name: name.to_string(),
-            child,
-            stdout,
-            stderr,
-        }
-    }
-
-    fn stdout(&self) -> String {
-        std::fs::read_to_string(&self.stdout).unwrap_or_default()
-    }
-
-    fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.stderr).unwrap_or_default()
-    }
-
-    fn wait(&mut self, limit: Duration) -> ExitStatus {
-        let t = Instant::now();
-        loop {
-            if let Some(st) = self.child.try_wait().expect("try_wait") {
-                return st;
-            }
-            if t.elapsed() > limit {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                panic!(
-                    "{} ran past {limit:?}; stderr:\n{}",
-                    self.name,
-                    self.stderr()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn wait_ok(&mut self, limit: Duration) {
-        let st = self.wait(limit);
-        assert!(
-            st.success(),
-            "{} exited with {st}; stderr:\n{}",
-            self.name,
-            self.stderr()
-        );
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// The Python interpreter with eclipse-zenoh, or a failure that says how to get one.
-fn python() -> PathBuf {
-    let (py, from) = match std::env::var_os("STARLING_PYTHON") {
-        Some(p) => (PathBuf::from(p), "$STARLING_PYTHON"),
-        None => (root().join(".venv/bin/python"), ".venv/bin/python"),
-    };
-    let ok = Command::new(&py)
-        .args(["-c", "import zenoh"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        ok,
-        "{} ({from}) cannot `import zenoh`: run `.ci/run`, or in the repository root \
-         `python3 -m venv .venv && .venv/bin/pip install 'eclipse-zenoh>=1.10,<1.11'` \
-         (or point STARLING_PYTHON at an interpreter that has eclipse-zenoh)",
-        py.display()
-    );
-    py
-}
 
 fn f64s(v: &Value) -> Vec<f64> {
     v.as_array()
@@ -138,11 +43,8 @@ fn assert_close(what: &str, got: &[f64], want: &[f64]) {
 
 #[test]
 fn python_subscriber_decodes_live_state_batches() {
-    let py = python();
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("zenoh-interop-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let py = python(&["zenoh"]);
+    let dir = fresh_dir("zenoh-interop", "states");
     let ep = format!("tcp/127.0.0.1:{}", wire::free_tcp_port());
     // Build everything first: the sim-server waits only so long for its agents.
     let agent = bin("agent", "agent");

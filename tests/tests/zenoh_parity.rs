@@ -2,11 +2,10 @@
 //! Zenoh on 127.0.0.1) reproduces `trainer eval` in-process byte for byte — the same
 //! `episodes.csv`, `final_positions.csv` and `events.csv`, and the same JSON metrics.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use starling_tests::{bin, root, run_bounded};
+use starling_tests::{bin, fresh_dir, root, run_bounded};
 
 const LIMIT: Duration = Duration::from_secs(300);
 
@@ -23,15 +22,6 @@ const RUNTIME_FIELDS: &[&str] = &[
     "failsafe_events",
     "rejected_setpoints",
 ];
-
-/// A fresh, empty directory for one test.
-fn fresh_dir(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("zenoh-parity-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("create temp dir");
-    d
-}
 
 fn json_of(out: &std::process::Output, what: &str) -> serde_json::Value {
     assert!(
@@ -51,7 +41,7 @@ fn json_of(out: &std::process::Output, what: &str) -> serde_json::Value {
 
 /// Runs both and checks parity. `common` are the arguments both take.
 fn assert_parity(name: &str, common: &[&str], agents: usize) {
-    let dir = fresh_dir(name);
+    let dir = fresh_dir("zenoh-parity", name);
     let (sim_out, eval_out) = (dir.join("sim"), dir.join("eval"));
     let swarm = format!("parity-{name}");
 
@@ -124,7 +114,7 @@ fn lockstep_obstacles_5_matches_trainer_eval() {
 #[test]
 fn lockstep_8_agents_with_packet_loss_matches_trainer_eval() {
     // The loss model is a seeded hash both sides share: parity holds with loss too.
-    let dir = fresh_dir("loss-scenario");
+    let dir = fresh_dir("zenoh-parity", "loss-scenario");
     let text =
         std::fs::read_to_string(root().join("configs/scenarios/open-5.toml")).expect("open-5.toml");
     let lossy = text.replace("packet_loss = 0.0", "packet_loss = 0.2");
