@@ -34,11 +34,23 @@ enum Inbound {
 /// The current mission, ready to fly.
 struct Flight {
     episode: u32,
+    /// Lockstep: decide on the states of exactly the clock's tick. Real time: on the
+    /// latest fresh state of each drone (see [`Latest`]).
+    lockstep: bool,
     scenario: Scenario,
     comm: CommModel,
     corridor: Corridor,
     goal: Vector3<f64>,
     controller: Box<dyn Controller>,
+}
+
+/// The latest state heard of one drone (real time), with its batch's episode and tick
+/// and when it arrived.
+struct Latest {
+    state: DroneStateMsg,
+    episode: u32,
+    tick: u64,
+    at: Instant,
 }
 
 /// Cell subscriptions: either every cell (until the drone has found itself) or the
@@ -186,7 +198,9 @@ fn decide_loop(
     // Latest batch per cell (tick-tagged), own scan, and past neighbour snapshots for
     // the communication delay.
     let mut batches: BTreeMap<(i32, i32), StateBatchMsg> = BTreeMap::new();
-    let mut scan: Option<ScanMsg> = None;
+    let mut scan: Option<(ScanMsg, Instant)> = None;
+    let mut latest: BTreeMap<u32, Latest> = BTreeMap::new();
+    let stale = std::time::Duration::from_secs_f64(args.stale_s);
     let mut history: VecDeque<(u64, Vec<DroneStateMsg>)> = VecDeque::new();
     let mut latencies: Vec<f64> = Vec::new();
     let mut cands: Vec<(f64, usize)> = Vec::new();
@@ -223,10 +237,12 @@ fn decide_loop(
                 cells.subs = subscribe_cells(session, keys, &tx, Some(c))?;
                 cells.center = Some(c);
                 batches.clear();
+                latest.clear();
                 history.clear();
                 scan = None;
                 flight = Some(Flight {
                     episode: m.episode,
+                    lockstep: m.lockstep,
                     comm: CommModel::new(&scenario.config.sensing, m.episode_seed),
                     corridor: Corridor::of(&scenario),
                     goal: Vector3::from(scenario.config.goal.position_enu_m),
@@ -244,6 +260,23 @@ fn decide_loop(
                 })?;
             }
             Inbound::Batch(b) => {
+                let now = Instant::now();
+                for st in &b.states {
+                    let keep = latest.get(&st.id).is_some_and(|old| {
+                        old.episode == b.episode && old.tick > b.tick && now - old.at <= stale
+                    });
+                    if !keep {
+                        latest.insert(
+                            st.id,
+                            Latest {
+                                state: st.clone(),
+                                episode: b.episode,
+                                tick: b.tick,
+                                at: now,
+                            },
+                        );
+                    }
+                }
                 let newer = batches.get(&b.cell).is_none_or(|old| {
                     (old.episode, old.tick) <= (b.episode, b.tick) || old.episode != b.episode
                 });
@@ -251,7 +284,7 @@ fn decide_loop(
                     batches.insert(b.cell, b);
                 }
             }
-            Inbound::Scan(s) => scan = Some(s),
+            Inbound::Scan(s) => scan = Some((s, Instant::now())),
             Inbound::Clock(c) => match c.phase {
                 ClockPhase::Shutdown => break,
                 ClockPhase::EpisodeEnd => {}
@@ -261,11 +294,21 @@ fn decide_loop(
                         continue;
                     };
                     let k = c.tick;
-                    let current: Vec<&DroneStateMsg> = batches
-                        .values()
-                        .filter(|b| b.episode == c.episode && b.tick == k)
-                        .flat_map(|b| b.states.iter())
-                        .collect();
+                    let current: Vec<&DroneStateMsg> = if f.lockstep {
+                        batches
+                            .values()
+                            .filter(|b| b.episode == c.episode && b.tick == k)
+                            .flat_map(|b| b.states.iter())
+                            .collect()
+                    } else {
+                        // Real time: the newest state of each drone, if fresh (the
+                        // sim-server's batches or bridges' batches of one).
+                        latest
+                            .values()
+                            .filter(|l| l.episode == c.episode && t0 - l.at <= stale)
+                            .map(|l| &l.state)
+                            .collect()
+                    };
                     let Some(own) = current.iter().find(|s| s.id == me).copied() else {
                         // Not found where we looked (we joined late or moved far): look
                         // everywhere until we find ourselves.
@@ -318,7 +361,10 @@ fn decide_loop(
                         }
                     }
                     match &scan {
-                        Some(s) if s.episode == c.episode && s.tick == k => {
+                        Some((s, at))
+                            if s.episode == c.episode
+                                && (s.tick == k || (!f.lockstep && t0 - *at <= stale)) =>
+                        {
                             o.rays_m.extend_from_slice(&s.rays_m)
                         }
                         _ => o.rays_m.resize(

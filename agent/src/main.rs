@@ -11,6 +11,10 @@
 //! observation with the model crate (`flock::obs`: the same communication model —
 //! range, K nearest, seeded packet loss, delay — as the in-process environment),
 //! decides with its controller and publishes its setpoint tagged with the tick.
+//! In a lockstep mission it decides on the states of exactly the clock's tick; in a
+//! real-time mission on the newest state heard of each drone (from the sim-server's
+//! batches or from bridges' batches of one, see `bridge-mavlink`), dropping those older
+//! than `--stale-s`.
 //!
 //! Subscriptions move before the setpoint of the tick is published: declarations
 //! and data travel in order on the link to the server, which publishes the next
@@ -53,6 +57,10 @@ pub struct Args {
     /// A zenoh JSON5 configuration file.
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
+    /// Real-time missions: states and scans older than this (s) are dropped (a
+    /// neighbour heard no more is forgotten; the drone itself unheard → no decision).
+    #[arg(long, default_value_t = 0.5)]
+    pub stale_s: f64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -63,6 +71,9 @@ fn main() -> anyhow::Result<()> {
             args.controller,
             flock::controllers::NAMES.join(", ")
         );
+    }
+    if !(args.stale_s.is_finite() && args.stale_s > 0.0) {
+        anyhow::bail!("--stale-s must be a positive number, got {}", args.stale_s);
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
