@@ -209,3 +209,79 @@ fn bench_prints_throughput_json() {
     assert!(v["agent_steps_per_s"].as_f64().expect("number") > 0.0);
     assert!(v["physics_steps_per_s"].as_f64().expect("number") > 0.0);
 }
+
+/// `trainer report` runs every (controller, scenario) cell with the same episode seeds
+/// as `trainer eval --seed`, so each cell's summary equals the eval of that cell, and
+/// it writes the table, the JSON and each cell's plots.
+#[test]
+fn report_cells_equal_eval_runs() {
+    let dir = starling_tests::fresh_dir("trainer", "report");
+    let mut c = trainer();
+    c.args([
+        "report",
+        "--controllers",
+        "reynolds,vasarhelyi",
+        "--scenarios",
+        "configs/scenarios/open-5.toml",
+        "--episodes",
+        "1",
+        "--seed",
+        "9",
+        "--out",
+    ])
+    .arg(&dir);
+    let out = run_bounded(c, LIMIT);
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    let rows: Vec<&str> = md
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| controller"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{md}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).expect("json"))
+            .expect("valid JSON");
+    let cells = json.as_array().expect("array");
+    assert_eq!(cells.len(), 2);
+    for cell in cells {
+        let (ctl, sc) = (
+            cell["controller"].as_str().expect("controller"),
+            cell["scenario"].as_str().expect("scenario"),
+        );
+        let mut e = trainer();
+        e.args([
+            "eval",
+            "--scenario",
+            &format!("configs/scenarios/{sc}.toml"),
+            "--controller",
+            ctl,
+            "--episodes",
+            "1",
+            "--seed",
+            "9",
+            "--json",
+        ]);
+        let o = run_bounded(e, LIMIT);
+        assert!(o.status.success());
+        let ev: serde_json::Value = serde_json::from_slice(&o.stdout).expect("eval JSON");
+        for k in [
+            "success_rate",
+            "collision_rate",
+            "deconfliction_rate",
+            "min_separation_m",
+            "path_efficiency",
+        ] {
+            assert_eq!(cell[k], ev[k], "{ctl} on {sc}: {k}");
+        }
+        for f in ["trajectories.png", "events.png", "episodes.csv"] {
+            assert!(
+                dir.join(sc).join(ctl).join(f).is_file(),
+                "{sc}/{ctl}/{f} missing"
+            );
+        }
+    }
+}

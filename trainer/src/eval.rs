@@ -54,14 +54,21 @@ impl Maker {
     }
 }
 
-/// Runs the evaluation.
-pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
-    let scenario = load_scenario(&a.scenario, a.agents)?;
-    if a.episodes == 0 {
+/// Flies `controller` on `scenario` for `episodes` episodes (seeds
+/// `episode_seed(seed, k)`, in parallel on all cores), with a progress bar; episode 0's
+/// trajectory is recorded when `record`.
+pub fn evaluate(
+    scenario: &Scenario,
+    controller: &str,
+    episodes: usize,
+    seed: u64,
+    record: bool,
+) -> anyhow::Result<(Vec<EpisodeResult>, Summary)> {
+    if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let maker = Maker::new(&a.controller, &scenario)?;
-    let bar = indicatif::ProgressBar::new(a.episodes as u64);
+    let maker = Maker::new(controller, scenario)?;
+    let bar = indicatif::ProgressBar::new(episodes as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "{spinner} eval {msg} [{bar:30}] {pos}/{len} episodes, {per_sec}, ETA {eta}",
@@ -69,18 +76,17 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    bar.set_message(format!("{} on {}", a.controller, scenario.config.name));
+    bar.set_message(format!("{controller} on {}", scenario.config.name));
     let done = AtomicUsize::new(0);
-    let record = a.out.is_some();
-    let results: Vec<anyhow::Result<EpisodeResult>> = (0..a.episodes)
+    let results: Vec<anyhow::Result<EpisodeResult>> = (0..episodes)
         .into_par_iter()
         .map(|k| {
-            let mut c = maker.make(&a.controller, &scenario)?;
+            let mut c = maker.make(controller, scenario)?;
             let r = episode::run(
-                &scenario,
+                scenario,
                 c.as_mut(),
                 k,
-                episode_seed(a.seed, k as u64),
+                episode_seed(seed, k as u64),
                 (record && k == 0).then_some(5),
             );
             done.fetch_add(1, Ordering::Relaxed);
@@ -91,6 +97,19 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let results: Vec<EpisodeResult> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
+    Ok((results, summary))
+}
+
+/// Runs the evaluation.
+pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
+    let scenario = load_scenario(&a.scenario, a.agents)?;
+    let (results, summary) = evaluate(
+        &scenario,
+        &a.controller,
+        a.episodes,
+        a.seed,
+        a.out.is_some(),
+    )?;
     let info = report::RunInfo {
         controller: a.controller.clone(),
         seed: a.seed,

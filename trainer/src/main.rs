@@ -8,6 +8,7 @@
 
 mod bench;
 mod eval;
+mod report;
 mod train;
 
 use std::path::PathBuf;
@@ -30,6 +31,9 @@ enum Command {
     Bench(BenchArgs),
     /// Train a MAPPO flocking policy (see `train` module docs for the outputs).
     Train(train::TrainArgs),
+    /// Every controller on every scenario (100 episodes each, unseen seeds): a markdown
+    /// table (thesis Tables 6 and 7) plus per-cell CSVs and plots.
+    Report(report::ReportArgs),
 }
 
 /// Arguments of `trainer eval`.
@@ -81,6 +85,11 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Eval(a) => eval::run(&a),
         Command::Bench(a) => bench::run(&a),
+        Command::Report(a) => {
+            let path = report::run(&a)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
         Command::Train(a) => {
             let out = train::run(&a)?;
             println!("trained {} updates -> {}", out.curve.len(), a.out.display());
