@@ -19,6 +19,11 @@ static BUILT: Mutex<Vec<String>> = Mutex::new(Vec::new());
 
 /// Path of binary `name` of package `package`, built if needed.
 ///
+/// The first call of a test process builds every binary of the workspace in one
+/// `cargo build --workspace --bins`: one feature resolution for all of them, so the
+/// heavy shared dependencies (zenoh, tokio) are compiled once, not once per package.
+/// `package` is checked to be a workspace member that has that binary.
+///
 /// # Panics
 /// If the build fails.
 pub fn bin(package: &str, name: &str) -> PathBuf {
@@ -31,19 +36,49 @@ pub fn bin(package: &str, name: &str) -> PathBuf {
         .to_path_buf();
     let release = profile_dir.file_name().is_some_and(|n| n == "release");
     let mut built = BUILT.lock().unwrap_or_else(|e| e.into_inner());
-    if !built.iter().any(|b| b == name) {
+    if built.is_empty() {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.current_dir(root())
-            .args(["build", "--quiet", "-p", package, "--bin", name]);
+            .args(["build", "--quiet", "--workspace", "--bins"]);
+        // `cargo test` gives this process the test crate's CARGO_MANIFEST_DIR,
+        // CARGO_PKG_*, OUT_DIR, …; build scripts that rerun on those (ring does) would
+        // see them change between this nested build and a plain `cargo build` and
+        // rebuild half the dependency tree (zenoh included) each time.
+        for (k, _) in std::env::vars_os() {
+            let k = k.to_string_lossy();
+            let set_by_cargo_test = k.starts_with("CARGO_PKG_")
+                || k.starts_with("CARGO_BIN_EXE_")
+                || matches!(
+                    k.as_ref(),
+                    "CARGO_MANIFEST_DIR"
+                        | "CARGO_MANIFEST_PATH"
+                        | "CARGO_MANIFEST_LINKS"
+                        | "CARGO_CRATE_NAME"
+                        | "CARGO_BIN_NAME"
+                        | "CARGO_PRIMARY_PACKAGE"
+                        | "CARGO_TARGET_TMPDIR"
+                        | "CARGO_RUSTC_CURRENT_DIR"
+                        | "OUT_DIR"
+                );
+            if set_by_cargo_test {
+                cmd.env_remove(k.as_ref());
+            }
+        }
         if release {
             cmd.arg("--release");
         }
         let st = cmd.status().expect("run cargo build");
-        assert!(st.success(), "cargo build -p {package} --bin {name} failed");
-        built.push(name.to_string());
+        assert!(st.success(), "cargo build --workspace --bins failed");
+        built.push("workspace".to_string());
     }
-    profile_dir.join(name)
+    let path = profile_dir.join(name);
+    assert!(
+        path.is_file() && root().join(package).join("Cargo.toml").is_file(),
+        "no binary `{name}` of package `{package}` was built ({})",
+        path.display()
+    );
+    path
 }
 
 /// Runs `cmd` with a hard `limit`; kills it and panics if it runs past the limit.

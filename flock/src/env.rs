@@ -34,7 +34,7 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 
 use crate::control::{CascadeController, Setpoint, YawCommand};
 use crate::controllers::Action;
@@ -56,6 +56,25 @@ pub enum Status {
     Arrived(u64),
     /// Collided at this tick.
     Crashed(u64),
+    /// Taken out of the episode at this tick by the runtime with [`Env::land`] (a
+    /// controlled touchdown, e.g. a MAVLink vehicle's failsafe landing): neither an
+    /// arrival nor a collision. [`Env::step`] never sets it.
+    Landed(u64),
+}
+
+/// One drone's command for [`Env::step_commands`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DroneCommand {
+    /// A velocity setpoint (world ENU, m/s), exactly like an [`Action`].
+    Velocity(Vector3<f64>),
+    /// An attitude + collective thrust setpoint (body rates not commanded); non-finite
+    /// values become a hover.
+    Attitude {
+        /// Desired attitude, body FLU → world ENU.
+        attitude_enu_flu: UnitQuaternion<f64>,
+        /// Collective thrust as a fraction (clamped to 0..1) of the airframe's maximum.
+        thrust_normalised: f64,
+    },
 }
 
 /// Seed label for world generation.
@@ -205,6 +224,20 @@ impl Env {
         self.stats.finish(self.scenario.control_dt_s(), self.tick)
     }
 
+    /// Takes flying drone `i` out of the episode as landed ([`Status::Landed`] at the
+    /// current tick): it stops flying and leaves the world like an arrived drone, but
+    /// counts as neither an arrival nor a collision. Used by runtimes whose vehicles land
+    /// on their own (a failsafe landing touching down). Returns whether drone `i` was
+    /// flying; out-of-range ids and drones that no longer fly are left alone. Nothing
+    /// changes for episodes that never call it.
+    pub fn land(&mut self, i: usize) -> bool {
+        if self.status.get(i) != Some(&Status::Flying) {
+            return false;
+        }
+        self.status[i] = Status::Landed(self.tick);
+        true
+    }
+
     fn push_history(&mut self) {
         let d = self.scenario.config.sensing.delay_ticks;
         if d == 0 {
@@ -231,47 +264,111 @@ impl Env {
         if self.done() {
             return;
         }
-        let sc = Arc::clone(&self.scenario);
-        let cfg = &sc.config;
-        let af = &sc.airframe;
-        let dt = sc.physics_dt_s();
-        let sub = sc.substeps();
-        let v_max = cfg.v_max_m_s;
         let n = self.states.len();
         let mut ground = vec![false; n];
         for i in 0..n {
             if self.status[i] != Status::Flying {
                 continue;
             }
-            let mut v = actions[i].velocity_enu;
-            if !v.iter().all(|x| x.is_finite()) {
-                v = Vector3::zeros();
-            }
-            let speed = v.norm();
-            if speed > v_max {
-                v *= v_max / speed;
-            }
-            if v.x * v.x + v.y * v.y > 0.09 {
-                self.yaw_ref[i] = v.y.atan2(v.x);
-            }
-            let sp = Setpoint::Velocity {
-                velocity_enu: v,
-                yaw: YawCommand::Angle(self.yaw_ref[i]),
-            };
-            let s = &mut self.states[i];
-            let c = &mut self.controllers[i];
-            let before = s.position_enu;
-            for _ in 0..sub {
-                let cmd = c.update(af, s, &sp, dt);
-                let out = dynamics::step(af, s, &cmd, dt);
-                ground[i] |= out.ground_contact;
-            }
-            self.stats.agents[i].path_length_m += (s.position_enu - before).norm();
-            self.positions[i] = s.position_enu;
+            let sp = self.velocity_setpoint(i, actions[i].velocity_enu);
+            ground[i] = self.fly(i, &sp);
         }
         self.tick += 1;
         self.push_history();
         self.detect_and_sense(&ground);
+    }
+
+    /// Like [`Env::step`], but each drone's command may also be an attitude + thrust
+    /// setpoint ([`DroneCommand::Attitude`], what an autopilot takes from
+    /// SET_ATTITUDE_TARGET); velocity commands are handled exactly as in `step`, so a
+    /// tick of all-velocity commands is bit-identical to `step` with those actions.
+    /// While a drone flies attitude setpoints its heading reference follows its actual
+    /// heading (a later velocity command then holds it until the commanded horizontal
+    /// speed exceeds 0.3 m/s).
+    ///
+    /// # Panics
+    /// If `commands.len()` differs from the number of drones.
+    pub fn step_commands(&mut self, commands: &[DroneCommand]) {
+        assert_eq!(commands.len(), self.states.len(), "one command per drone");
+        if self.done() {
+            return;
+        }
+        let n = self.states.len();
+        let mut ground = vec![false; n];
+        for i in 0..n {
+            if self.status[i] != Status::Flying {
+                continue;
+            }
+            let sp = match commands[i] {
+                DroneCommand::Velocity(v) => self.velocity_setpoint(i, v),
+                DroneCommand::Attitude {
+                    attitude_enu_flu,
+                    thrust_normalised,
+                } => {
+                    let ok = attitude_enu_flu.coords.iter().all(|x| x.is_finite())
+                        && thrust_normalised.is_finite();
+                    if ok {
+                        Setpoint::Attitude {
+                            attitude: attitude_enu_flu,
+                            thrust_normalised,
+                        }
+                    } else {
+                        self.velocity_setpoint(i, Vector3::zeros())
+                    }
+                }
+            };
+            ground[i] = self.fly(i, &sp);
+            if matches!(sp, Setpoint::Attitude { .. }) {
+                let b1 = self.states[i].attitude * Vector3::x();
+                if b1.x * b1.x + b1.y * b1.y > 1e-6 {
+                    self.yaw_ref[i] = b1.y.atan2(b1.x);
+                }
+            }
+        }
+        self.tick += 1;
+        self.push_history();
+        self.detect_and_sense(&ground);
+    }
+
+    /// The cascade setpoint of velocity action `v` for drone `i` (non-finite → hover,
+    /// norm clipped to v_max, heading along the horizontal velocity above 0.3 m/s).
+    fn velocity_setpoint(&mut self, i: usize, mut v: Vector3<f64>) -> Setpoint {
+        let v_max = self.scenario.config.v_max_m_s;
+        if !v.iter().all(|x| x.is_finite()) {
+            v = Vector3::zeros();
+        }
+        let speed = v.norm();
+        if speed > v_max {
+            v *= v_max / speed;
+        }
+        if v.x * v.x + v.y * v.y > 0.09 {
+            self.yaw_ref[i] = v.y.atan2(v.x);
+        }
+        Setpoint::Velocity {
+            velocity_enu: v,
+            yaw: YawCommand::Angle(self.yaw_ref[i]),
+        }
+    }
+
+    /// Runs drone `i`'s controller and dynamics through one control tick's physics
+    /// sub-steps; returns whether it touched the ground.
+    fn fly(&mut self, i: usize, sp: &Setpoint) -> bool {
+        let sc = Arc::clone(&self.scenario);
+        let af = &sc.airframe;
+        let dt = sc.physics_dt_s();
+        let sub = sc.substeps();
+        let s = &mut self.states[i];
+        let c = &mut self.controllers[i];
+        let before = s.position_enu;
+        let mut ground = false;
+        for _ in 0..sub {
+            let cmd = c.update(af, s, sp, dt);
+            let out = dynamics::step(af, s, &cmd, dt);
+            ground |= out.ground_contact;
+        }
+        self.stats.agents[i].path_length_m += (s.position_enu - before).norm();
+        self.positions[i] = s.position_enu;
+        ground
     }
 
     fn detect_and_sense(&mut self, ground: &[bool]) {
@@ -583,5 +680,85 @@ fn nearest(
         (f64::INFINITY, id)
     } else {
         (best.sqrt(), id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controllers;
+
+    fn scenario() -> Scenario {
+        Scenario::load(std::path::Path::new("../configs/scenarios/open-5.toml"))
+            .expect("open-5.toml")
+    }
+
+    #[test]
+    fn step_commands_with_velocities_is_step() {
+        let s = scenario();
+        let (mut a, mut b) = (Env::new(&s, 3), Env::new(&s, 3));
+        let mut c = controllers::by_name("reynolds", &s).expect("reynolds");
+        let mut actions = vec![Action::default(); s.config.agents];
+        for _ in 0..200 {
+            c.act(a.observations(), &mut actions);
+            let cmds: Vec<DroneCommand> = actions
+                .iter()
+                .map(|x| DroneCommand::Velocity(x.velocity_enu))
+                .collect();
+            a.step(&actions);
+            b.step_commands(&cmds);
+        }
+        for (x, y) in a.states().iter().zip(b.states()) {
+            assert_eq!(x.position_enu, y.position_enu);
+            assert_eq!(x.velocity_enu, y.velocity_enu);
+        }
+        assert_eq!(a.metrics(), b.metrics());
+    }
+
+    #[test]
+    fn land_takes_a_drone_out_without_a_collision() {
+        let s = scenario();
+        let mut env = Env::new(&s, 1);
+        let actions = vec![Action::default(); s.config.agents];
+        env.step(&actions);
+        assert!(env.land(2));
+        assert!(!env.land(2), "already out");
+        assert!(!env.land(99), "out of range");
+        assert_eq!(env.status()[2], Status::Landed(1));
+        for _ in 0..10 {
+            env.step(&actions);
+        }
+        assert_eq!(env.flying(), s.config.agents - 1);
+        let m = env.metrics();
+        assert_eq!(m.collision_rate, 0.0);
+        assert!(env.events().iter().all(|e| e.agent != 2));
+    }
+
+    #[test]
+    fn zero_thrust_attitude_falls_to_the_ground() {
+        let s = scenario();
+        let mut env = Env::new(&s, 1);
+        let n = s.config.agents;
+        let mut cmds = vec![DroneCommand::Velocity(Vector3::zeros()); n];
+        cmds[0] = DroneCommand::Attitude {
+            attitude_enu_flu: UnitQuaternion::identity(),
+            thrust_normalised: 0.0,
+        };
+        let z0 = env.states()[0].position_enu.z;
+        for _ in 0..20 {
+            env.step_commands(&cmds);
+        }
+        // Free fall (less drag and rotor spin-down) for 0.4 s: below z0 − ½ g t² / 2.
+        let z = env.states()[0].position_enu.z;
+        assert!(z < z0 - 0.4, "{z0} -> {z}");
+        for _ in 0..200 {
+            env.step_commands(&cmds);
+        }
+        assert!(matches!(env.status()[0], Status::Crashed(_)));
+        assert!(env
+            .events()
+            .iter()
+            .any(|e| e.agent == 0 && e.kind == EventKind::CollisionGround));
+        assert_eq!(env.status()[1], Status::Flying);
     }
 }

@@ -18,12 +18,23 @@
 //! the agent answers again it takes over. Malformed, wrong-version, non-finite or
 //! unsupported setpoints are rejected and counted, never applied.
 //!
+//! - `--mavlink-base-port P`: drone i is a simulated PX4-style MAVLink 2 vehicle
+//!   (system id i + 1) that sends to udp 127.0.0.1:(P + i) like PX4 SITL instance i, so a
+//!   `bridge-mavlink` (or MAVSDK, pymavlink) listening there flies it; real time at the
+//!   control rate; an episode starts once every vehicle is armed in OFFBOARD (see the
+//!   `vehicle` module). Cell state batches are then published by the bridges, not here,
+//!   and Zenoh setpoints are not used. Agents and bridges then talk to each other through
+//!   this process: run it with `--mode router` and start agents and bridges with
+//!   `--mode client` (with the default peer mode, gossip off, they only reach this
+//!   process, not each other; checked with zenoh 1.10).
+//!
 //! With `--spawn-agents --controller NAME` it starts one `agent` process per drone
 //! (the `agent` binary beside its own executable) and stops them at the end; the
 //! metrics table / JSON and `--out` files are those of `trainer eval`.
 
 mod agents;
 mod sim;
+mod vehicle;
 
 use std::path::PathBuf;
 
@@ -88,9 +99,34 @@ pub struct Args {
     /// An agent silent this long (s) hands its drone to the failsafe.
     #[arg(long, default_value_t = 1.0)]
     pub agent_timeout_s: f64,
-    /// How long to wait for every agent before the first episode (s).
+    /// How long to wait for every agent before the first episode (s); in MAVLink mode,
+    /// for every vehicle to be armed in OFFBOARD before each episode (the others then
+    /// start in failsafe hold).
     #[arg(long, default_value_t = 30.0)]
     pub wait_agents_s: f64,
+    /// MAVLink mode: drone i is a PX4-style vehicle (system id i + 1) sending to udp
+    /// 127.0.0.1:(P + i). Real time at the control rate.
+    #[arg(long, value_name = "P", conflicts_with_all = ["lockstep", "spawn_agents"])]
+    pub mavlink_base_port: Option<u16>,
+    /// MAVLink mode: default rate of a streamed message, NAME=HZ (0 = off; capped by the
+    /// control rate), e.g. `ODOMETRY=50`; repeatable. Names: ATTITUDE, ATTITUDE_QUATERNION,
+    /// GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ODOMETRY, SYS_STATUS, EXTENDED_SYS_STATE,
+    /// HOME_POSITION.
+    #[arg(long, value_name = "NAME=HZ", requires = "mavlink_base_port")]
+    pub mavlink_rate: Vec<String>,
+    /// MAVLink mode: a 32-byte MAVLink 2 signing key; every frame sent is signed and only
+    /// correctly signed frames are accepted.
+    #[arg(long, value_name = "FILE", requires = "mavlink_base_port")]
+    pub mavlink_signing_key: Option<PathBuf>,
+    /// MAVLink mode: offboard-loss timeout (s), PX4's COM_OF_LOSS_T.
+    #[arg(long, default_value_t = 1.0)]
+    pub offboard_loss_s: f64,
+    /// MAVLink mode: after an offboard loss, hold this long (s) before landing.
+    #[arg(long, default_value_t = 5.0)]
+    pub offboard_loss_land_s: f64,
+    /// MAVLink mode: disarm a vehicle armed but not flying for this long (s); 0 = never.
+    #[arg(long, default_value_t = 10.0)]
+    pub auto_disarm_s: f64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -103,6 +139,28 @@ fn main() -> anyhow::Result<()> {
             "--agent-timeout-s must be a positive number, got {}",
             args.agent_timeout_s
         );
+    }
+    if args.mavlink_base_port.is_some() {
+        if args.speed != 1.0 {
+            anyhow::bail!("--mavlink-base-port runs in real time: --speed must be 1");
+        }
+        for (name, v) in [
+            ("--offboard-loss-s", args.offboard_loss_s),
+            ("--offboard-loss-land-s", args.offboard_loss_land_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                anyhow::bail!("{name} must be a positive number, got {v}");
+            }
+        }
+        if !(args.auto_disarm_s.is_finite() && args.auto_disarm_s >= 0.0) {
+            anyhow::bail!(
+                "--auto-disarm-s must be ≥ 0 (0 = never), got {}",
+                args.auto_disarm_s
+            );
+        }
+        if !(args.wait_agents_s.is_finite() && args.wait_agents_s >= 0.0) {
+            anyhow::bail!("--wait-agents-s must be ≥ 0, got {}", args.wait_agents_s);
+        }
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

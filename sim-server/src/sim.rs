@@ -37,8 +37,8 @@ struct Received {
 }
 
 /// What the Zenoh callbacks share with the loop.
-struct Inbox {
-    episode: u32,
+pub(crate) struct Inbox {
+    pub(crate) episode: u32,
     latest: Vec<Option<Received>>,
     alive: BTreeSet<u32>,
     /// Agents that have taken the current episode's mission.
@@ -48,15 +48,15 @@ struct Inbox {
     latencies_s: Vec<f64>,
 }
 
-struct Shared {
+pub(crate) struct Shared {
     inbox: Mutex<Inbox>,
     cv: Condvar,
     rejected: AtomicU64,
-    mission: Mutex<Vec<u8>>,
+    pub(crate) mission: Mutex<Vec<u8>>,
 }
 
 impl Shared {
-    fn lock(&self) -> MutexGuard<'_, Inbox> {
+    pub(crate) fn lock(&self) -> MutexGuard<'_, Inbox> {
         self.inbox.lock().unwrap_or_else(|e| e.into_inner())
     }
 }
@@ -87,13 +87,15 @@ fn accept(m: &SetpointMsg, key_id: Option<u32>, n: usize) -> Result<[f64; 3], St
 }
 
 /// Outcome of the whole run.
-struct RunOutcome {
-    results: Vec<EpisodeResult>,
-    ticks: u64,
-    wall_s: f64,
-    missed_deadlines: u64,
-    latencies_s: Vec<f64>,
-    failsafes: usize,
+pub(crate) struct RunOutcome {
+    pub(crate) results: Vec<EpisodeResult>,
+    pub(crate) ticks: u64,
+    pub(crate) wall_s: f64,
+    pub(crate) missed_deadlines: u64,
+    pub(crate) latencies_s: Vec<f64>,
+    pub(crate) failsafes: usize,
+    /// Mode-specific runtime fields added to the report.
+    pub(crate) extra: BTreeMap<String, serde_json::Value>,
 }
 
 /// Runs the server.
@@ -242,9 +244,15 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let sc = scenario.clone();
     let a2 = args.clone();
     let sh = Arc::clone(&shared);
-    let outcome = tokio::task::spawn_blocking(move || serve(&sess, &keys, &sc, &a2, &sh))
-        .await
-        .context("the simulation thread panicked")??;
+    let outcome = tokio::task::spawn_blocking(move || {
+        if a2.mavlink_base_port.is_some() {
+            crate::vehicle::serve::serve(&sess, &keys, &sc, &a2, &sh)
+        } else {
+            serve(&sess, &keys, &sc, &a2, &sh)
+        }
+    })
+    .await
+    .context("the simulation thread panicked")??;
     if let Some(a) = agents {
         a.stop(Duration::from_secs(3));
     }
@@ -257,7 +265,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn put(
+pub(crate) fn put(
     session: &zenoh::Session,
     key: String,
     bytes: Vec<u8>,
@@ -272,21 +280,29 @@ fn put(
     b.wait().map_err(|e| anyhow!("publishing on {key}: {e}"))
 }
 
-/// Publishes the states (one batch per occupied cell), scans and clock of the
-/// current tick.
-fn publish_tick(
+/// Publishes the states (one batch per occupied cell; only with `states`: in MAVLink
+/// mode the bridges publish them), scans and clock of the current tick.
+pub(crate) fn publish_tick(
     session: &zenoh::Session,
     keys: &Keys,
     env: &Env,
     episode: u32,
     phase: ClockPhase,
     realtime: bool,
+    states: bool,
 ) -> anyhow::Result<()> {
     let tick = env.tick();
     let time_s = env.time_s();
     let side = env.scenario().config.sensing.d_com_m;
     let mut by_cell: BTreeMap<(i32, i32), Vec<DroneStateMsg>> = BTreeMap::new();
-    for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
+    let drones = if states { env.states().len() } else { 0 };
+    for (i, (s, st)) in env
+        .states()
+        .iter()
+        .zip(env.status())
+        .enumerate()
+        .take(drones)
+    {
         let p = s.position_enu;
         let q = s.attitude.quaternion();
         by_cell
@@ -342,7 +358,7 @@ fn publish_tick(
     put(session, keys.clock(), c.to_bytes(), realtime)
 }
 
-fn event_msg(episode: u32, e: &Event) -> EventMsg {
+pub(crate) fn event_msg(episode: u32, e: &Event) -> EventMsg {
     let kind = match e.kind {
         EventKind::Arrival => EventKindMsg::Arrival,
         EventKind::CollisionObstacle => EventKindMsg::CollisionObstacle,
@@ -471,7 +487,15 @@ fn serve(
             let k = env.tick();
             let t_pub = Instant::now();
             shared.lock().current = Some((k, t_pub));
-            publish_tick(session, keys, &env, episode, ClockPhase::Running, realtime)?;
+            publish_tick(
+                session,
+                keys,
+                &env,
+                episode,
+                ClockPhase::Running,
+                realtime,
+                true,
+            )?;
             let flying: Vec<bool> = env.status().iter().map(|s| *s == Status::Flying).collect();
             let mut ib = if realtime {
                 next += period;
@@ -580,6 +604,7 @@ fn serve(
             episode,
             ClockPhase::EpisodeEnd,
             realtime,
+            true,
         )?;
         results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
     }
@@ -598,6 +623,7 @@ fn serve(
         missed_deadlines: missed,
         latencies_s,
         failsafes,
+        extra: BTreeMap::new(),
     })
 }
 
@@ -622,7 +648,13 @@ fn report(args: &Args, scenario: &Scenario, o: &RunOutcome, rejected: u64) -> an
     lat.sort_by(f64::total_cmp);
     let ms = |v: Option<f64>| v.map(|x| x * 1e3);
     let runtime = serde_json::json!({
-        "mode": if args.realtime { "realtime" } else { "lockstep" },
+        "mode": if args.mavlink_base_port.is_some() {
+            "mavlink"
+        } else if args.realtime {
+            "realtime"
+        } else {
+            "lockstep"
+        },
         "ticks": o.ticks,
         "wall_s": o.wall_s,
         "ticks_per_s": o.ticks as f64 / o.wall_s.max(1e-9),
@@ -633,6 +665,10 @@ fn report(args: &Args, scenario: &Scenario, o: &RunOutcome, rejected: u64) -> an
         "failsafe_events": o.failsafes,
         "rejected_setpoints": rejected,
     });
+    let mut runtime = runtime;
+    if let Some(obj) = runtime.as_object_mut() {
+        obj.extend(o.extra.clone());
+    }
     if args.json {
         let mut j = report::summary_json(&summary, scenario, &info);
         if let (Some(obj), Some(rt)) = (j.as_object_mut(), runtime.as_object()) {

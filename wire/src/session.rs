@@ -158,6 +158,23 @@ impl SessionOptions {
         if !from_file {
             set(&mut config, "scouting/multicast/enabled", "false".into())?;
             set(&mut config, "scouting/gossip/enabled", "false".into())?;
+            // A client waits (retrying) for its router instead of failing when it starts
+            // first, as peers and routers already do (zenoh's default gives up at once).
+            set(
+                &mut config,
+                "connect/timeout_ms",
+                "{ router: -1, peer: -1, client: -1 }".into(),
+            )?;
+            set(
+                &mut config,
+                "connect/exit_on_failure",
+                "{ router: false, peer: false, client: false }".into(),
+            )?;
+            set(
+                &mut config,
+                "connect/retry",
+                "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2 }".into(),
+            )?;
         }
         if !from_file || !listen.is_empty() {
             set(&mut config, "listen/endpoints", json_list(&listen))?;
@@ -345,6 +362,10 @@ mod tests {
         assert_eq!(c.get_json("connect/endpoints").unwrap(), "[]");
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(c.get_json("scouting/gossip/enabled").unwrap(), "false");
+        assert!(c
+            .get_json("connect/timeout_ms")
+            .unwrap()
+            .contains("\"client\":-1"));
     }
 
     #[test]

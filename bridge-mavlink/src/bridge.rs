@@ -1,0 +1,711 @@
+//! One vehicle's bridge at run time: two std threads and four Zenoh callbacks around the
+//! shared [`Core`].
+//!
+//! - **receiver thread** — opens the MAVLink connection (again after an I/O error on TCP or
+//!   serial), blocks in `recv`; learns the autopilot from its HEARTBEAT (component 1, autopilot
+//!   ≠ INVALID) and then takes only that system's component-1 frames; publishes the drone's
+//!   state on every LOCAL_POSITION_NED (from this thread, so the latency is one decode plus one
+//!   put); feeds COMMAND_ACKs to the [`Handshake`]; publishes Armed / Disarmed / ModeChanged.
+//! - **stream thread** — a fixed-rate timer (`rate_hz`, deadline-based, no drift): link-loss
+//!   watchdog, [`Handshake::step`], the setpoint stream, the 1 Hz HEARTBEAT.
+//! - **callbacks** — setpoints (validated, then handed to the handshake), operator commands
+//!   (acted on in the callback: `land` is on the wire before the callback returns), the clock
+//!   (episode/tick/time of the states; `Shutdown` stops the process), the mission (cell side =
+//!   `sensing.d_com_m` unless `--cell-side`).
+//!
+//! Events: Armed / Disarmed on the heartbeat's armed flag, ModeChanged on the first heartbeat
+//! after every link-up (so a relink is visible) and on every custom_mode change, LinkLost when
+//! no heartbeat came for `link_timeout_s`, Failsafe / AgentRejoined from the handshake. The
+//! event's position is the latest state's.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context};
+use mav::mavlink::dialects::common::{MavLandedState, MavMessage, COMMAND_LONG_DATA};
+use mav::mavlink::error::MessageReadError;
+use mav::mavlink::MavConnection;
+use mav::px4::flags;
+use nalgebra::UnitQuaternion;
+use wire::{
+    cells, ClockMsg, ClockPhase, CommandMsg, EventKindMsg, EventMsg, Keys, MissionMsg, Role,
+    StateBatchMsg, WireMsg,
+};
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+use crate::config::{load_signing_key, BridgeConfig};
+use crate::convert::{self, AttitudeNed, Refusal, Target};
+use crate::handshake::{Action, CommandSpec, Handshake, Timing, VehicleView};
+use crate::link::{self, Conn};
+use crate::stats::Stats;
+
+/// Set once to stop every bridge of the process; `notify` wakes the main thread.
+pub struct Stop {
+    flag: AtomicBool,
+    /// Woken when the flag is set.
+    pub notify: tokio::sync::Notify,
+}
+
+impl Default for Stop {
+    fn default() -> Self {
+        Stop {
+            flag: AtomicBool::new(false),
+            notify: tokio::sync::Notify::new(),
+        }
+    }
+}
+
+impl Stop {
+    /// Asks everything to stop.
+    pub fn set(&self) {
+        self.flag.store(true, Ordering::SeqCst);
+        self.notify.notify_waiters();
+        self.notify.notify_one();
+    }
+
+    /// Whether a stop was asked for.
+    pub fn is_set(&self) -> bool {
+        self.flag.load(Ordering::SeqCst)
+    }
+}
+
+/// Mutable state shared by the threads and callbacks.
+struct Core {
+    hs: Handshake,
+    view: VehicleView,
+    /// The autopilot's (system, component), once its heartbeat was seen.
+    target: Option<(u8, u8)>,
+    last_heartbeat: Option<Instant>,
+    /// (armed, custom_mode) of the previous autopilot heartbeat since the link-up.
+    prev_heartbeat: Option<(bool, u32)>,
+    attitude: Option<AttitudeNed>,
+    have_quaternion: bool,
+    landed_state: Option<MavLandedState>,
+    clock: Option<ClockMsg>,
+    cell_side_m: Option<f64>,
+    position_enu_m: [f64; 3],
+    local_tick: u64,
+}
+
+struct Shared {
+    cfg: BridgeConfig,
+    keys: Keys,
+    session: zenoh::Session,
+    start: Instant,
+    conn: Mutex<Option<Arc<Conn>>>,
+    core: Mutex<Core>,
+    stats: Mutex<Stats>,
+    stop: Arc<Stop>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The message-interval requests made after each link-up: LOCAL_POSITION_NED and
+/// ATTITUDE_QUATERNION at 50 Hz (the states' rate), EXTENDED_SYS_STATE at 10 Hz (the landed
+/// state changes slowly; PX4's default is 5 Hz).
+pub fn interval_requests() -> Vec<CommandSpec> {
+    vec![
+        CommandSpec::message_interval(32, 50.0),
+        CommandSpec::message_interval(31, 50.0),
+        CommandSpec::message_interval(245, 10.0),
+    ]
+}
+
+/// A running bridge for one vehicle.
+pub struct Bridge {
+    shared: Arc<Shared>,
+    threads: Vec<JoinHandle<()>>,
+    _subscribers: Vec<Subscriber<()>>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl Shared {
+    fn now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    fn log(&self, line: &str) {
+        eprintln!("bridge-mavlink uav {}: {line}", self.cfg.uav);
+    }
+
+    fn conn(&self) -> Option<Arc<Conn>> {
+        lock(&self.conn).clone()
+    }
+
+    fn send(&self, msg: &MavMessage) -> bool {
+        match self.conn() {
+            Some(c) => match c.send(&link::header(self.cfg.system_id), msg) {
+                Ok(n) => n > 0,
+                Err(e) => {
+                    self.log(&format!("send failed: {e}"));
+                    false
+                }
+            },
+            None => false,
+        }
+    }
+
+    /// Runs the handshake's actions (commands, events, log lines).
+    fn execute(
+        &self,
+        actions: Vec<Action>,
+        target: Option<(u8, u8)>,
+        episode_tick: (u32, u64),
+        pos: [f64; 3],
+    ) {
+        for a in actions {
+            match a {
+                Action::Send(spec, confirmation) => {
+                    let Some((system, component)) = target else {
+                        continue;
+                    };
+                    let p = spec.params;
+                    let m = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                        param1: p[0],
+                        param2: p[1],
+                        param3: p[2],
+                        param4: p[3],
+                        param5: p[4],
+                        param6: p[5],
+                        param7: p[6],
+                        command: spec.command,
+                        target_system: system,
+                        target_component: component,
+                        confirmation,
+                    });
+                    self.send(&m);
+                    self.log(&format!(
+                        "sent {} (attempt {})",
+                        spec.describe(),
+                        u32::from(confirmation) + 1
+                    ));
+                }
+                Action::Event(kind) => self.event(kind, episode_tick, pos),
+                Action::Log(line) => self.log(&line),
+            }
+        }
+    }
+
+    fn event(&self, kind: EventKindMsg, (episode, tick): (u32, u64), pos: [f64; 3]) {
+        let m = EventMsg {
+            episode,
+            tick,
+            id: self.cfg.uav,
+            kind,
+            other: None,
+            position_enu_m: pos,
+        };
+        let r = self
+            .session
+            .put(self.keys.event(self.cfg.uav), m.to_bytes())
+            .encoding(wire::encoding())
+            .congestion_control(CongestionControl::Block)
+            .wait();
+        if let Err(e) = r {
+            self.log(&format!("publishing event {kind:?}: {e}"));
+        }
+        self.log(&format!("event {kind:?}"));
+    }
+}
+
+impl Core {
+    fn episode_tick(&self) -> (u32, u64) {
+        match &self.clock {
+            Some(c) => (c.episode, c.tick),
+            None => (0, self.local_tick),
+        }
+    }
+}
+
+impl Bridge {
+    /// Starts the bridge of `cfg` on `session`.
+    pub fn start(
+        cfg: BridgeConfig,
+        keys: Keys,
+        session: zenoh::Session,
+        stop: Arc<Stop>,
+    ) -> anyhow::Result<Bridge> {
+        cfg.validate("command line")?;
+        let key = match &cfg.signing_key {
+            Some(p) => Some(load_signing_key(p)?),
+            None => None,
+        };
+        let timing = Timing {
+            takeoff_alt_m: cfg.takeoff_alt_m,
+            agent_hold_s: cfg.agent_hold_s,
+            agent_land_s: cfg.agent_land_s,
+            origin_z_m: cfg.origin_enu_m[2],
+            ..Timing::default()
+        };
+        let hs = Handshake::new(cfg.autopilot, timing, cfg.arm, interval_requests());
+        let core = Core {
+            hs,
+            view: VehicleView::default(),
+            target: None,
+            last_heartbeat: None,
+            prev_heartbeat: None,
+            attitude: None,
+            have_quaternion: false,
+            landed_state: None,
+            clock: None,
+            cell_side_m: cfg.cell_side_m,
+            position_enu_m: cfg.origin_enu_m,
+            local_tick: 0,
+        };
+        let uav = cfg.uav;
+        let shared = Arc::new(Shared {
+            cfg,
+            keys: keys.clone(),
+            session: session.clone(),
+            start: Instant::now(),
+            conn: Mutex::new(None),
+            core: Mutex::new(core),
+            stats: Mutex::new(Stats::default()),
+            stop,
+        });
+        let mut subs = Vec::new();
+
+        let sh = Arc::clone(&shared);
+        subs.push(
+            session
+                .declare_subscriber(keys.setpoint(uav))
+                .callback(move |s| on_setpoint(&sh, s.key_expr().as_str(), &s.payload().to_bytes()))
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {}: {e}", keys.setpoint(uav)))?,
+        );
+        let sh = Arc::clone(&shared);
+        subs.push(
+            session
+                .declare_subscriber(keys.command())
+                .callback(move |s| on_command(&sh, &s.payload().to_bytes()))
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {}: {e}", keys.command()))?,
+        );
+        let sh = Arc::clone(&shared);
+        subs.push(
+            session
+                .declare_subscriber(keys.clock())
+                .callback(move |s| on_clock(&sh, &s.payload().to_bytes()))
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {}: {e}", keys.clock()))?,
+        );
+        if shared.cfg.cell_side_m.is_none() {
+            let sh = Arc::clone(&shared);
+            subs.push(
+                session
+                    .declare_subscriber(keys.mission())
+                    .callback(move |s| on_mission(&sh, &s.payload().to_bytes()))
+                    .wait()
+                    .map_err(|e| anyhow!("subscribing to {}: {e}", keys.mission()))?,
+            );
+        }
+        let token = session
+            .liveliness()
+            .declare_token(keys.alive(Role::Bridge, uav))
+            .wait()
+            .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
+
+        let mut threads = Vec::new();
+        if shared.cfg.cell_side_m.is_none() {
+            let sh = Arc::clone(&shared);
+            threads.push(
+                std::thread::Builder::new()
+                    .name(format!("mission-{uav}"))
+                    .spawn(move || query_mission(&sh))
+                    .context("starting the mission query thread")?,
+            );
+        }
+        let sh = Arc::clone(&shared);
+        threads.push(
+            std::thread::Builder::new()
+                .name(format!("mav-rx-{uav}"))
+                .spawn(move || receive_loop(&sh, key))
+                .context("starting the receiver thread")?,
+        );
+        let sh = Arc::clone(&shared);
+        threads.push(
+            std::thread::Builder::new()
+                .name(format!("mav-tx-{uav}"))
+                .spawn(move || stream_loop(&sh))
+                .context("starting the stream thread")?,
+        );
+        Ok(Bridge {
+            shared,
+            threads,
+            _subscribers: subs,
+            _token: token,
+        })
+    }
+
+    /// The one-line summary of what this bridge did.
+    pub fn summary(&self) -> String {
+        lock(&self.shared.stats).summary(self.shared.cfg.uav)
+    }
+
+    /// Waits up to `limit` for the threads to notice the stop (the receiver of a silent serial
+    /// port may not; it is left to the process exit).
+    pub fn join(self, limit: Duration) {
+        let t = Instant::now();
+        for th in self.threads {
+            while !th.is_finished() && t.elapsed() < limit {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if th.is_finished() {
+                let _ = th.join();
+            }
+        }
+    }
+}
+
+fn on_setpoint(sh: &Shared, key: &str, bytes: &[u8]) {
+    let key_id = sh.keys.parse_uav_id(key);
+    match convert::validate_setpoint(bytes, key_id, sh.cfg.uav, sh.cfg.max_speed_m_s) {
+        Ok(m) => {
+            let now = sh.now();
+            let mut c = lock(&sh.core);
+            let actions = c.hs.on_agent_setpoint(now, m.setpoint);
+            let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+            drop(c);
+            sh.execute(actions, t, et, p);
+        }
+        Err(Refusal::Ready) => {}
+        Err(Refusal::Rejected(why)) => {
+            let n = {
+                let mut s = lock(&sh.stats);
+                s.setpoints_rejected += 1;
+                s.setpoints_rejected
+            };
+            if n <= 5 || n.is_power_of_two() {
+                sh.log(&format!(
+                    "rejected setpoint on {key}: {why} ({n} rejected so far)"
+                ));
+            }
+        }
+    }
+}
+
+fn on_command(sh: &Shared, bytes: &[u8]) {
+    let m = match CommandMsg::decode(bytes) {
+        Ok(m) => m,
+        Err(e) => return sh.log(&format!("undecodable operator command: {e}")),
+    };
+    if m.target.is_some_and(|t| t != sh.cfg.uav) {
+        return;
+    }
+    sh.log(&format!("operator command {:?}", m.command));
+    let now = sh.now();
+    let mut c = lock(&sh.core);
+    let actions = c.hs.command(now, m.command);
+    let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+    drop(c);
+    sh.execute(actions, t, et, p);
+}
+
+fn on_clock(sh: &Shared, bytes: &[u8]) {
+    match ClockMsg::decode(bytes) {
+        Ok(m) => {
+            let shutdown = m.phase == ClockPhase::Shutdown;
+            lock(&sh.core).clock = Some(m);
+            if shutdown {
+                sh.log("shutdown clock");
+                sh.stop.set();
+            }
+        }
+        Err(e) => sh.log(&format!("undecodable clock: {e}")),
+    }
+}
+
+/// `sensing.d_com_m` of a mission's scenario.
+pub fn mission_cell_side(m: &MissionMsg) -> Result<f64, String> {
+    let v: toml::Value =
+        toml::from_str(&m.scenario_toml).map_err(|e| format!("mission scenario: {e}"))?;
+    let side = v
+        .get("sensing")
+        .and_then(|s| s.get("d_com_m"))
+        .and_then(|d| d.as_float().or_else(|| d.as_integer().map(|i| i as f64)))
+        .ok_or("mission scenario has no sensing.d_com_m")?;
+    if side.is_finite() && side > 0.0 {
+        Ok(side)
+    } else {
+        Err(format!("mission sensing.d_com_m = {side} is not positive"))
+    }
+}
+
+fn on_mission(sh: &Shared, bytes: &[u8]) {
+    let side = MissionMsg::decode(bytes)
+        .map_err(|e| e.to_string())
+        .and_then(|m| mission_cell_side(&m));
+    match side {
+        Ok(side) => {
+            let mut c = lock(&sh.core);
+            if c.cell_side_m != Some(side) {
+                c.cell_side_m = Some(side);
+                drop(c);
+                sh.log(&format!("cell side {side} m (mission d_com_m)"));
+            }
+        }
+        Err(e) => sh.log(&format!("ignoring mission: {e}")),
+    }
+}
+
+fn query_mission(sh: &Shared) {
+    let replies = match sh
+        .session
+        .get(sh.keys.mission())
+        .timeout(Duration::from_secs(5))
+        .wait()
+    {
+        Ok(r) => r,
+        Err(e) => return sh.log(&format!("mission query: {e}")),
+    };
+    while let Ok(r) = replies.recv() {
+        if let Ok(s) = r.result() {
+            on_mission(sh, &s.payload().to_bytes());
+        }
+    }
+}
+
+fn receive_loop(sh: &Shared, key: Option<[u8; 32]>) {
+    let mut warned = false;
+    while !sh.stop.is_set() {
+        let conn = match link::open(&sh.cfg.mavlink, key) {
+            Ok(c) => Arc::new(c),
+            Err(e) => {
+                if !warned {
+                    sh.log(&format!(
+                        "opening {}: {e} (retrying every second)",
+                        sh.cfg.mavlink
+                    ));
+                    warned = true;
+                }
+                std::thread::sleep(Duration::from_secs(1));
+                continue;
+            }
+        };
+        warned = false;
+        sh.log(&format!("listening on {}", sh.cfg.mavlink));
+        *lock(&sh.conn) = Some(Arc::clone(&conn));
+        let udp = sh.cfg.mavlink.starts_with("udp");
+        while !sh.stop.is_set() {
+            match conn.recv() {
+                Ok((h, m)) => handle(sh, h.system_id, h.component_id, m, Instant::now()),
+                Err(MessageReadError::Io(e)) if link::is_timeout(&e) => {}
+                Err(MessageReadError::Io(e)) => {
+                    if udp {
+                        std::thread::sleep(Duration::from_millis(50));
+                        continue;
+                    }
+                    sh.log(&format!("link error: {e}; reconnecting"));
+                    break;
+                }
+                Err(MessageReadError::Parse(_)) => {}
+            }
+        }
+        *lock(&sh.conn) = None;
+        if !sh.stop.is_set() {
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+}
+
+fn is_armed(base_mode: u8) -> bool {
+    base_mode & flags::SAFETY_ARMED != 0
+}
+
+/// One received frame.
+fn handle(sh: &Shared, system: u32, component: u8, msg: MavMessage, received: Instant) {
+    let Ok(system) = u8::try_from(system) else {
+        return;
+    };
+    let now = sh.now();
+    let mut c = lock(&sh.core);
+    if let MavMessage::HEARTBEAT(hb) = &msg {
+        if !link::is_autopilot_heartbeat(component, hb) {
+            return;
+        }
+        if c.target.is_some_and(|t| t != (system, component)) {
+            return;
+        }
+        let mut actions = Vec::new();
+        if c.target.is_none() {
+            c.target = Some((system, component));
+            c.prev_heartbeat = None;
+            sh.log(&format!(
+                "autopilot found: system {system}, component {component}, {:?}",
+                hb.autopilot
+            ));
+            actions.extend(c.hs.link_up(now));
+        }
+        c.last_heartbeat = Some(received);
+        let armed = is_armed(hb.base_mode.bits());
+        c.view.armed = armed;
+        c.view.custom_mode = hb.custom_mode;
+        let prev = c.prev_heartbeat.replace((armed, hb.custom_mode));
+        match prev {
+            None => actions.push(Action::Event(EventKindMsg::ModeChanged)),
+            Some((was_armed, was_mode)) => {
+                if armed && !was_armed {
+                    actions.push(Action::Event(EventKindMsg::Armed));
+                }
+                if !armed && was_armed {
+                    actions.push(Action::Event(EventKindMsg::Disarmed));
+                }
+                if hb.custom_mode != was_mode {
+                    actions.push(Action::Event(EventKindMsg::ModeChanged));
+                    actions.push(Action::Log(format!(
+                        "mode {:#010x} → {:#010x}",
+                        was_mode, hb.custom_mode
+                    )));
+                }
+            }
+        }
+        let view = c.view;
+        actions.extend(c.hs.step(now, &view));
+        let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+        drop(c);
+        sh.execute(actions, t, et, p);
+        return;
+    }
+    if c.target != Some((system, component)) {
+        return;
+    }
+    match msg {
+        MavMessage::COMMAND_ACK(ack) => {
+            if ack.target_system != 0 && ack.target_system != sh.cfg.system_id {
+                return; // another GCS's command
+            }
+            let view = c.view;
+            let actions = c.hs.on_ack(now, ack.command, ack.result, &view);
+            if ack.result != mav::mavlink::dialects::common::MavResult::MAV_RESULT_ACCEPTED {
+                sh.log(&format!("{:?}: {:?}", ack.command, ack.result));
+            }
+            let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+            drop(c);
+            sh.execute(actions, t, et, p);
+        }
+        MavMessage::ATTITUDE_QUATERNION(a) => {
+            if let Some(att) = AttitudeNed::from_quaternion(
+                [a.q1, a.q2, a.q3, a.q4],
+                [a.rollspeed, a.pitchspeed, a.yawspeed],
+            ) {
+                c.attitude = Some(att);
+                c.have_quaternion = true;
+            }
+        }
+        MavMessage::ATTITUDE(a) if !c.have_quaternion => {
+            let q = UnitQuaternion::from_euler_angles(
+                f64::from(a.roll),
+                f64::from(a.pitch),
+                f64::from(a.yaw),
+            );
+            let [w, i, j, k] = mav::frames::quaternion_to_wxyz(&q);
+            c.attitude =
+                AttitudeNed::from_quaternion([w, i, j, k], [a.rollspeed, a.pitchspeed, a.yawspeed]);
+        }
+        MavMessage::EXTENDED_SYS_STATE(e) => c.landed_state = Some(e.landed_state),
+        MavMessage::LOCAL_POSITION_NED(lpn) => {
+            let origin = sh.cfg.origin_enu_m;
+            c.view.altitude_m = Some(origin[2] - f64::from(lpn.z));
+            c.local_tick += 1;
+            let in_air = match c.landed_state {
+                Some(s) => s == MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                None => -lpn.z > 0.5,
+            };
+            let flying = c.view.armed && in_air;
+            let (Some(att), Some(side)) = (c.attitude, c.cell_side_m) else {
+                return;
+            };
+            let Some(state) = convert::drone_state(sh.cfg.uav, origin, &lpn, &att, flying) else {
+                return;
+            };
+            c.position_enu_m = state.position_enu_m;
+            let cell = cells::cell_of(state.position_enu_m[0], state.position_enu_m[1], side);
+            let (episode, tick, time_s) = match &c.clock {
+                Some(k) => (k.episode, k.tick, k.time_s),
+                None => (0, c.local_tick, now),
+            };
+            drop(c);
+            let batch = StateBatchMsg {
+                episode,
+                tick,
+                time_s,
+                cell,
+                states: vec![state],
+            };
+            let r = sh
+                .session
+                .put(sh.keys.cell_state(cell.0, cell.1), batch.to_bytes())
+                .encoding(wire::encoding())
+                .congestion_control(CongestionControl::Drop)
+                .wait();
+            match r {
+                Ok(()) => lock(&sh.stats).published(received.elapsed().as_secs_f64()),
+                Err(e) => sh.log(&format!("publishing the state: {e}")),
+            }
+        }
+        _ => {}
+    }
+}
+
+fn stream_loop(sh: &Shared) {
+    let period = Duration::from_secs_f64(1.0 / sh.cfg.rate_hz);
+    let mut next = Instant::now();
+    let mut last_heartbeat: Option<Instant> = None;
+    while !sh.stop.is_set() {
+        let now_i = Instant::now();
+        if last_heartbeat.is_none_or(|t| now_i.duration_since(t) >= Duration::from_secs(1)) {
+            sh.send(&link::heartbeat());
+            last_heartbeat = Some(now_i);
+        }
+        let now = sh.now();
+        let mut c = lock(&sh.core);
+        let mut actions = Vec::new();
+        if let (Some(_), Some(t)) = (c.target, c.last_heartbeat) {
+            if t.elapsed().as_secs_f64() > sh.cfg.link_timeout_s {
+                c.hs.link_lost();
+                c.target = None;
+                c.prev_heartbeat = None;
+                actions.push(Action::Event(EventKindMsg::LinkLost));
+                actions.push(Action::Log(format!(
+                    "no heartbeat for {:.1} s: link lost, streaming stopped, waiting for the autopilot",
+                    t.elapsed().as_secs_f64()
+                )));
+                let (et, p) = (c.episode_tick(), c.position_enu_m);
+                drop(c);
+                sh.execute(actions, None, et, p);
+                c = lock(&sh.core);
+                actions = Vec::new();
+            }
+        }
+        let view = c.view;
+        actions.extend(c.hs.step(now, &view));
+        let sp = c.hs.stream();
+        let yaw = c.attitude.map(|a| a.yaw_enu());
+        let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+        drop(c);
+        sh.execute(actions, t, et, p);
+        if let (Some(sp), Some((system, component))) = (sp, t) {
+            let to = Target {
+                system,
+                component,
+                time_boot_ms: (now * 1000.0) as u32,
+            };
+            if sh.send(&convert::setpoint_message(&sp, yaw, to)) {
+                lock(&sh.stats).sent(sh.now(), period.as_secs_f64());
+            }
+        }
+        next += period;
+        let now_i = Instant::now();
+        if next > now_i {
+            std::thread::sleep(next - now_i);
+        } else {
+            next = now_i; // fell behind: no burst to catch up
+        }
+    }
+}

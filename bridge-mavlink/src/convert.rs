@@ -1,0 +1,437 @@
+//! MAVLink messages ↔ wire messages, with the frame conversions of [`mav::frames`].
+//!
+//! - Vehicle → Zenoh: LOCAL_POSITION_NED (+ the latest ATTITUDE_QUATERNION) →
+//!   [`DroneStateMsg`]: `position_enu = origin_enu + ned_to_enu(x, y, z)`,
+//!   `velocity_enu = ned_to_enu(vx, vy, vz)`, the attitude from (body FRD → world NED) to
+//!   (body FLU → world ENU), body rates FRD → FLU.
+//! - Zenoh → vehicle: a [`SetpointKindMsg`] → SET_POSITION_TARGET_LOCAL_NED (frame
+//!   MAV_FRAME_LOCAL_NED, velocity ENU → NED) or SET_ATTITUDE_TARGET (attitude ENU/FLU →
+//!   NED/FRD, thrust, body rates ignored).
+//!
+//! Yaw of a velocity setpoint:
+//! - [`YawMsg::Rate`]: type_mask 0x05C7, `yaw_rate_ned = −rate_enu`.
+//! - [`YawMsg::Angle`]: type_mask 0x09C7, `yaw_ned = π/2 − yaw_enu`.
+//! - [`YawMsg::FollowVelocity`]: type_mask 0x05C7 with a yaw rate that turns the nose towards
+//!   the horizontal velocity: `rate_enu = clamp(K · wrap(atan2(v_n, v_e) − ψ_enu), ±R)` with
+//!   [`FOLLOW_GAIN_PER_S`] and [`FOLLOW_MAX_RATE_RAD_S`], and 0 while the horizontal speed is
+//!   below [`FOLLOW_MIN_SPEED_M_S`] or the current yaw is unknown (PX4 then keeps its heading).
+//!   A rate rather than an absolute yaw keeps one type_mask for every velocity setpoint and
+//!   lets PX4 smooth the turn.
+
+use mav::frames;
+use mav::masks;
+use mav::mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask, LOCAL_POSITION_NED_DATA,
+    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use wire::{DecodeError, DroneStateMsg, SetpointKindMsg, SetpointMsg, WireMsg, YawMsg, READY_TICK};
+
+/// Yaw-rate gain of [`YawMsg::FollowVelocity`], 1/s.
+pub const FOLLOW_GAIN_PER_S: f64 = 1.0;
+/// Largest yaw rate of [`YawMsg::FollowVelocity`], rad/s.
+pub const FOLLOW_MAX_RATE_RAD_S: f64 = 1.0;
+/// Below this horizontal speed [`YawMsg::FollowVelocity`] commands no turn, m/s.
+pub const FOLLOW_MIN_SPEED_M_S: f64 = 0.5;
+
+/// The vehicle's attitude as MAVLink reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeNed {
+    /// Body FRD → world NED.
+    pub q_ned_frd: UnitQuaternion<f64>,
+    /// Body rates (roll, pitch, yaw speed), FRD, rad/s.
+    pub rates_frd_rad_s: Vector3<f64>,
+}
+
+impl AttitudeNed {
+    /// From ATTITUDE_QUATERNION's q1..q4 and rates; `None` if the quaternion is not a finite
+    /// unit quaternion.
+    pub fn from_quaternion(q: [f32; 4], rates: [f32; 3]) -> Option<AttitudeNed> {
+        let q = frames::quaternion_from_wxyz(q)?;
+        let r = Vector3::new(
+            f64::from(rates[0]),
+            f64::from(rates[1]),
+            f64::from(rates[2]),
+        );
+        r.iter().all(|x| x.is_finite()).then_some(AttitudeNed {
+            q_ned_frd: q,
+            rates_frd_rad_s: r,
+        })
+    }
+
+    /// Yaw in the ENU convention (0 = east, counter-clockwise), rad.
+    pub fn yaw_enu(&self) -> f64 {
+        let q = frames::attitude_ned_frd_to_enu_flu(&self.q_ned_frd);
+        let x = q * Vector3::x();
+        x.y.atan2(x.x)
+    }
+}
+
+/// LOCAL_POSITION_NED + attitude → one drone's state in ENU/FLU; `None` if a field is not
+/// finite.
+pub fn drone_state(
+    id: u32,
+    origin_enu_m: [f64; 3],
+    lpn: &LOCAL_POSITION_NED_DATA,
+    att: &AttitudeNed,
+    flying: bool,
+) -> Option<DroneStateMsg> {
+    let p_ned = Vector3::new(f64::from(lpn.x), f64::from(lpn.y), f64::from(lpn.z));
+    let v_ned = Vector3::new(f64::from(lpn.vx), f64::from(lpn.vy), f64::from(lpn.vz));
+    let p = Vector3::from(origin_enu_m) + frames::ned_to_enu(p_ned);
+    let v = frames::ned_to_enu(v_ned);
+    let q = frames::attitude_ned_frd_to_enu_flu(&att.q_ned_frd);
+    let w = frames::frd_to_flu(att.rates_frd_rad_s);
+    let all = p.iter().chain(v.iter()).chain(w.iter());
+    if !all.into_iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    Some(DroneStateMsg {
+        id,
+        flying,
+        position_enu_m: [p.x, p.y, p.z],
+        velocity_enu_m_s: [v.x, v.y, v.z],
+        attitude_wxyz: [q.w, q.i, q.j, q.k],
+        angular_velocity_flu_rad_s: [w.x, w.y, w.z],
+    })
+}
+
+/// Where to send and when.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Target {
+    /// Autopilot system id.
+    pub system: u8,
+    /// Autopilot component id.
+    pub component: u8,
+    /// Milliseconds since the bridge started (time_boot_ms).
+    pub time_boot_ms: u32,
+}
+
+/// The yaw rate (ENU, rad/s) that turns the nose towards the horizontal velocity.
+pub fn follow_velocity_rate(velocity_enu: [f64; 3], yaw_enu: Option<f64>) -> f64 {
+    let speed = velocity_enu[0].hypot(velocity_enu[1]);
+    match yaw_enu {
+        Some(yaw) if speed >= FOLLOW_MIN_SPEED_M_S => {
+            let err = frames::wrap_pi(velocity_enu[1].atan2(velocity_enu[0]) - yaw);
+            (FOLLOW_GAIN_PER_S * err).clamp(-FOLLOW_MAX_RATE_RAD_S, FOLLOW_MAX_RATE_RAD_S)
+        }
+        _ => 0.0,
+    }
+}
+
+/// A setpoint (world ENU) → the MAVLink message streamed to the autopilot. `yaw_enu` is the
+/// vehicle's current yaw (for [`YawMsg::FollowVelocity`]).
+pub fn setpoint_message(sp: &SetpointKindMsg, yaw_enu: Option<f64>, to: Target) -> MavMessage {
+    match *sp {
+        SetpointKindMsg::Velocity {
+            velocity_enu_m_s,
+            yaw,
+        } => {
+            let v = frames::enu_to_ned(Vector3::from(velocity_enu_m_s));
+            let (mask, yaw_ned, rate_ned) = match yaw {
+                YawMsg::Angle(a) => (masks::VELOCITY_YAW, frames::yaw_enu_to_ned(a), 0.0),
+                YawMsg::Rate(r) => (masks::VELOCITY_YAW_RATE, 0.0, -r),
+                YawMsg::FollowVelocity => (
+                    masks::VELOCITY_YAW_RATE,
+                    0.0,
+                    -follow_velocity_rate(velocity_enu_m_s, yaw_enu),
+                ),
+            };
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                time_boot_ms: to.time_boot_ms,
+                vx: v.x as f32,
+                vy: v.y as f32,
+                vz: v.z as f32,
+                yaw: yaw_ned as f32,
+                yaw_rate: rate_ned as f32,
+                type_mask: PositionTargetTypemask::from_bits_retain(mask),
+                target_system: to.system,
+                target_component: to.component,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..SET_POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
+            })
+        }
+        SetpointKindMsg::Attitude {
+            attitude_wxyz,
+            thrust_normalised,
+        } => {
+            let [w, i, j, k] = attitude_wxyz;
+            let q_enu = UnitQuaternion::new_normalize(Quaternion::new(w, i, j, k));
+            let q_ned = frames::attitude_enu_flu_to_ned_frd(&q_enu);
+            MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                time_boot_ms: to.time_boot_ms,
+                q: frames::quaternion_to_wxyz(&q_ned),
+                thrust: thrust_normalised.clamp(0.0, 1.0) as f32,
+                target_system: to.system,
+                target_component: to.component,
+                type_mask: AttitudeTargetTypemask::from_bits_retain(masks::ATTITUDE_THRUST),
+                ..SET_ATTITUDE_TARGET_DATA::DEFAULT
+            })
+        }
+    }
+}
+
+/// Why a setpoint sample was not taken.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Refusal {
+    /// Not a command at all ([`READY_TICK`]): ignored, not counted.
+    Ready,
+    /// Rejected: counted and logged, never sent.
+    Rejected(String),
+}
+
+/// Checks one setpoint sample for drone `me` received on a key whose id is `key_id`.
+///
+/// Rejected: undecodable bytes, an id that is not `me` or not the key's, a non-finite number,
+/// a speed above `max_speed_m_s`, a thrust outside [0, 1]. [`READY_TICK`] setpoints are
+/// [`Refusal::Ready`].
+pub fn validate_setpoint(
+    bytes: &[u8],
+    key_id: Option<u32>,
+    me: u32,
+    max_speed_m_s: f64,
+) -> Result<SetpointMsg, Refusal> {
+    let m = SetpointMsg::decode(bytes)
+        .map_err(|e: DecodeError| Refusal::Rejected(format!("undecodable: {e}")))?;
+    if m.id != me || key_id != Some(me) {
+        return Err(Refusal::Rejected(format!(
+            "id {} on the key of drone {key_id:?}, this bridge flies {me}",
+            m.id
+        )));
+    }
+    if m.tick == READY_TICK {
+        return Err(Refusal::Ready);
+    }
+    match m.setpoint {
+        SetpointKindMsg::Velocity {
+            velocity_enu_m_s,
+            yaw,
+        } => {
+            let yaw_value = match yaw {
+                YawMsg::FollowVelocity => 0.0,
+                YawMsg::Angle(a) | YawMsg::Rate(a) => a,
+            };
+            if !velocity_enu_m_s.iter().all(|x| x.is_finite()) || !yaw_value.is_finite() {
+                return Err(Refusal::Rejected("non-finite velocity or yaw".into()));
+            }
+            let speed = Vector3::from(velocity_enu_m_s).norm();
+            if speed > max_speed_m_s {
+                return Err(Refusal::Rejected(format!(
+                    "speed {speed:.2} m/s above the limit {max_speed_m_s} m/s"
+                )));
+            }
+        }
+        SetpointKindMsg::Attitude {
+            attitude_wxyz,
+            thrust_normalised,
+        } => {
+            if !attitude_wxyz.iter().all(|x| x.is_finite()) || !thrust_normalised.is_finite() {
+                return Err(Refusal::Rejected("non-finite attitude or thrust".into()));
+            }
+            if !(0.0..=1.0).contains(&thrust_normalised) {
+                return Err(Refusal::Rejected(format!(
+                    "thrust {thrust_normalised} outside [0, 1]"
+                )));
+            }
+        }
+    }
+    Ok(m)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+
+    const TO: Target = Target {
+        system: 3,
+        component: 1,
+        time_boot_ms: 1234,
+    };
+
+    fn level_north() -> AttitudeNed {
+        AttitudeNed::from_quaternion([1.0, 0.0, 0.0, 0.0], [0.1, 0.2, 0.3]).unwrap()
+    }
+
+    #[test]
+    fn state_by_hand() {
+        // 1 m north, 2 m east, 3 m below the origin (10, 20, 30) ENU, moving 0.5 m/s north and
+        // 1 m/s up; PX4 identity attitude = level, nose north.
+        let lpn = LOCAL_POSITION_NED_DATA {
+            time_boot_ms: 0,
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+            vx: 0.5,
+            vy: 0.0,
+            vz: -1.0,
+        };
+        let s = drone_state(7, [10.0, 20.0, 30.0], &lpn, &level_north(), true).unwrap();
+        assert_eq!(s.id, 7);
+        assert!(s.flying);
+        assert_eq!(s.position_enu_m, [12.0, 21.0, 27.0]);
+        assert_eq!(s.velocity_enu_m_s, [0.0, 0.5, 1.0]);
+        // Nose north = ENU yaw +90°: q = (cos 45°, 0, 0, sin 45°).
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        for (g, w) in s.attitude_wxyz.iter().zip([h, 0.0, 0.0, h]) {
+            assert!((g - w).abs() < 1e-7, "{:?}", s.attitude_wxyz);
+        }
+        // FRD (0.1, 0.2, 0.3) = FLU (0.1, −0.2, −0.3) (f32 inputs).
+        let w = s.angular_velocity_flu_rad_s;
+        assert!(
+            (w[0] - 0.1).abs() < 1e-7 && (w[1] + 0.2).abs() < 1e-7 && (w[2] + 0.3).abs() < 1e-7
+        );
+        assert!((level_north().yaw_enu() - FRAC_PI_2).abs() < 1e-7);
+        let bad = LOCAL_POSITION_NED_DATA { x: f32::NAN, ..lpn };
+        assert!(drone_state(7, [0.0; 3], &bad, &level_north(), true).is_none());
+        assert!(AttitudeNed::from_quaternion([0.5, 0.0, 0.0, 0.0], [0.0; 3]).is_none());
+    }
+
+    fn sptln(m: MavMessage) -> SET_POSITION_TARGET_LOCAL_NED_DATA {
+        match m {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => d,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn velocity_setpoints_by_hand() {
+        // 1 m/s east, 2 m/s north, 0.5 m/s up = NED (2, 1, −0.5); yaw rate 0.3 rad/s CCW = −0.3
+        // about down.
+        let sp = SetpointKindMsg::Velocity {
+            velocity_enu_m_s: [1.0, 2.0, 0.5],
+            yaw: YawMsg::Rate(0.3),
+        };
+        let d = sptln(setpoint_message(&sp, None, TO));
+        assert_eq!((d.vx, d.vy, d.vz), (2.0, 1.0, -0.5));
+        assert_eq!(d.yaw_rate, -0.3);
+        assert_eq!(d.type_mask.bits(), 0x05C7);
+        assert_eq!(d.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!(
+            (d.target_system, d.target_component, d.time_boot_ms),
+            (3, 1, 1234)
+        );
+        assert_eq!(
+            (d.x, d.y, d.z, d.afx, d.afy, d.afz),
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        );
+        // Absolute yaw: facing east in ENU (0) = 90° in NED.
+        let sp = SetpointKindMsg::Velocity {
+            velocity_enu_m_s: [0.0; 3],
+            yaw: YawMsg::Angle(0.0),
+        };
+        let d = sptln(setpoint_message(&sp, None, TO));
+        assert_eq!(d.type_mask.bits(), 0x09C7);
+        assert!((f64::from(d.yaw) - FRAC_PI_2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn follow_velocity_turns_towards_the_velocity() {
+        // Nose north (ENU yaw 90°), flying east: the heading error is −90°, so turn clockwise
+        // (negative ENU rate) at the limit; in NED a positive yaw rate.
+        let sp = SetpointKindMsg::Velocity {
+            velocity_enu_m_s: [3.0, 0.0, 0.0],
+            yaw: YawMsg::FollowVelocity,
+        };
+        let d = sptln(setpoint_message(&sp, Some(FRAC_PI_2), TO));
+        assert_eq!(d.type_mask.bits(), 0x05C7);
+        assert_eq!(d.yaw_rate, 1.0);
+        // Small error: proportional. Nose at 45°, flying at 45° + 0.2 rad: 0.2 rad/s CCW.
+        let r = follow_velocity_rate(
+            [(FRAC_PI_4 + 0.2).cos(), (FRAC_PI_4 + 0.2).sin(), 0.0],
+            Some(FRAC_PI_4),
+        );
+        assert!((r - 0.2).abs() < 1e-12, "{r}");
+        // Slow or unknown yaw: no turn.
+        assert_eq!(follow_velocity_rate([0.3, 0.0, 0.0], Some(0.0)), 0.0);
+        assert_eq!(follow_velocity_rate([3.0, 0.0, 0.0], None), 0.0);
+        // Across ±π: nose at 170° (ENU), velocity at −170°: turn +20° the short way.
+        let a = 170f64.to_radians();
+        let b = (-170f64).to_radians();
+        let r = follow_velocity_rate([b.cos() * 2.0, b.sin() * 2.0, 0.0], Some(a));
+        assert!((r - 20f64.to_radians()).abs() < 1e-9, "{r}");
+    }
+
+    #[test]
+    fn attitude_setpoint_by_hand() {
+        // ENU yaw +90° (nose north), level = PX4 identity.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let sp = SetpointKindMsg::Attitude {
+            attitude_wxyz: [h, 0.0, 0.0, h],
+            thrust_normalised: 0.6,
+        };
+        match setpoint_message(&sp, None, TO) {
+            MavMessage::SET_ATTITUDE_TARGET(d) => {
+                for (g, w) in d.q.iter().zip([1.0f32, 0.0, 0.0, 0.0]) {
+                    assert!((g - w).abs() < 1e-6, "{:?}", d.q);
+                }
+                assert_eq!(d.thrust, 0.6);
+                assert_eq!(d.type_mask.bits(), 0x07);
+                assert_eq!((d.target_system, d.target_component), (3, 1));
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn msg(id: u32, tick: u64, v: [f64; 3]) -> Vec<u8> {
+        SetpointMsg {
+            episode: 0,
+            tick,
+            id,
+            setpoint: SetpointKindMsg::Velocity {
+                velocity_enu_m_s: v,
+                yaw: YawMsg::FollowVelocity,
+            },
+        }
+        .to_bytes()
+    }
+
+    #[test]
+    fn validation() {
+        assert!(validate_setpoint(&msg(2, 5, [1.0, 2.0, 0.0]), Some(2), 2, 15.0).is_ok());
+        let rejected = |r: Result<SetpointMsg, Refusal>| matches!(r, Err(Refusal::Rejected(_)));
+        assert!(rejected(validate_setpoint(&[1, 2, 3], Some(2), 2, 15.0)));
+        assert!(rejected(validate_setpoint(
+            &msg(3, 5, [0.0; 3]),
+            Some(2),
+            2,
+            15.0
+        )));
+        assert!(rejected(validate_setpoint(
+            &msg(2, 5, [0.0; 3]),
+            Some(3),
+            2,
+            15.0
+        )));
+        assert!(rejected(validate_setpoint(
+            &msg(2, 5, [15.1, 0.0, 0.0]),
+            Some(2),
+            2,
+            15.0
+        )));
+        assert!(validate_setpoint(&msg(2, 5, [15.0, 0.0, 0.0]), Some(2), 2, 15.0).is_ok());
+        assert_eq!(
+            validate_setpoint(&msg(2, READY_TICK, [0.0; 3]), Some(2), 2, 15.0),
+            Err(Refusal::Ready)
+        );
+        // A NaN written straight into the bytes (the codec refuses to decode it).
+        let mut b = msg(2, 5, [1.0, 0.0, 0.0]);
+        b[21..29].copy_from_slice(&f64::NAN.to_le_bytes());
+        assert!(rejected(validate_setpoint(&b, Some(2), 2, 15.0)));
+        let att = |t: f64| {
+            SetpointMsg {
+                episode: 0,
+                tick: 1,
+                id: 2,
+                setpoint: SetpointKindMsg::Attitude {
+                    attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
+                    thrust_normalised: t,
+                },
+            }
+            .to_bytes()
+        };
+        assert!(validate_setpoint(&att(0.5), Some(2), 2, 15.0).is_ok());
+        assert!(rejected(validate_setpoint(&att(1.5), Some(2), 2, 15.0)));
+    }
+}

@@ -1,0 +1,143 @@
+//! The MAVLink connection: opening it (MAVLink 2 only, optional signing, a read timeout so
+//! the receiving thread can notice shutdown), the bridge's own HEARTBEAT, and which received
+//! frames count as the autopilot.
+//!
+//! rust-mavlink's blocking connections are `Send + Sync` with separate reader and writer
+//! locks, so one thread blocks in `recv` while others send. With `udpin:` nothing can be sent
+//! before the first datagram arrives (`send` returns `Ok(0)`): the bridge keeps sending its
+//! heartbeat at 1 Hz, and PX4 — which sends first — opens the path.
+//!
+//! Signing ([`SigningConfig`]): outgoing frames are signed with link id [`SIGNING_LINK_ID`] and
+//! rust-mavlink's timestamp (10 µs units since 2015-01-01, monotonic per connection); incoming
+//! unsigned or wrongly signed frames are dropped by the reader (`allow_unsigned = false`).
+
+use std::io;
+use std::time::Duration;
+
+use mav::mavlink::dialects::common::{
+    MavAutopilot, MavComponent, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
+};
+use mav::mavlink::{
+    Connectable, Connection, ConnectionAddress, MavConnection, MavHeader, MavlinkVersion,
+    SigningConfig,
+};
+
+/// Signing link id of the bridge's frames.
+pub const SIGNING_LINK_ID: u8 = 0;
+
+/// How long one blocking receive waits on UDP before the thread checks for shutdown.
+pub const READ_TIMEOUT: Duration = Duration::from_millis(200);
+
+/// The bridge's component id: MAV_COMP_ID_ONBOARD_COMPUTER (191).
+pub const COMPONENT_ID: u8 = MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8;
+
+/// The autopilot's component id: MAV_COMP_ID_AUTOPILOT1 (1).
+pub const AUTOPILOT_COMPONENT_ID: u8 = MavComponent::MAV_COMP_ID_AUTOPILOT1 as u8;
+
+/// A blocking connection with the common dialect.
+pub type Conn = Connection<MavMessage>;
+
+/// Opens `address` for MAVLink 2 (MAVLink 1 frames are not accepted), signed with `key` if
+/// given.
+pub fn open(address: &str, key: Option<[u8; 32]>) -> io::Result<Conn> {
+    let addr = match ConnectionAddress::parse_address(address)? {
+        ConnectionAddress::Udp(c) => ConnectionAddress::Udp(c.read_timeout(READ_TIMEOUT)),
+        other => other,
+    };
+    let mut conn = addr.connect::<MavMessage>()?;
+    conn.set_protocol_version(MavlinkVersion::V2);
+    conn.set_allow_recv_any_version(false);
+    if let Some(key) = key {
+        conn.setup_signing(Some(SigningConfig::new(key, SIGNING_LINK_ID, true, false)));
+    }
+    Ok(conn)
+}
+
+/// The header of every frame the bridge sends.
+pub fn header(system_id: u8) -> MavHeader {
+    MavHeader {
+        system_id: u32::from(system_id),
+        component_id: COMPONENT_ID,
+        sequence: 0,
+    }
+}
+
+/// The bridge's heartbeat: an onboard controller, no autopilot of its own.
+pub fn heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// Whether a HEARTBEAT from `(system, component)` is an autopilot's: component 1 and an
+/// autopilot type other than INVALID (a GCS or companion says INVALID).
+pub fn is_autopilot_heartbeat(component: u8, hb: &HEARTBEAT_DATA) -> bool {
+    component == AUTOPILOT_COMPONENT_ID && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+}
+
+/// Whether an I/O error of `recv` is only the read timeout.
+pub fn is_timeout(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+    )
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use mav::mavlink::dialects::common::COMMAND_LONG_DATA;
+
+    #[test]
+    fn heartbeat_fields() {
+        let MavMessage::HEARTBEAT(h) = heartbeat() else {
+            panic!()
+        };
+        assert_eq!(h.mavtype as u32, 18);
+        assert_eq!(h.autopilot as u32, 8);
+        assert_eq!(COMPONENT_ID, 191);
+        assert!(!is_autopilot_heartbeat(1, &h));
+        let px4 = HEARTBEAT_DATA {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            ..h
+        };
+        assert!(is_autopilot_heartbeat(1, &px4));
+        assert!(!is_autopilot_heartbeat(191, &px4));
+    }
+
+    /// Two connections on loopback: V2 frames pass; with signing, only the right key passes.
+    #[test]
+    fn loopback_signing() {
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let key = [9u8; 32];
+        let rx = open(&format!("udpin:127.0.0.1:{port}"), Some(key)).unwrap();
+        let good = open(&format!("udpout:127.0.0.1:{port}"), Some(key)).unwrap();
+        let bad = open(&format!("udpout:127.0.0.1:{port}"), Some([1u8; 32])).unwrap();
+        let plain = open(&format!("udpout:127.0.0.1:{port}"), None).unwrap();
+        let msg = |c: f32| {
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: c,
+                ..COMMAND_LONG_DATA::DEFAULT
+            })
+        };
+        bad.send(&header(3), &msg(1.0)).unwrap();
+        plain.send(&header(4), &msg(2.0)).unwrap();
+        good.send(&header(5), &msg(3.0)).unwrap();
+        let (h, m) = rx.recv().unwrap();
+        assert_eq!(
+            h.system_id, 5,
+            "the wrongly signed and the unsigned frames were dropped"
+        );
+        assert_eq!(m, msg(3.0));
+    }
+}
