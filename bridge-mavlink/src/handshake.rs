@@ -16,9 +16,11 @@
 //! above the vehicle's origin) → `Climb` (nothing streamed: a velocity setpoint would cancel
 //! the take-off) → `Hover` / `Mission`. Land = `DO_SET_MODE(1, 9)` (LAND).
 //!
-//! Steps already satisfied by the vehicle are skipped (armed → no ARM; already OFFBOARD /
-//! GUIDED → no mode request; already above the take-off altitude → no climb): this is what
-//! happens after a relink and with the simulated vehicles, which start at altitude.
+//! Steps already satisfied by the vehicle are skipped (armed → no ARM; already above the
+//! take-off altitude → no climb): this is what happens after a relink and with the simulated
+//! vehicles, which start at altitude. The mode is always requested (a 1 Hz heartbeat can
+//! be a second stale). With `--arm`, a failed sequence (retries exhausted) is tried again
+//! [`AUTO_RETRY_S`] later.
 //!
 //! # Commands and retries
 //! Every command waits for its `COMMAND_ACK`; `TEMPORARILY_REJECTED`, `DENIED`, `FAILED` or no
@@ -356,6 +358,9 @@ enum Silence {
     Holding,
 }
 
+/// With `--arm`, how long after a failed sequence (s) it is tried again.
+pub const AUTO_RETRY_S: f64 = 2.0;
+
 /// The flight-sequence state machine (see the [module docs](self)).
 #[derive(Debug, Clone)]
 pub struct Handshake {
@@ -370,6 +375,9 @@ pub struct Handshake {
     interval_pending: Option<Pending>,
     interval_specs: Vec<CommandSpec>,
     landing_by_us: bool,
+    /// When the sequence last failed (with `--arm` it is tried again
+    /// [`AUTO_RETRY_S`] later).
+    failed_at: Option<f64>,
     /// Previous heartbeat (armed, in the bridge's flight mode).
     prev_armed: Option<bool>,
     prev_flight_mode: Option<bool>,
@@ -398,6 +406,7 @@ impl Handshake {
             interval_pending: None,
             interval_specs: intervals,
             landing_by_us: false,
+            failed_at: None,
             prev_armed: None,
             prev_flight_mode: None,
             agent: None,
@@ -582,7 +591,7 @@ impl Handshake {
         };
         match p.ack(now, result, &self.timing) {
             Progress::Waiting => {}
-            Progress::Failed(e) => self.fail(e, &mut out),
+            Progress::Failed(e) => self.fail(e, now, &mut out),
             Progress::Accepted => {
                 self.pending = None;
                 self.accepted(now, v, &mut out);
@@ -591,10 +600,11 @@ impl Handshake {
         out
     }
 
-    fn fail(&mut self, e: String, out: &mut Vec<Action>) {
+    fn fail(&mut self, e: String, now: f64, out: &mut Vec<Action>) {
         out.push(Action::Log(format!("error: {e}")));
         self.pending = None;
         self.phase = Phase::Failed(e);
+        self.failed_at = Some(now);
     }
 
     fn advance_intervals(&mut self, now: f64, out: &mut Vec<Action>) {
@@ -642,14 +652,13 @@ impl Handshake {
         }
     }
 
-    fn begin_mode(&mut self, now: f64, v: &VehicleView, out: &mut Vec<Action>) {
-        if self.is_flight_mode(v.custom_mode) {
-            self.phase = Phase::Mode;
-            self.accepted(now, v, out);
-        } else {
-            let spec = self.mode_command();
-            self.enter(Phase::Mode, Some(spec), now);
-        }
+    /// The mode is always requested, even when the last heartbeat already shows it:
+    /// heartbeats come at 1 Hz, so after a disarm or a relink the mode seen may be a
+    /// second old (a simulated vehicle reset for a new episode, a pilot's switch), and
+    /// asking for the current mode is harmless (PX4 and ArduPilot ACK it).
+    fn begin_mode(&mut self, now: f64, _v: &VehicleView, _out: &mut Vec<Action>) {
+        let spec = self.mode_command();
+        self.enter(Phase::Mode, Some(spec), now);
     }
 
     fn begin_takeoff(&mut self, now: f64, v: &VehicleView) {
@@ -749,6 +758,17 @@ impl Handshake {
                 Progress::Waiting | Progress::Accepted => {}
             }
         }
+        if self.auto && matches!(self.phase, Phase::Failed(_)) {
+            if let Some(at) = self.failed_at {
+                if now - at >= AUTO_RETRY_S {
+                    out.push(Action::Log(
+                        "retrying the sequence (--arm keeps trying)".into(),
+                    ));
+                    self.failed_at = None;
+                    self.phase = Phase::Idle;
+                }
+            }
+        }
         if self.phase == Phase::Idle && self.goal > Goal::Idle {
             match self.autopilot {
                 Autopilot::Px4 => self.phase = Phase::PreStream { since: now },
@@ -786,7 +806,7 @@ impl Handshake {
         }
         if let Some(p) = self.pending.as_mut() {
             if let Progress::Failed(e) = p.tick(now, &self.timing, &mut out) {
-                self.fail(e, &mut out);
+                self.fail(e, now, &mut out);
             }
         }
         out
@@ -1039,12 +1059,19 @@ mod tests {
         v.armed = true;
         assert!(sends(&h.step(4.4, &v)).is_empty());
         assert!(h.stream().is_some());
-        // A vehicle already in OFFBOARD above the altitude: takeoff needs no command at all.
+        // A vehicle already in OFFBOARD above the altitude: takeoff needs only the
+        // (idempotent) mode request, no climb.
         v.custom_mode = Px4Mode::OFFBOARD.custom_mode();
         v.altitude_m = Some(6.0);
         h.command(4.5, CommandKindMsg::Takeoff);
         let a = h.step(4.5, &v);
-        assert!(sends(&a).is_empty(), "{a:?}");
+        assert_eq!(sends(&a).len(), 1, "{a:?}");
+        h.on_ack(
+            4.5,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &v,
+        );
         assert_eq!(*h.phase(), Phase::Hover);
         h.command(4.6, CommandKindMsg::Start);
         assert_eq!(*h.phase(), Phase::Mission);
@@ -1078,8 +1105,19 @@ mod tests {
         run(&mut h, 0.0, 1.3, &v);
         assert_eq!(
             *h.phase(),
+            Phase::Mode,
+            "armed: no ARM, but the mode is asked for"
+        );
+        h.on_ack(
+            1.3,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &v,
+        );
+        assert_eq!(
+            *h.phase(),
             Phase::Mission,
-            "armed + offboard + at altitude: no commands"
+            "armed + offboard + at altitude: no climb"
         );
         (h, v)
     }
@@ -1186,6 +1224,17 @@ mod tests {
         h.on_agent_setpoint(2.1, sp); // during the loss: dropped
         h.link_up(3.0);
         run(&mut h, 3.0, 4.5, &v);
+        assert_eq!(
+            *h.phase(),
+            Phase::Mode,
+            "after a relink the mode is asked for again"
+        );
+        h.on_ack(
+            4.5,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_ACCEPTED,
+            &v,
+        );
         assert_eq!(*h.phase(), Phase::Mission);
         assert_eq!(
             h.stream(),
@@ -1274,5 +1323,32 @@ mod tests {
             sends(&h.command(6.0, CommandKindMsg::Land)),
             vec![CommandSpec::set_mode(9, 0)]
         );
+    }
+
+    #[test]
+    fn arm_flag_retries_a_failed_sequence_and_manual_mode_does_not() {
+        for auto in [true, false] {
+            let mut h = px4(auto);
+            let v = on_ground();
+            h.link_up(0.0);
+            if !auto {
+                h.command(0.0, CommandKindMsg::Arm);
+            }
+            // ARM never ACKed: sent at 1.2, 1.7, 2.2, 2.7, 3.2 s, failed at 3.7 s.
+            let log = run(&mut h, 0.0, 4.5, &v);
+            let arms = log.iter().filter(|(_, s, _)| !s.is_empty()).count();
+            assert_eq!(arms, 5, "bounded attempts");
+            assert!(matches!(h.phase(), Phase::Failed(_)), "{:?}", h.phase());
+            run(&mut h, 4.5, 3.7 + AUTO_RETRY_S + 0.3, &v);
+            if auto {
+                assert!(
+                    matches!(h.phase(), Phase::PreStream { .. }),
+                    "--arm tries again: {:?}",
+                    h.phase()
+                );
+            } else {
+                assert!(matches!(h.phase(), Phase::Failed(_)), "{:?}", h.phase());
+            }
+        }
     }
 }
