@@ -261,7 +261,9 @@ fn decide_loop(
             }
             Inbound::Batch(b) => {
                 let now = Instant::now();
-                for st in &b.states {
+                // The per-drone latest states serve real-time missions only.
+                let realtime = flight.as_ref().is_some_and(|f| !f.lockstep);
+                for st in b.states.iter().filter(|_| realtime) {
                     let keep = latest.get(&st.id).is_some_and(|old| {
                         old.episode == b.episode && old.tick > b.tick && now - old.at <= stale
                     });

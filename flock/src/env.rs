@@ -261,21 +261,7 @@ impl Env {
     /// If `actions.len()` differs from the number of drones.
     pub fn step(&mut self, actions: &[Action]) {
         assert_eq!(actions.len(), self.states.len(), "one action per drone");
-        if self.done() {
-            return;
-        }
-        let n = self.states.len();
-        let mut ground = vec![false; n];
-        for i in 0..n {
-            if self.status[i] != Status::Flying {
-                continue;
-            }
-            let sp = self.velocity_setpoint(i, actions[i].velocity_enu);
-            ground[i] = self.fly(i, &sp);
-        }
-        self.tick += 1;
-        self.push_history();
-        self.detect_and_sense(&ground);
+        self.step_each(|env, i| env.velocity_setpoint(i, actions[i].velocity_enu));
     }
 
     /// Like [`Env::step`], but each drone's command may also be an attitude + thrust
@@ -290,34 +276,40 @@ impl Env {
     /// If `commands.len()` differs from the number of drones.
     pub fn step_commands(&mut self, commands: &[DroneCommand]) {
         assert_eq!(commands.len(), self.states.len(), "one command per drone");
+        self.step_each(|env, i| match commands[i] {
+            DroneCommand::Velocity(v) => env.velocity_setpoint(i, v),
+            DroneCommand::Attitude {
+                attitude_enu_flu,
+                thrust_normalised,
+            } => {
+                let ok = attitude_enu_flu.coords.iter().all(|x| x.is_finite())
+                    && thrust_normalised.is_finite();
+                if ok {
+                    Setpoint::Attitude {
+                        attitude: attitude_enu_flu,
+                        thrust_normalised,
+                    }
+                } else {
+                    env.velocity_setpoint(i, Vector3::zeros())
+                }
+            }
+        });
+    }
+
+    /// One control tick: every flying drone flies the setpoint `setpoint_of` gives it,
+    /// then time advances and the world is sensed. A drone on an attitude setpoint
+    /// takes its actual heading as its heading reference.
+    fn step_each(&mut self, mut setpoint_of: impl FnMut(&mut Env, usize) -> Setpoint) {
         if self.done() {
             return;
         }
-        let n = self.states.len();
-        let mut ground = vec![false; n];
-        for i in 0..n {
+        let mut ground = vec![false; self.states.len()];
+        for (i, on_ground) in ground.iter_mut().enumerate() {
             if self.status[i] != Status::Flying {
                 continue;
             }
-            let sp = match commands[i] {
-                DroneCommand::Velocity(v) => self.velocity_setpoint(i, v),
-                DroneCommand::Attitude {
-                    attitude_enu_flu,
-                    thrust_normalised,
-                } => {
-                    let ok = attitude_enu_flu.coords.iter().all(|x| x.is_finite())
-                        && thrust_normalised.is_finite();
-                    if ok {
-                        Setpoint::Attitude {
-                            attitude: attitude_enu_flu,
-                            thrust_normalised,
-                        }
-                    } else {
-                        self.velocity_setpoint(i, Vector3::zeros())
-                    }
-                }
-            };
-            ground[i] = self.fly(i, &sp);
+            let sp = setpoint_of(self, i);
+            *on_ground = self.fly(i, &sp);
             if matches!(sp, Setpoint::Attitude { .. }) {
                 let b1 = self.states[i].attitude * Vector3::x();
                 if b1.x * b1.x + b1.y * b1.y > 1e-6 {

@@ -358,6 +358,21 @@ pub(crate) fn publish_tick(
     put(session, keys.clock(), c.to_bytes(), realtime)
 }
 
+/// The shutdown clock, after the last of `episodes` episodes: agents and bridges exit.
+pub(crate) fn publish_shutdown(
+    session: &zenoh::Session,
+    keys: &Keys,
+    episodes: usize,
+) -> anyhow::Result<()> {
+    let c = ClockMsg {
+        episode: episodes.saturating_sub(1) as u32,
+        tick: 0,
+        time_s: 0.0,
+        phase: ClockPhase::Shutdown,
+    };
+    put(session, keys.clock(), c.to_bytes(), false)
+}
+
 pub(crate) fn event_msg(episode: u32, e: &Event) -> EventMsg {
     let kind = match e.kind {
         EventKind::Arrival => EventKindMsg::Arrival,
@@ -608,13 +623,7 @@ fn serve(
         )?;
         results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
     }
-    let c = ClockMsg {
-        episode: args.episodes.saturating_sub(1) as u32,
-        tick: 0,
-        time_s: 0.0,
-        phase: ClockPhase::Shutdown,
-    };
-    put(session, keys.clock(), c.to_bytes(), false)?;
+    publish_shutdown(session, keys, args.episodes)?;
     let latencies_s = std::mem::take(&mut shared.lock().latencies_s);
     Ok(RunOutcome {
         results,

@@ -33,11 +33,11 @@ use flock::metrics::{Event, EventKind};
 use flock::rng::episode_seed;
 use flock::scenario::Scenario;
 use nalgebra::Vector3;
-use wire::{ClockMsg, ClockPhase, Keys, MissionMsg, WireMsg};
+use wire::{ClockPhase, Keys, MissionMsg, WireMsg};
 
 use super::link::{self, Link};
 use super::px4::{self, Control, DroneView, Phase, Px4Vehicle, VehicleConfig};
-use crate::sim::{event_msg, publish_tick, put, RunOutcome, Shared};
+use crate::sim::{event_msg, publish_shutdown, publish_tick, put, RunOutcome, Shared};
 use crate::Args;
 
 /// Height (m) above the model's ground-collision height (the collision radius) at which
@@ -345,13 +345,7 @@ pub fn serve(
         )?;
         results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
     }
-    let c = ClockMsg {
-        episode: args.episodes.saturating_sub(1) as u32,
-        tick: 0,
-        time_s: 0.0,
-        phase: ClockPhase::Shutdown,
-    };
-    put(session, keys.clock(), c.to_bytes(), false)?;
+    publish_shutdown(session, keys, args.episodes)?;
     let mut extra = BTreeMap::new();
     let ignored: u64 = (0..n).map(|i| fleet.vehicle(i).ignored_setpoints()).sum();
     let dropped: u64 = fleet
