@@ -3,24 +3,30 @@
 //! policies.
 //!
 //! # Flat layout, version [`OBS_LAYOUT_VERSION`]
-//! With K = `sensing.max_neighbours` and R = `sensing.rays`, the vector has
-//! `9 + 7·K + R + 4` entries (see [`ObsLayout`]), all world-frame (ENU) and scaled to
-//! roughly [−1, 1]:
+//! Egocentric: every vector is expressed in the drone's heading frame H — forward
+//! f = (cos ψ, sin ψ, 0), left l = (−sin ψ, cos ψ, 0), up z — so a policy sees the
+//! same numbers for the same local situation whichever way the corridor points, and
+//! ray k always looks the same way relative to its inputs (the model's nose follows
+//! its velocity, so "forward" is where it flies). A learned policy's action is in
+//! H too ([`heading_to_world`]). With K = `sensing.max_neighbours` and R =
+//! `sensing.rays`, the vector has `10 + 8·K + R + 4` entries (see [`ObsLayout`]),
+//! scaled to roughly [−1, 1]:
 //!
 //! | slice | entries | content |
 //! |---|---|---|
-//! | self | 9 | velocity / v_max (3), roll, pitch (rad, 2), cos yaw, sin yaw (2), corridor lateral offset / half-width, vertical offset / half-height (2) |
-//! | neighbours | 7 per slot, K slots, nearest first | relative position / d_com (3), relative velocity / (2 v_max) (3), mask (1 = present) |
+//! | self | 10 | velocity in H / v_max (3), roll, pitch (rad, 2), corridor offset in H: lateral offset vector (f, l) / half-width (2), vertical offset / half-height (1), corridor axis direction in H (f, l) (2) |
+//! | neighbours | 8 per slot, K slots, nearest first | relative position in H / d_com (3), relative velocity in H / (2 v_max) (3), distance / d_com (1), mask (1 = present) |
 //! | rays | R | hit distance / d_scan (1 = nothing within range), ray k at heading − θ/2 + (k + ½)·θ/R |
-//! | goal | 4 | unit direction to the goal (3), min(distance, clip) / clip (1) |
+//! | goal | 4 | unit direction to the goal in H (3), min(distance, clip) / clip (1) |
 //!
 //! Empty neighbour slots are all zeros. The layout version is recorded in every
-//! checkpoint; a change of any slice bumps it.
+//! checkpoint; a change of any slice bumps it (version 1 was world-frame ENU, 9 +
+//! 7·K + R + 4 entries).
 
 use nalgebra::Vector3;
 
 /// Version of the flat observation layout.
-pub const OBS_LAYOUT_VERSION: u32 = 1;
+pub const OBS_LAYOUT_VERSION: u32 = 2;
 
 /// One observed neighbour (as received, possibly delayed).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,6 +58,9 @@ pub struct Observation {
     pub corridor_lateral_m: f64,
     /// Vertical offset from the corridor axis (m, + = above).
     pub corridor_vertical_m: f64,
+    /// Horizontal unit vector along the corridor axis, towards the goal (ENU x, y);
+    /// zeros when unknown.
+    pub corridor_axis_xy: [f64; 2],
     /// Neighbours heard this tick, nearest first, at most K.
     pub neighbours: Vec<NeighbourObs>,
     /// Range of each ray (m); `d_scan` when nothing is within range.
@@ -85,9 +94,9 @@ pub struct ObsLayout {
 
 impl ObsLayout {
     /// Self-state entries.
-    pub const SELF: usize = 9;
+    pub const SELF: usize = 10;
     /// Entries per neighbour slot.
-    pub const NEIGHBOUR: usize = 7;
+    pub const NEIGHBOUR: usize = 8;
     /// Goal entries.
     pub const GOAL: usize = 4;
 
@@ -119,29 +128,45 @@ impl ObsLayout {
     /// Writes `o` into `out` (length [`ObsLayout::len`]).
     pub fn write(&self, o: &Observation, out: &mut [f32]) {
         debug_assert_eq!(out.len(), self.len());
+        let (c, sn) = (o.yaw_rad.cos(), o.yaw_rad.sin());
+        // World (x, y) → heading frame (forward, left).
+        let h = |x: f64, y: f64| (c * x + sn * y, -sn * x + c * y);
         let mut k = 0;
         let mut put = |v: f64| {
             out[k] = v as f32;
             k += 1;
         };
         let iv = 1.0 / self.v_max_m_s;
-        for v in o.velocity_enu.iter() {
-            put(v * iv);
-        }
+        let v = o.velocity_enu;
+        let (vf, vl) = h(v.x, v.y);
+        put(vf * iv);
+        put(vl * iv);
+        put(v.z * iv);
         put(o.roll_pitch_rad[0]);
         put(o.roll_pitch_rad[1]);
-        put(o.yaw_rad.cos());
-        put(o.yaw_rad.sin());
-        put(o.corridor_lateral_m / self.half_width_m);
+        let [ax, ay] = o.corridor_axis_xy;
+        // The lateral offset as a vector: `lateral` metres along the axis' left normal.
+        let lat = o.corridor_lateral_m / self.half_width_m;
+        let (lf, ll) = h(-ay * lat, ax * lat);
+        put(lf);
+        put(ll);
         put(o.corridor_vertical_m / self.half_height_m);
+        let (af, al) = h(ax, ay);
+        put(af);
+        put(al);
         for slot in 0..self.max_neighbours {
             if let Some(n) = o.neighbours.get(slot) {
-                for v in n.rel_position_enu.iter() {
-                    put(v / self.d_com_m);
-                }
-                for v in n.rel_velocity_enu.iter() {
-                    put(v * iv * 0.5);
-                }
+                let p = n.rel_position_enu;
+                let (pf, pl) = h(p.x, p.y);
+                put(pf / self.d_com_m);
+                put(pl / self.d_com_m);
+                put(p.z / self.d_com_m);
+                let w = n.rel_velocity_enu;
+                let (wf, wl) = h(w.x, w.y);
+                put(wf * iv * 0.5);
+                put(wl * iv * 0.5);
+                put(w.z * iv * 0.5);
+                put(n.distance_m / self.d_com_m);
                 put(1.0);
             } else {
                 for _ in 0..Self::NEIGHBOUR {
@@ -152,11 +177,21 @@ impl ObsLayout {
         for r in 0..self.rays {
             put(o.rays_m.get(r).map_or(1.0, |d| d / self.d_scan_m));
         }
-        for v in o.goal_direction_enu.iter() {
-            put(*v);
-        }
+        let g = o.goal_direction_enu;
+        let (gf, gl) = h(g.x, g.y);
+        put(gf);
+        put(gl);
+        put(g.z);
         put(o.goal_distance_m.min(self.goal_clip_m) / self.goal_clip_m);
     }
+}
+
+/// A vector given in the heading frame of yaw `yaw_rad` (forward, left, up), in
+/// world ENU: the inverse of the rotation [`ObsLayout::write`] applies.
+#[inline]
+pub fn heading_to_world(yaw_rad: f64, v: &Vector3<f64>) -> Vector3<f64> {
+    let (c, s) = (yaw_rad.cos(), yaw_rad.sin());
+    Vector3::new(c * v.x - s * v.y, s * v.x + c * v.y, v.z)
 }
 
 /// World-frame angle (rad) of ray `k` of `rays` over a field of view `fov_rad`
@@ -189,6 +224,7 @@ impl Observation {
         let (_, lat, ver) = corridor.offsets(&p);
         self.corridor_lateral_m = lat;
         self.corridor_vertical_m = ver;
+        self.corridor_axis_xy = [corridor.axis_xy.x, corridor.axis_xy.y];
         let to_goal = goal - p;
         let gd = to_goal.norm();
         self.goal_distance_m = gd;
@@ -247,5 +283,117 @@ impl CommModel {
         }
         cands.truncate(k);
         cands.sort_unstable_by(by);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layout() -> ObsLayout {
+        ObsLayout {
+            max_neighbours: 2,
+            rays: 3,
+            v_max_m_s: 2.0,
+            d_com_m: 8.0,
+            d_scan_m: 6.0,
+            half_width_m: 4.0,
+            half_height_m: 2.0,
+            goal_clip_m: 20.0,
+        }
+    }
+
+    /// Rotates the horizontal part of `v` by `a` about z.
+    fn rot(a: f64, v: Vector3<f64>) -> Vector3<f64> {
+        Vector3::new(
+            a.cos() * v.x - a.sin() * v.y,
+            a.sin() * v.x + a.cos() * v.y,
+            v.z,
+        )
+    }
+
+    fn obs(a: f64) -> Observation {
+        let nb = |id, p: Vector3<f64>, v: Vector3<f64>| NeighbourObs {
+            id,
+            rel_position_enu: rot(a, p),
+            rel_velocity_enu: rot(a, v),
+            distance_m: p.norm(),
+        };
+        let axis = rot(a, Vector3::new(0.6, 0.8, 0.0));
+        Observation {
+            id: 0,
+            active: true,
+            velocity_enu: rot(a, Vector3::new(1.0, 0.5, -0.2)),
+            roll_pitch_rad: [0.05, -0.1],
+            yaw_rad: 0.3 + a,
+            corridor_lateral_m: 2.0,
+            corridor_vertical_m: -1.0,
+            corridor_axis_xy: [axis.x, axis.y],
+            neighbours: vec![nb(
+                1,
+                Vector3::new(2.0, 0.0, 0.0),
+                Vector3::new(0.0, 1.0, 0.0),
+            )],
+            rays_m: vec![6.0, 3.0, 1.5],
+            goal_direction_enu: rot(a, Vector3::new(0.0, 1.0, 0.0)),
+            goal_distance_m: 10.0,
+        }
+    }
+
+    #[test]
+    fn flat_vector_is_egocentric_with_hand_computed_entries() {
+        // Yaw 90° (nose north): world north is "forward", world east is "right" (−left).
+        let mut o = obs(0.0);
+        o.yaw_rad = std::f64::consts::FRAC_PI_2;
+        o.corridor_axis_xy = [1.0, 0.0]; // corridor along +x (east)
+        let l = layout();
+        assert_eq!(l.len(), 10 + 8 * 2 + 3 + 4);
+        let mut v = vec![0.0f32; l.len()];
+        l.write(&o, &mut v);
+        let want: Vec<f32> = vec![
+            // velocity (1, 0.5, −0.2) → forward 0.5, left −1, up −0.2; / v_max 2
+            0.25, -0.5, -0.1, 0.05, -0.1,
+            // lateral 2 m left of an east axis = +y (north) = forward; / half-width 4
+            0.5, 0.0, -0.5, // axis east = right: forward 0, left −1
+            0.0, -1.0,
+            // neighbour 2 m east = right, moving north = forward; distance 2 / 8
+            0.0, -0.25, 0.0, 0.25, 0.0, 0.0, 0.25, 1.0, // empty slot
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, // rays / 6
+            1.0, 0.5, 0.25, // goal north = forward; 10 / 20
+            1.0, 0.0, 0.0, 0.5,
+        ];
+        for (k, (a, b)) in v.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() < 1e-6, "entry {k}: {a} vs {b}\n{v:?}");
+        }
+    }
+
+    #[test]
+    fn flat_vector_is_invariant_to_rotating_the_whole_situation() {
+        let l = layout();
+        let mut v0 = vec![0.0f32; l.len()];
+        l.write(&obs(0.0), &mut v0);
+        for a in [0.7, 2.0, -2.9] {
+            let mut v = vec![0.0f32; l.len()];
+            l.write(&obs(a), &mut v);
+            for (x, y) in v.iter().zip(&v0) {
+                assert!((x - y).abs() < 1e-5, "rotation {a}: {v:?} vs {v0:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn heading_to_world_inverts_the_observation_rotation() {
+        // Yaw 90°: forward = north (+y), left = west (−x).
+        let w = heading_to_world(std::f64::consts::FRAC_PI_2, &Vector3::new(1.0, 2.0, 0.5));
+        assert!((w - Vector3::new(-2.0, 1.0, 0.5)).norm() < 1e-12, "{w}");
+        // The goal direction goes through write() and back to the world unchanged.
+        let o = obs(0.4);
+        let l = layout();
+        let mut v = vec![0.0f32; l.len()];
+        l.write(&o, &mut v);
+        let g = l.len() - 4;
+        let h = Vector3::new(f64::from(v[g]), f64::from(v[g + 1]), f64::from(v[g + 2]));
+        let back = heading_to_world(o.yaw_rad, &h);
+        assert!((back - o.goal_direction_enu).norm() < 1e-6, "{back}");
     }
 }

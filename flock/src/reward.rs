@@ -6,7 +6,7 @@
 //! |---|---|
 //! | r_g | progress (d_prev − d) / (v_max·Δt), in [−1, 1], plus `arrival_bonus` on arrival |
 //! | r_c | −`collision_penalty` on a collision, minus max(0, 1 − d_obs / d_min^b) near an obstacle (d_obs: distance to the nearest obstacle surface) |
-//! | R_sep | −Σ over observed neighbours closer than d_min^sep of (1 − d / d_min^sep) |
+//! | R_sep | −Σ over observed neighbours closer than d_shape^sep of (1 − d / d_shape^sep), minus `loss_of_separation_penalty` for each closer than d_min^sep (a loss of separation) |
 //! | R_coh | −min(1, max(0, ‖c‖ − d_max^coh) / d_max^coh), c = centroid of observed neighbours relative to the drone |
 //! | R_ali | −max(0, (1 − cos∠(v, v̄)) − ε_ali) / 2, v̄ = mean observed neighbour velocity (0 without neighbours or when either speed < 0.1 m/s) |
 //! | r_cor | −min(1, max(0, \|d_lat\| − half-width) / half-width + max(0, \|d_ver\| − half-height) / half-height) (0 when the corridor is off) |
@@ -120,8 +120,11 @@ pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'
     let mut centroid = Vector3::zeros();
     let mut rel_vel = Vector3::zeros();
     for n in x.neighbours {
+        if n.distance_m < cfg.d_separation_shaping_m {
+            r_sep -= 1.0 - n.distance_m / cfg.d_separation_shaping_m;
+        }
         if n.distance_m < cfg.d_min_separation_m {
-            r_sep -= 1.0 - n.distance_m / cfg.d_min_separation_m;
+            r_sep -= cfg.loss_of_separation_penalty;
         }
         centroid += n.rel_position_enu;
         rel_vel += n.rel_velocity_enu;
@@ -184,6 +187,8 @@ mod tests {
             collision_penalty: 20.0,
             d_min_obstacle_m: 2.0,
             d_min_separation_m: 1.0,
+            d_separation_shaping_m: 1.0,
+            loss_of_separation_penalty: 0.0,
             eps_alignment: 0.1,
             d_max_cohesion_m: 4.0,
         }
@@ -258,6 +263,13 @@ mod tests {
         ];
         let t = compute(&cfg(), &cor(), &base(&n));
         assert!((t.separation + 0.35).abs() < 1e-12, "{t:?}");
+        // Shaped from 2 m, 3 per neighbour within 1 m: 0.5 → 0.75 + 3, 0.8 → 0.6 + 3,
+        // 1.5 → 0.25: R_sep = −7.6, weighted 0.5 → −3.8.
+        let mut c = cfg();
+        c.d_separation_shaping_m = 2.0;
+        c.loss_of_separation_penalty = 3.0;
+        let t = compute(&c, &cor(), &base(&n));
+        assert!((t.separation + 3.8).abs() < 1e-12, "{t:?}");
     }
 
     #[test]

@@ -210,6 +210,10 @@ pub struct RewardConfig {
     /// d_min^sep: separation below which R_sep is negative and a loss of separation
     /// (deconfliction event) is counted (m).
     pub d_min_separation_m: f64,
+    /// d_shape^sep: separation below which R_sep is shaped (m, ≥ d_min^sep).
+    pub d_separation_shaping_m: f64,
+    /// Penalty per observed neighbour within d_min^sep, per tick (inside R_sep).
+    pub loss_of_separation_penalty: f64,
     /// ε_ali: tolerated misalignment 1 − cos(angle) before R_ali is negative.
     pub eps_alignment: f64,
     /// d_max^coh: distance to the local flock centroid beyond which R_coh is negative (m).
@@ -470,6 +474,10 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         ("reward.w_corridor", r.w_corridor),
         ("reward.arrival_bonus", r.arrival_bonus),
         ("reward.collision_penalty", r.collision_penalty),
+        (
+            "reward.loss_of_separation_penalty",
+            r.loss_of_separation_penalty,
+        ),
     ] {
         ck.range(k, v, 0.0, 1e4)?;
     }
@@ -483,6 +491,18 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
             format!(
                 "must be below sensing.d_com_m ({}), got {}",
                 c.sensing.d_com_m, r.d_min_separation_m
+            ),
+        ));
+    }
+    if !(r.d_separation_shaping_m >= r.d_min_separation_m
+        && r.d_separation_shaping_m < c.sensing.d_com_m)
+    {
+        return Err(ConfigError::invalid(
+            file,
+            "reward.d_separation_shaping_m",
+            format!(
+                "must be in [reward.d_min_separation_m ({}), sensing.d_com_m ({})), got {}",
+                r.d_min_separation_m, c.sensing.d_com_m, r.d_separation_shaping_m
             ),
         ));
     }

@@ -378,20 +378,23 @@ fn observation_vector_has_the_documented_layout() {
     let s = load("obstacles-5");
     let env = Env::new(&s, 0);
     let layout = flock::obs::ObsLayout::of(&s);
-    assert_eq!(layout.len(), 9 + 7 * 6 + 18 + 4);
+    assert_eq!(layout.len(), 10 + 8 * 6 + 18 + 4);
     let mut v = vec![0.0f32; layout.len()];
     let o = &env.observations()[0];
     layout.write(o, &mut v);
-    // self: velocity ~0, cos/sin yaw of heading east, goal direction ~ +x.
+    // self: heading east along the corridor axis (east): the axis is "forward".
     assert!(
-        (v[5] - 1.0).abs() < 1e-6 && v[6].abs() < 1e-6,
+        (v[8] - 1.0).abs() < 1e-6 && v[9].abs() < 1e-6,
         "{:?}",
-        &v[..9]
+        &v[..10]
     );
+    // The goal is ahead (forward), beyond the clip distance.
     let g = layout.len() - 4;
-    assert!(v[g] > 0.95, "goal dir x {}", v[g]);
+    assert!(v[g] > 0.95, "goal forward {}", v[g]);
     assert_eq!(v[g + 3], 1.0, "goal beyond clip distance");
-    // neighbour slot 0 has its mask set, slot K−1 of 4 neighbours is empty (5 drones).
-    assert_eq!(v[9 + 6], 1.0);
-    assert!(v[9 + 7 * 5..9 + 7 * 6].iter().all(|x| *x == 0.0));
+    // neighbour slot 0 has its mask set and a distance; slot K−1 of 4 neighbours is
+    // empty (5 drones).
+    assert_eq!(v[10 + 7], 1.0);
+    assert!(v[10 + 6] > 0.0);
+    assert!(v[10 + 8 * 5..10 + 8 * 6].iter().all(|x| *x == 0.0));
 }

@@ -1,8 +1,9 @@
 //! [`PolicyController`]: a trained checkpoint behind the same
 //! [`flock::controllers::Controller`] trait as the rule-based baselines.
 //!
-//! Deterministic: each drone flies the action mean, clipped to [−1, 1] per
-//! component and scaled by the checkpoint's v_max, low-pass filtered with the
+//! Deterministic: each drone flies the action mean — a velocity in its heading
+//! frame (forward, left, up; see `flock::obs`) — clipped to [−1, 1] per component,
+//! scaled by the checkpoint's v_max and turned into world ENU, low-pass filtered with the
 //! checkpoint's `action_smoothing` α (setpoint = α · previous + (1 − α) · new,
 //! starting from zero); a decision is held for the checkpoint's `action_repeat`
 //! control ticks (as in training), counted per drone from its first call. Inference runs on plain numbers ([`ActorWeights`]), a few
@@ -71,17 +72,18 @@ impl PolicyController {
         let mut mu = [0.0f32; 3];
         self.actor.mean(&self.norm, &mut self.scratch, &mut mu);
         Action {
-            velocity_enu: action_to_velocity(&mu, self.v_max_m_s),
+            velocity_enu: action_to_velocity(&mu, self.v_max_m_s, o.yaw_rad),
         }
     }
 }
 
-/// Turns a network action (units of v_max) into a velocity setpoint: each
-/// component clipped to [−1, 1], then scaled by v_max (the environment clips the
-/// norm to v_max).
-pub fn action_to_velocity(a: &[f32], v_max_m_s: f64) -> Vector3<f64> {
+/// Turns a network action (units of v_max, in the heading frame of yaw `yaw_rad`:
+/// forward, left, up) into a world ENU velocity setpoint: each component clipped
+/// to [−1, 1], scaled by v_max, then rotated (the environment clips the norm to
+/// v_max).
+pub fn action_to_velocity(a: &[f32], v_max_m_s: f64, yaw_rad: f64) -> Vector3<f64> {
     let c = |x: f32| f64::from(x.clamp(-1.0, 1.0)) * v_max_m_s;
-    Vector3::new(c(a[0]), c(a[1]), c(a[2]))
+    flock::obs::heading_to_world(yaw_rad, &Vector3::new(c(a[0]), c(a[1]), c(a[2])))
 }
 
 /// The smoothed setpoint α · `prev` + (1 − α) · `new`.

@@ -93,9 +93,9 @@ fn main() -> anyhow::Result<()> {
         Command::Train(a) => {
             let out = train::run(&a)?;
             println!("trained {} updates -> {}", out.curve.len(), a.out.display());
-            if let Some(s) = out.eval {
+            for (name, s) in &out.eval {
                 println!(
-                    "final evaluation ({} episodes): success {:.3}, collision {:.3}, deconfliction {:.3} -> {}",
+                    "final evaluation on {name} ({} episodes): success {:.3}, collision {:.3}, deconfliction {:.3} -> {}",
                     s.episodes,
                     s.success_rate,
                     s.collision_rate,

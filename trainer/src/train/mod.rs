@@ -74,9 +74,10 @@ const SHUFFLE_STREAM: u64 = 0x5348_5546; // "SHUF"
 /// Arguments of `trainer train`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
-    /// Scenario TOML file.
-    #[arg(long)]
-    pub scenario: PathBuf,
+    /// Scenario TOML file; repeat to train one policy on several (one is drawn per
+    /// episode, uniformly). They must share the observation layout and v_max.
+    #[arg(long, required = true)]
+    pub scenario: Vec<PathBuf>,
     /// Algorithm (only `mappo`).
     #[arg(long, default_value = "mappo")]
     pub algo: String,
@@ -92,9 +93,11 @@ pub struct TrainArgs {
     /// Continue from the checkpoint and train state in `--out`.
     #[arg(long)]
     pub resume: bool,
-    /// Drone counts to train on, `MIN..MAX` (inclusive; one drawn per episode).
+    /// Drone counts to train on, `MIN..MAX` (inclusive; one drawn per episode):
+    /// once for every scenario, or once per `--scenario` in the same order
+    /// (default: each scenario's own count).
     #[arg(long)]
-    pub agents_range: Option<String>,
+    pub agents_range: Vec<String>,
     /// Override the scenario's episode timeout (s), e.g. for short smoke runs.
     #[arg(long)]
     pub max_time_s: Option<f64>,
@@ -141,10 +144,10 @@ struct TrainState {
     adam_steps: u64,
     value_norm: [f64; 3],
     hyper: Hyper,
-    agents_range: [usize; 2],
+    agents_ranges: Vec<[usize; 2]>,
     max_time_s: Option<f64>,
     seed: u64,
-    scenario_file: String,
+    scenario_files: Vec<String>,
     /// (agent steps, mean return, success, collision) per update.
     curve: Vec<[f64; 4]>,
     state_bytes: u64,
@@ -188,8 +191,8 @@ const CSV_HEADER: &str = "update,env_steps,wall_s,episodes,mean_return,success_r
 pub struct TrainOutcome {
     /// (agent steps, mean return, success, collision) per update, resumed ones included.
     pub curve: Vec<[f64; 4]>,
-    /// Final evaluation, if any.
-    pub eval: Option<Summary>,
+    /// Final evaluation per scenario (name, summary at its largest drone count).
+    pub eval: Vec<(String, Summary)>,
 }
 
 /// Runs `trainer train`.
@@ -212,23 +215,42 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     } else {
         fresh(a)?
     };
-    let mut base = Scenario::load(Path::new(&st.scenario_file))
-        .map_err(anyhow::Error::new)
-        .context("loading the scenario")?;
-    if let Some(t) = st.max_time_s {
-        let mut c = base.config.clone();
-        c.max_time_s = t;
-        base = Scenario::from_config(c, &base.source).map_err(anyhow::Error::new)?;
+    // Per scenario file: its scenarios by drone count.
+    let mut scen: Vec<BTreeMap<usize, Arc<Scenario>>> = Vec::new();
+    for (file, range) in st.scenario_files.iter().zip(&st.agents_ranges) {
+        let mut base = Scenario::load(Path::new(file))
+            .map_err(anyhow::Error::new)
+            .with_context(|| format!("loading the scenario {file}"))?;
+        if let Some(t) = st.max_time_s {
+            let mut c = base.config.clone();
+            c.max_time_s = t;
+            base = Scenario::from_config(c, &base.source).map_err(anyhow::Error::new)?;
+        }
+        let mut by_n = BTreeMap::new();
+        for n in range[0]..=range[1] {
+            let s = base
+                .with_agents(n)
+                .map_err(|e| anyhow::anyhow!("--agents-range: {file} with {n} drones: {e}"))?;
+            by_n.insert(n, Arc::new(s));
+        }
+        scen.push(by_n);
     }
-    let mut scen: BTreeMap<usize, Arc<Scenario>> = BTreeMap::new();
-    for n in st.agents_range[0]..=st.agents_range[1] {
-        let s = base
-            .with_agents(n)
-            .map_err(|e| anyhow::anyhow!("--agents-range: {n} drones: {e}"))?;
-        scen.insert(n, Arc::new(s));
+    let first = Arc::clone(scen[0].values().next().context("no scenario")?);
+    let v_max = first.config.v_max_m_s;
+    for by_n in &scen {
+        let s = by_n.values().next().context("no scenario")?;
+        if ObsLayout::of(s).len() != ck.meta.net.obs_dim || s.config.v_max_m_s != v_max {
+            bail!(
+                "--scenario {}: its observation length ({}) or v_max ({} m/s) differs from the policy's ({}, {} m/s); scenarios trained together must share sensing and v_max",
+                s.source.display(),
+                ObsLayout::of(s).len(),
+                s.config.v_max_m_s,
+                ck.meta.net.obs_dim,
+                v_max
+            );
+        }
     }
     let h = st.hyper.clone();
-    let v_max = base.config.v_max_m_s;
     let mut value_norm = RunningMeanStd {
         mean: vec![st.value_norm[0]],
         var: vec![st.value_norm[1]],
@@ -275,10 +297,11 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         let mut seeds = Vec::with_capacity(h.envs);
         for e in 0..h.envs as u64 {
             let k = st.episodes + e;
-            let span = st.agents_range[1] - st.agents_range[0] + 1;
-            let n = st.agents_range[0]
-                + Rng::new(derive_seed(st.seed, &[AGENTS_STREAM, k])).below(span);
-            scenarios.push(Arc::clone(&scen[&n]));
+            let mut pick = Rng::new(derive_seed(st.seed, &[AGENTS_STREAM, k]));
+            let si = pick.below(scen.len());
+            let [lo, hi] = st.agents_ranges[si];
+            let n = lo + pick.below(hi - lo + 1);
+            scenarios.push(Arc::clone(&scen[si][&n]));
             seeds.push(derive_seed(st.seed, &[TRAIN_STREAM, k]));
         }
         let mut rng = Rng::new(derive_seed(st.seed, &[SAMPLE_STREAM, u]));
@@ -298,7 +321,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         value_norm.update(&batch.returns);
         let t_up = Instant::now();
         let mut srng = Rng::new(derive_seed(st.seed, &[SHUFFLE_STREAM, u]));
-        let us = ppo::update(&ck.net, &mut opt, &batch, &value_norm, &h, &mut srng)?;
+        let us = ppo::update(&ck.net, &mut opt, &batch, &value_norm, &h, &mut srng, &pool)?;
         let update_s = t_up.elapsed().as_secs_f64();
 
         st.updates += 1;
@@ -366,33 +389,40 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     }
     bar.finish_and_clear();
     plot::training(&a.out.join("training.png"), &st.curve, &ck.meta.scenario)?;
-    let mut eval = None;
+    let mut eval = Vec::new();
     if a.eval_episodes > 0 {
-        let sc = &scen[&st.agents_range[1]];
-        let ctl =
-            PolicyController::from_checkpoint(&ck, sc, format!("policy:{}", a.out.display()))?;
-        let results: Vec<_> = pool.install(|| {
-            (0..a.eval_episodes)
-                .into_par_iter()
-                .map(|k| {
-                    let mut c = ctl.clone();
-                    flock::episode::run(sc, &mut c, k, episode_seed(EVAL_SEED, k as u64), None)
-                })
-                .collect()
-        });
-        let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
-        let info = report::RunInfo {
-            controller: format!("policy:{}", a.out.display()),
-            seed: EVAL_SEED,
-        };
-        let json = report::summary_json(&summary, sc, &info);
+        let mut all = serde_json::Map::new();
+        for by_n in &scen {
+            let Some(sc) = by_n.values().next_back() else {
+                continue;
+            };
+            let ctl =
+                PolicyController::from_checkpoint(&ck, sc, format!("policy:{}", a.out.display()))?;
+            let results: Vec<_> = pool.install(|| {
+                (0..a.eval_episodes)
+                    .into_par_iter()
+                    .map(|k| {
+                        let mut c = ctl.clone();
+                        flock::episode::run(sc, &mut c, k, episode_seed(EVAL_SEED, k as u64), None)
+                    })
+                    .collect()
+            });
+            let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
+            let info = report::RunInfo {
+                controller: format!("policy:{}", a.out.display()),
+                seed: EVAL_SEED,
+            };
+            let key = format!("{}@{}", sc.config.name, sc.config.agents);
+            all.insert(key.clone(), report::summary_json(&summary, sc, &info));
+            eval.push((key, summary));
+        }
+        let json = serde_json::Value::Object(all);
         checkpoint::write_atomic(
             &a.out.join("eval.json"),
             serde_json::to_string_pretty(&json)?.as_bytes(),
         )?;
         ck.meta.eval = Some(json);
         save_all(&a.out, &mut ck, &opt, &mut st)?;
-        eval = Some(summary);
     }
     Ok(TrainOutcome {
         curve: st.curve.clone(),
@@ -401,11 +431,34 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
 }
 
 fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
-    let s = Scenario::load(&a.scenario).map_err(anyhow::Error::new)?;
-    let range = match &a.agents_range {
-        Some(r) => parse_range(r)?,
-        None => [s.config.agents, s.config.agents],
+    let mut loaded = Vec::new();
+    for f in &a.scenario {
+        loaded.push(
+            Scenario::load(f)
+                .map_err(anyhow::Error::new)
+                .with_context(|| format!("--scenario {}", f.display()))?,
+        );
+    }
+    let s = loaded
+        .first()
+        .context("--scenario: at least one is needed")?;
+    let ranges: Vec<[usize; 2]> = match a.agents_range.len() {
+        0 => loaded
+            .iter()
+            .map(|s| [s.config.agents, s.config.agents])
+            .collect(),
+        1 => vec![parse_range(&a.agents_range[0])?; loaded.len()],
+        n if n == loaded.len() => a
+            .agents_range
+            .iter()
+            .map(|r| parse_range(r))
+            .collect::<anyhow::Result<_>>()?,
+        n => bail!(
+            "--agents-range given {n} times for {} scenarios: give it once, or once per --scenario",
+            loaded.len()
+        ),
     };
+    let files: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
     let mut h = Hyper::default();
     if let Some(v) = a.envs {
         h.envs = v.max(1);
@@ -434,7 +487,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
     if let Some(v) = a.hidden {
         h.hidden = v;
     }
-    let d = ObsLayout::of(&s).len();
+    let d = ObsLayout::of(s).len();
     let mut cfg = NetConfig::new(d);
     cfg.hidden = h.hidden;
     cfg.embed = h.hidden;
@@ -450,8 +503,12 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         action_repeat: h.action_repeat,
         action_smoothing: h.action_smoothing,
         airframe: s.config.airframe.clone(),
-        scenario: s.config.name.clone(),
-        scenario_file: a.scenario.display().to_string(),
+        scenario: loaded
+            .iter()
+            .map(|s| s.config.name.as_str())
+            .collect::<Vec<_>>()
+            .join("+"),
+        scenario_file: files.join(","),
         hyperparameters: serde_json::to_value(&h)?,
         seed: a.seed,
         env_steps: 0,
@@ -477,10 +534,10 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         adam_steps: 0,
         value_norm: [0.0, 1.0, 0.0],
         hyper: h,
-        agents_range: range,
+        agents_ranges: ranges,
         max_time_s: a.max_time_s,
         seed: a.seed,
-        scenario_file: a.scenario.display().to_string(),
+        scenario_files: files,
         curve: Vec::new(),
         state_bytes: 0,
         state_fnv64: String::new(),
@@ -515,11 +572,12 @@ fn resume(
     .context("--resume: loading the optimiser state")?;
     let mut opt = Adam::new(st.hyper.lr, st.hyper.adam_eps);
     opt.restore(&tensors, st.adam_steps);
-    if a.scenario.display().to_string() != st.scenario_file {
+    let asked: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
+    if asked != st.scenario_files {
         eprintln!(
-            "note: --resume continues on {} (the scenario it started with), not {}",
-            st.scenario_file,
-            a.scenario.display()
+            "note: --resume continues on {} (the scenarios it started with), not {}",
+            st.scenario_files.join(", "),
+            asked.join(", ")
         );
     }
     Ok((st, ck, opt))

@@ -6,13 +6,13 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Context;
 use candle_core::{Device, Tensor, Var};
 use flock::rng::Rng;
 use policy::gaussian;
 use policy::net::{ActorCritic, Groups};
 use policy::norm::RunningMeanStd;
 use policy::optim::{clip_grad_norm, Adam};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::rollout::Batch;
@@ -144,6 +144,84 @@ pub struct UpdateStats {
     pub std: f64,
 }
 
+/// What one part of a minibatch needs.
+struct PartCtx<'a> {
+    net: &'a ActorCritic,
+    batch: &'a Batch,
+    adv: &'a [f32],
+    targets: &'a [f32],
+    h: &'a Hyper,
+    /// Samples in the whole minibatch.
+    total: usize,
+}
+
+/// Losses (already weighted by the part's share), ratios and gradients of a part.
+struct PartOut {
+    policy_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    ratio: Vec<f32>,
+    grads: candle_core::backprop::GradStore,
+}
+
+impl PartCtx<'_> {
+    /// Forward and backward of samples `idx` (whole groups); the entropy bonus is
+    /// counted in the `with_entropy` part only.
+    fn run(&self, idx: &[usize], with_entropy: bool) -> candle_core::Result<PartOut> {
+        let dev = Device::Cpu;
+        let (batch, h) = (self.batch, self.h);
+        let d = batch.obs_dim;
+        let b = idx.len();
+        let w = b as f64 / self.total as f64;
+        let mut x = Vec::with_capacity(b * d);
+        let mut a = Vec::with_capacity(b * 3);
+        let (mut lo, mut ad, mut tg, mut gid) = (
+            Vec::with_capacity(b),
+            Vec::with_capacity(b),
+            Vec::with_capacity(b),
+            Vec::with_capacity(b),
+        );
+        for &k in idx {
+            x.extend_from_slice(&batch.obs[k * d..(k + 1) * d]);
+            a.extend_from_slice(&batch.actions[k * 3..(k + 1) * 3]);
+            lo.push(batch.logp[k]);
+            ad.push(self.adv[k]);
+            tg.push(self.targets[k]);
+            gid.push(batch.group[k]);
+        }
+        let x = Tensor::from_vec(x, (b, d), &dev)?;
+        let a = Tensor::from_vec(a, (b, 3), &dev)?;
+        let lo = Tensor::from_vec(lo, b, &dev)?;
+        let ad = Tensor::from_vec(ad, b, &dev)?;
+        let tg = Tensor::from_vec(tg, b, &dev)?;
+        let groups = Groups::from_ids(&gid);
+        let mu = self.net.actor_mean(&x).map_err(to_candle)?;
+        let logp = gaussian::log_prob(&mu, self.net.log_std(), &a)?;
+        let (pl, ratio) = clipped_surrogate(&logp, &lo, &ad, h.clip)?;
+        let v = self.net.values(&x, &groups).map_err(to_candle)?;
+        let vl = huber(&v.sub(&tg)?, h.huber_delta)?;
+        let mut loss = (pl.clone() + vl.affine(h.vf_coef, 0.0)?)?.affine(w, 0.0)?;
+        let mut entropy = 0.0;
+        if with_entropy {
+            let ent = gaussian::entropy(self.net.log_std())?;
+            entropy = f64::from(ent.to_scalar::<f32>()?);
+            loss = loss.sub(&ent.affine(h.ent_coef, 0.0)?)?;
+        }
+        let grads = loss.backward()?;
+        Ok(PartOut {
+            policy_loss: w * f64::from(pl.to_scalar::<f32>()?),
+            value_loss: w * f64::from(vl.to_scalar::<f32>()?),
+            entropy,
+            ratio: ratio.to_vec1()?,
+            grads,
+        })
+    }
+}
+
+fn to_candle(e: policy::PolicyError) -> candle_core::Error {
+    candle_core::Error::Msg(e.to_string())
+}
+
 fn shuffle(v: &mut [usize], rng: &mut Rng) {
     for i in (1..v.len()).rev() {
         let j = rng.below(i + 1);
@@ -160,10 +238,9 @@ pub fn update(
     value_norm: &RunningMeanStd,
     h: &Hyper,
     rng: &mut Rng,
+    pool: &rayon::ThreadPool,
 ) -> anyhow::Result<UpdateStats> {
-    let dev = Device::Cpu;
     let n = batch.len();
-    let d = batch.obs_dim;
     // Normalised advantages over the whole batch.
     let mean = batch.advantages.iter().map(|x| f64::from(*x)).sum::<f64>() / n.max(1) as f64;
     let var = batch
@@ -218,42 +295,69 @@ pub fn update(
                 continue;
             }
             let b = idx.len();
-            let mut x = Vec::with_capacity(b * d);
-            let mut a = Vec::with_capacity(b * 3);
-            let (mut lo, mut ad, mut tg, mut gid) = (
-                Vec::with_capacity(b),
-                Vec::with_capacity(b),
-                Vec::with_capacity(b),
-                Vec::with_capacity(b),
-            );
-            for &k in &idx {
-                x.extend_from_slice(&batch.obs[k * d..(k + 1) * d]);
-                a.extend_from_slice(&batch.actions[k * 3..(k + 1) * 3]);
-                lo.push(batch.logp[k]);
-                ad.push(adv[k]);
-                tg.push(targets[k]);
-                gid.push(batch.group[k]);
+            // Two halves of whole groups, forward and backward on two threads; their
+            // losses are weighted by their share of samples, so the summed gradient is
+            // the gradient of the whole minibatch's mean loss. Always two parts (any
+            // thread count gives the same numbers).
+            let mut cut = 0;
+            let mut acc = 0;
+            for g in order.iter().skip(m).step_by(mbs) {
+                if acc * 2 >= b {
+                    break;
+                }
+                acc += groups[*g].len();
+                cut = acc;
             }
-            let x = Tensor::from_vec(x, (b, d), &dev)?;
-            let a = Tensor::from_vec(a, (b, 3), &dev)?;
-            let lo = Tensor::from_vec(lo, b, &dev)?;
-            let ad = Tensor::from_vec(ad, b, &dev)?;
-            let tg = Tensor::from_vec(tg, b, &dev)?;
-            let groups = Groups::from_ids(&gid);
-            let mu = net.actor_mean(&x)?;
-            let logp = gaussian::log_prob(&mu, net.log_std(), &a)?;
-            let (pl, ratio) = clipped_surrogate(&logp, &lo, &ad, h.clip)?;
-            let v = net.values(&x, &groups)?;
-            let vl = huber(&v.sub(&tg)?, h.huber_delta)?;
-            let ent = gaussian::entropy(net.log_std())?;
-            let loss =
-                (pl.clone() + vl.affine(h.vf_coef, 0.0)?)?.sub(&ent.affine(h.ent_coef, 0.0)?)?;
-            let mut grads = loss.backward().context("backward")?;
+            let parts: Vec<&[usize]> = [&idx[..cut], &idx[cut..]]
+                .into_iter()
+                .filter(|p| !p.is_empty())
+                .collect();
+            let ctx = PartCtx {
+                net,
+                batch,
+                adv: &adv,
+                targets: &targets,
+                h,
+                total: b,
+            };
+            let outs: Vec<candle_core::Result<PartOut>> = pool.install(|| {
+                parts
+                    .par_iter()
+                    .enumerate()
+                    .map(|(k, p)| ctx.run(p, k == 0))
+                    .collect()
+            });
+            let mut grads: Option<candle_core::backprop::GradStore> = None;
+            let (mut pl, mut vl, mut ent) = (0.0f64, 0.0f64, 0.0f64);
+            let mut r: Vec<f32> = Vec::with_capacity(b);
+            for o in outs {
+                let o = o?;
+                pl += o.policy_loss;
+                vl += o.value_loss;
+                ent += o.entropy;
+                r.extend(o.ratio);
+                grads = Some(match grads {
+                    None => o.grads,
+                    Some(mut g) => {
+                        for v in net.vars().values() {
+                            let t = v.as_tensor();
+                            if let Some(y) = o.grads.get(t) {
+                                let sum = match g.remove(t) {
+                                    Some(x) => (x + y)?,
+                                    None => y.clone(),
+                                };
+                                g.insert(t, sum);
+                            }
+                        }
+                        g
+                    }
+                });
+            }
+            let Some(mut grads) = grads else { continue };
             let gn = clip_grad_norm(&mut grads, actor.iter().copied(), h.max_grad_norm)?;
             clip_grad_norm(&mut grads, critic.iter().copied(), h.max_grad_norm)?;
             opt.step(net.vars(), &grads)?;
             // Statistics.
-            let r: Vec<f32> = ratio.to_vec1()?;
             let kl = r
                 .iter()
                 .map(|x| f64::from(*x) - 1.0 - f64::from(*x).ln())
@@ -264,9 +368,9 @@ pub fn update(
                 .filter(|x| (f64::from(**x) - 1.0).abs() > h.clip)
                 .count() as f64
                 / b as f64;
-            st.policy_loss += f64::from(pl.to_scalar::<f32>()?);
-            st.value_loss += f64::from(vl.to_scalar::<f32>()?);
-            st.entropy += f64::from(ent.to_scalar::<f32>()?);
+            st.policy_loss += pl;
+            st.value_loss += vl;
+            st.entropy += ent;
             st.approx_kl += kl;
             st.clip_frac += cf;
             st.grad_norm += gn;

@@ -115,8 +115,10 @@ pub fn collect(
     rng: &mut Rng,
     pool: &rayon::ThreadPool,
 ) -> anyhow::Result<(Batch, RolloutStats)> {
-    let layout = ObsLayout::of(&scenarios[0]);
-    let d = layout.len();
+    // Per environment: scenarios may differ in corridor size, which scales the
+    // observation (its length is the same for all).
+    let layouts: Vec<ObsLayout> = scenarios.iter().map(|s| ObsLayout::of(s)).collect();
+    let d = layouts[0].len();
     let mut slots: Vec<Slot> = scenarios
         .iter()
         .zip(seeds)
@@ -168,7 +170,7 @@ pub fn collect(
                 if *st != Status::Flying {
                     continue;
                 }
-                layout.write(&s.env.observations()[i], &mut raw);
+                layouts[e].write(&s.env.observations()[i], &mut raw);
                 obs_norm.normalize(&raw, &mut norm);
                 b.raw_obs.extend_from_slice(&raw);
                 x.extend_from_slice(&norm);
@@ -196,7 +198,7 @@ pub fn collect(
             b.group.push(gid[k]);
             b.rewards.push(0.0);
             let s = &mut slots[e];
-            let v = action_to_velocity(&a, v_max_m_s);
+            let v = action_to_velocity(&a, v_max_m_s, s.env.observations()[i].yaw_rad);
             s.actions[i] = Action {
                 velocity_enu: smooth(&s.actions[i].velocity_enu, &v, h.action_smoothing),
             };
@@ -249,7 +251,7 @@ pub fn collect(
             let mut x = Vec::with_capacity(trunc.len() * d);
             let mut g = Vec::with_capacity(trunc.len());
             for &(e, i) in &trunc {
-                layout.write(&slots[e].env.observations()[i], &mut raw);
+                layouts[e].write(&slots[e].env.observations()[i], &mut raw);
                 obs_norm.normalize(&raw, &mut norm);
                 x.extend_from_slice(&norm);
                 g.push(e as u64);

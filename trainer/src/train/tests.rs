@@ -4,13 +4,13 @@ use super::*;
 
 fn args(out: &Path, steps: u64) -> TrainArgs {
     TrainArgs {
-        scenario: PathBuf::from("../configs/scenarios/open-5.toml"),
+        scenario: vec![PathBuf::from("../configs/scenarios/open-5.toml")],
         algo: "mappo".into(),
         out: out.to_path_buf(),
         steps,
         seed: 3,
         resume: false,
-        agents_range: Some("3..3".into()),
+        agents_range: vec!["3..3".into()],
         max_time_s: Some(6.0),
         threads: 2,
         envs: Some(4),
