@@ -7,7 +7,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use anyhow::{anyhow, Context};
-use flock::controllers::{self, Action, Controller};
+use flock::controllers::{Action, Controller};
 use flock::dynamics::QuadState;
 use flock::env::Env;
 use flock::obs::{CommModel, NeighbourObs, Observation};
@@ -228,7 +228,8 @@ fn decide_loop(
                         scenario.config.agents
                     );
                 }
-                let controller = controllers::by_name(&args.controller, &scenario)?;
+                let controller = policy::controller::by_name(&args.controller, &scenario)
+                    .map_err(|e| anyhow!("--controller {}: {e}", args.controller))?;
                 // Our own start cell: where the episode's drones start is part of the
                 // mission (the drone knows where it is before take-off).
                 let start = Env::world_of(&scenario, m.episode_seed).starts[me as usize];

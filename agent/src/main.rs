@@ -42,7 +42,7 @@ pub struct Args {
     /// Key prefix.
     #[arg(long, default_value = wire::DEFAULT_PREFIX)]
     pub prefix: String,
-    /// Controller: reynolds | olfati-saber | vasarhelyi.
+    /// Controller: reynolds | olfati-saber | vasarhelyi | policy:PATH (a trained checkpoint).
     #[arg(long)]
     pub controller: String,
     /// Endpoint to connect to (the sim-server, a router, or the bridge's peer).
@@ -65,9 +65,9 @@ pub struct Args {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    if !flock::controllers::NAMES.contains(&args.controller.as_str()) {
+    if !policy::controller::is_known(&args.controller) {
         anyhow::bail!(
-            "unknown controller `{}`: expected one of {}",
+            "unknown controller `{}`: expected one of {} or policy:PATH",
             args.controller,
             flock::controllers::NAMES.join(", ")
         );

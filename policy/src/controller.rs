@@ -115,3 +115,23 @@ impl Controller for PolicyController {
         }
     }
 }
+
+/// A controller by name: a rule-based baseline (one of `flock::controllers::NAMES`)
+/// or `policy:PATH`, a checkpoint (folder, `.json` or `.safetensors`) checked
+/// against `scenario`. Errors name what was wrong (unknown name, unreadable or
+/// mismatched checkpoint).
+pub fn by_name(
+    name: &str,
+    scenario: &Scenario,
+) -> std::result::Result<Box<dyn Controller>, Box<dyn std::error::Error + Send + Sync>> {
+    match name.strip_prefix("policy:") {
+        Some(path) => Ok(Box::new(PolicyController::load(Path::new(path), scenario)?)),
+        None => Ok(flock::controllers::by_name(name, scenario)?),
+    }
+}
+
+/// Whether `name` names a controller [`by_name`] can build (the checkpoint of a
+/// `policy:PATH` is only read by `by_name`).
+pub fn is_known(name: &str) -> bool {
+    name.starts_with("policy:") || flock::controllers::NAMES.contains(&name)
+}

@@ -87,7 +87,8 @@ pub struct Args {
     /// Start one agent process per drone.
     #[arg(long, requires = "controller")]
     pub spawn_agents: bool,
-    /// Controller of the spawned agents (reynolds, olfati-saber, vasarhelyi).
+    /// Controller of the spawned agents (reynolds, olfati-saber, vasarhelyi, or
+    /// policy:PATH, a trained checkpoint each agent loads).
     #[arg(long)]
     pub controller: Option<String>,
     /// Print exactly one JSON object on stdout.

@@ -110,7 +110,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("--episodes must be at least 1");
     }
     if let Some(c) = &args.controller {
-        flock::controllers::by_name(c, &scenario)?;
+        policy::controller::by_name(c, &scenario).map_err(|e| anyhow!("--controller {c}: {e}"))?;
     }
     let n = scenario.config.agents;
     let keys =

@@ -142,3 +142,24 @@ fn lockstep_8_agents_with_packet_loss_matches_trainer_eval() {
         8,
     );
 }
+
+#[test]
+fn lockstep_shipped_policy_matches_trainer_eval() {
+    // The learned policy flies as one agent process per drone, each loading the
+    // checkpoint; the decisions (held for the checkpoint's action_repeat, smoothed)
+    // must be those of the in-process evaluation, bit for bit.
+    assert_parity(
+        "policy",
+        &[
+            "--scenario",
+            "configs/scenarios/obstacles-5.toml",
+            "--controller",
+            "policy:policies/flock-mappo",
+            "--episodes",
+            "1",
+            "--seed",
+            "3",
+        ],
+        5,
+    );
+}

@@ -116,9 +116,16 @@ pub struct TrainArgs {
     /// Adam learning rate.
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Anneal the learning rate linearly to a tenth of `--lr` at `--steps` (the
+    /// schedule follows `--steps`, also when a resumed run changes it).
+    #[arg(long)]
+    pub lr_decay: bool,
     /// Entropy coefficient.
     #[arg(long)]
     pub ent_coef: Option<f64>,
+    /// Value clipping ε in normalised units (0: off).
+    #[arg(long)]
+    pub value_clip: Option<f64>,
     /// Control ticks a decision is held.
     #[arg(long)]
     pub action_repeat: Option<u32>,
@@ -319,6 +326,10 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ck.obs_norm.update(&batch.raw_obs);
         batch.raw_obs = Vec::new();
         value_norm.update(&batch.returns);
+        if h.lr_decay {
+            let frac = (st.env_steps as f64 / a.steps.max(1) as f64).min(1.0);
+            opt.lr = h.lr * (1.0 - 0.9 * frac);
+        }
         let t_up = Instant::now();
         let mut srng = Rng::new(derive_seed(st.seed, &[SHUFFLE_STREAM, u]));
         let us = ppo::update(&ck.net, &mut opt, &batch, &value_norm, &h, &mut srng, &pool)?;
@@ -472,8 +483,15 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
     if let Some(v) = a.lr {
         h.lr = v;
     }
+    h.lr_decay = a.lr_decay;
     if let Some(v) = a.ent_coef {
         h.ent_coef = v;
+    }
+    if let Some(v) = a.value_clip {
+        if !(v >= 0.0 && v.is_finite()) {
+            bail!("--value-clip {v}: must be ≥ 0 (0: off)");
+        }
+        h.value_clip = v;
     }
     if let Some(v) = a.action_repeat {
         h.action_repeat = v.max(1);

@@ -33,10 +33,18 @@ pub struct Hyper {
     pub vf_coef: f64,
     /// Huber δ of the value loss.
     pub huber_delta: f64,
+    /// Value clipping ε in normalised units (0: off): the loss is the larger of the
+    /// losses of V and of V_old + clip(V − V_old, ±ε) (PPO2 / MAPPO).
+    #[serde(default)]
+    pub value_clip: f64,
     /// Global-norm bound on each network's gradient.
     pub max_grad_norm: f64,
     /// Adam learning rate.
     pub lr: f64,
+    /// Anneal the learning rate linearly from `lr` to `lr`/10 over `--steps`
+    /// agent steps (MAPPO's linear decay, floored).
+    #[serde(default)]
+    pub lr_decay: bool,
     /// Adam ε.
     pub adam_eps: f64,
     /// Epochs per update.
@@ -66,8 +74,10 @@ impl Default for Hyper {
             ent_coef: 0.01,
             vf_coef: 1.0,
             huber_delta: 10.0,
+            value_clip: 0.0,
             max_grad_norm: 10.0,
             lr: 5e-4,
+            lr_decay: false,
             adam_eps: 1e-5,
             epochs: 5,
             minibatches: 4,
@@ -119,10 +129,15 @@ pub fn clipped_surrogate(
 
 /// Huber loss (δ) of `err`, averaged.
 pub fn huber(err: &Tensor, delta: f64) -> candle_core::Result<Tensor> {
+    huber_each(err, delta)?.mean_all()
+}
+
+/// Huber loss (δ) of each entry of `err`.
+pub fn huber_each(err: &Tensor, delta: f64) -> candle_core::Result<Tensor> {
     let a = err.abs()?;
     let quad = a.clamp(0.0, delta)?;
     let lin = a.sub(&quad)?;
-    (quad.sqr()?.affine(0.5, 0.0)? + lin.affine(delta, 0.0)?)?.mean_all()
+    quad.sqr()?.affine(0.5, 0.0)? + lin.affine(delta, 0.0)?
 }
 
 /// Averages of one update.
@@ -150,6 +165,8 @@ struct PartCtx<'a> {
     batch: &'a Batch,
     adv: &'a [f32],
     targets: &'a [f32],
+    /// V_old in normalised units (for value clipping).
+    old_values: &'a [f32],
     h: &'a Hyper,
     /// Samples in the whole minibatch.
     total: usize,
@@ -175,7 +192,8 @@ impl PartCtx<'_> {
         let w = b as f64 / self.total as f64;
         let mut x = Vec::with_capacity(b * d);
         let mut a = Vec::with_capacity(b * 3);
-        let (mut lo, mut ad, mut tg, mut gid) = (
+        let (mut lo, mut ad, mut tg, mut gid, mut vo) = (
+            Vec::with_capacity(b),
             Vec::with_capacity(b),
             Vec::with_capacity(b),
             Vec::with_capacity(b),
@@ -188,6 +206,7 @@ impl PartCtx<'_> {
             ad.push(self.adv[k]);
             tg.push(self.targets[k]);
             gid.push(batch.group[k]);
+            vo.push(self.old_values[k]);
         }
         let x = Tensor::from_vec(x, (b, d), &dev)?;
         let a = Tensor::from_vec(a, (b, 3), &dev)?;
@@ -199,7 +218,15 @@ impl PartCtx<'_> {
         let logp = gaussian::log_prob(&mu, self.net.log_std(), &a)?;
         let (pl, ratio) = clipped_surrogate(&logp, &lo, &ad, h.clip)?;
         let v = self.net.values(&x, &groups).map_err(to_candle)?;
-        let vl = huber(&v.sub(&tg)?, h.huber_delta)?;
+        let vl = if h.value_clip > 0.0 {
+            let vo = Tensor::from_vec(vo, b, &dev)?;
+            let vc = (&vo + v.sub(&vo)?.clamp(-h.value_clip, h.value_clip)?)?;
+            huber_each(&v.sub(&tg)?, h.huber_delta)?
+                .maximum(&huber_each(&vc.sub(&tg)?, h.huber_delta)?)?
+                .mean_all()?
+        } else {
+            huber(&v.sub(&tg)?, h.huber_delta)?
+        };
         let mut loss = (pl.clone() + vl.affine(h.vf_coef, 0.0)?)?.affine(w, 0.0)?;
         let mut entropy = 0.0;
         if with_entropy {
@@ -260,6 +287,13 @@ pub fn update(
         .iter()
         .map(|r| value_norm.normalize_scalar(f64::from(*r)) as f32)
         .collect();
+    // V_old in the units of this update's targets (the normaliser already holds
+    // this batch's returns).
+    let old_values: Vec<f32> = batch
+        .values
+        .iter()
+        .map(|v| value_norm.normalize_scalar(f64::from(*v)) as f32)
+        .collect();
     // Samples of each group.
     let mut by_group: BTreeMap<u64, Vec<usize>> = BTreeMap::new();
     for (k, g) in batch.group.iter().enumerate() {
@@ -317,6 +351,7 @@ pub fn update(
                 batch,
                 adv: &adv,
                 targets: &targets,
+                old_values: &old_values,
                 h,
                 total: b,
             };
@@ -449,6 +484,80 @@ mod tests {
         // δ = 1: 0.5·0.25 = 0.125 and 1·(3 − 0.5) = 2.5 → mean 1.3125.
         let l: f32 = huber(&e, 1.0)?.to_scalar()?;
         assert!((l - 1.3125).abs() < 1e-6);
+        Ok(())
+    }
+
+    #[test]
+    fn two_part_gradient_equals_the_whole_minibatch_gradient() -> anyhow::Result<()> {
+        use policy::net::NetConfig;
+        let mut cfg = NetConfig::new(4);
+        cfg.hidden = 8;
+        cfg.embed = 4;
+        let net = ActorCritic::new(cfg, 7)?;
+        let n = 7;
+        let f = |k: usize, m: f32| ((k as f32 + 1.0) * m).sin();
+        let batch = Batch {
+            obs_dim: 4,
+            obs: (0..n * 4).map(|k| f(k, 0.37)).collect(),
+            actions: (0..n * 3).map(|k| f(k, 0.91) * 0.3).collect(),
+            logp: (0..n).map(|k| f(k, 1.3) - 1.0).collect(),
+            group: vec![1, 1, 1, 2, 2, 3, 3],
+            ..Batch::default()
+        };
+        let adv: Vec<f32> = (0..n).map(|k| f(k, 2.1)).collect();
+        let targets: Vec<f32> = (0..n).map(|k| f(k, 0.5) * 2.0).collect();
+        let old_values: Vec<f32> = (0..n).map(|k| f(k, 0.7)).collect();
+        for value_clip in [0.0, 0.05] {
+            let h = Hyper {
+                value_clip,
+                ..Hyper::default()
+            };
+            let ctx = PartCtx {
+                net: &net,
+                batch: &batch,
+                adv: &adv,
+                targets: &targets,
+                old_values: &old_values,
+                h: &h,
+                total: n,
+            };
+            let all: Vec<usize> = (0..n).collect();
+            let whole = ctx.run(&all, true)?;
+            let a = ctx.run(&all[..3], true)?;
+            let b = ctx.run(&all[3..], false)?;
+            assert!((a.policy_loss + b.policy_loss - whole.policy_loss).abs() < 1e-6);
+            assert!((a.value_loss + b.value_loss - whole.value_loss).abs() < 1e-6);
+            for (name, v) in net.vars() {
+                let t = v.as_tensor();
+                let gw: Vec<f32> = whole.grads.get(t).expect("grad").flatten_all()?.to_vec1()?;
+                let ga: Vec<f32> = a.grads.get(t).expect("grad").flatten_all()?.to_vec1()?;
+                let gb: Vec<f32> = match b.grads.get(t) {
+                    Some(g) => g.flatten_all()?.to_vec1()?,
+                    None => vec![0.0; ga.len()],
+                };
+                for k in 0..gw.len() {
+                    assert!(
+                        (ga[k] + gb[k] - gw[k]).abs() < 1e-5,
+                        "{name}[{k}] (value_clip {value_clip}): {} + {} vs {}",
+                        ga[k],
+                        gb[k],
+                        gw[k]
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn huber_each_is_elementwise() -> candle_core::Result<()> {
+        // Errors −0.5 and −0.8 (δ = 10, quadratic): 0.125 and 0.32.
+        let e = Tensor::new(&[-0.5f32, -0.8], &Device::Cpu)?;
+        let l: Vec<f32> = huber_each(&e, 10.0)?.to_vec1()?;
+        assert!(
+            (l[0] - 0.125).abs() < 1e-6 && (l[1] - 0.32).abs() < 1e-6,
+            "{l:?}"
+        );
         Ok(())
     }
 }
