@@ -2,9 +2,11 @@
 //! critic, built on candle from explicitly named [`Var`]s (so they can be saved,
 //! loaded and optimised by name).
 //!
-//! - **Actor** π(a | oᵢ): oᵢ → 64 → 64 (tanh) → μ (3, linear); a state-independent
-//!   log-std vector (3). Actions are in units of v_max and clipped to [−1, 1] per
-//!   component before scaling (the log-density is of the unclipped sample).
+//! - **Actor** π(a | oᵢ): oᵢ → 64 → 64 (tanh) → μ (3, linear, or tanh-squashed
+//!   when [`NetConfig::mean_output`] is [`MeanOutput::Tanh`]: MADDPG's
+//!   deterministic bounded actor); a state-independent log-std vector (3). Actions
+//!   are in units of v_max and clipped to [−1, 1] per component before scaling
+//!   (the log-density is of the unclipped sample).
 //! - **Critic** V(s, oᵢ) (deep set, Zaheer et al. 2017): every flying drone j of the
 //!   same swarm at the same step is embedded, φ(oⱼ) = tanh(W_φ oⱼ + b), the
 //!   embeddings are mean-pooled, and [oᵢ, mean φ] → 64 → 64 (tanh) → value. Mean
@@ -23,6 +25,18 @@ use serde::{Deserialize, Serialize};
 use crate::error::Result;
 use crate::init::orthogonal;
 
+/// What the actor's mean layer ends with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MeanOutput {
+    /// μ = W h + b (MAPPO's Gaussian mean; the default, and what checkpoints
+    /// written before this field existed mean).
+    #[default]
+    Linear,
+    /// μ = tanh(W h + b), in (−1, 1) (MADDPG's deterministic actor).
+    Tanh,
+}
+
 /// Sizes of the networks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -40,6 +54,9 @@ pub struct NetConfig {
     /// Initial log-std of the vertical component (smaller: random climbs and
     /// descents put drones into the ground long before they learn anything).
     pub log_std_init_z: f32,
+    /// The actor's output: linear (default) or tanh-squashed.
+    #[serde(default)]
+    pub mean_output: MeanOutput,
 }
 
 impl NetConfig {
@@ -52,6 +69,7 @@ impl NetConfig {
             embed: 64,
             log_std_init: -1.0,
             log_std_init_z: -1.7,
+            mean_output: MeanOutput::Linear,
         }
     }
 
@@ -213,11 +231,11 @@ impl ActorCritic {
     pub fn actor_mean(&self, obs: &Tensor) -> Result<Tensor> {
         let h = linear(obs, self.t("actor.l0.weight"), self.t("actor.l0.bias"))?.tanh()?;
         let h = linear(&h, self.t("actor.l1.weight"), self.t("actor.l1.bias"))?.tanh()?;
-        Ok(linear(
-            &h,
-            self.t("actor.mu.weight"),
-            self.t("actor.mu.bias"),
-        )?)
+        let mu = linear(&h, self.t("actor.mu.weight"), self.t("actor.mu.bias"))?;
+        Ok(match self.config.mean_output {
+            MeanOutput::Linear => mu,
+            MeanOutput::Tanh => mu.tanh()?,
+        })
     }
 
     /// The state-independent log-std (A).
@@ -264,6 +282,7 @@ impl ActorCritic {
         Ok(ActorWeights {
             layers,
             log_std: self.log_std().to_vec1()?,
+            mean_output: self.config.mean_output,
         })
     }
 }
@@ -285,10 +304,12 @@ pub struct Dense {
 /// without candle's per-call overhead (a decision takes a few µs on one core).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActorWeights {
-    /// Hidden layers (tanh) then the mean layer (linear).
+    /// Hidden layers (tanh) then the mean layer (linear or tanh, see `mean_output`).
     pub layers: Vec<Dense>,
     /// Log-std.
     pub log_std: Vec<f32>,
+    /// What the mean layer ends with.
+    pub mean_output: MeanOutput,
 }
 
 impl ActorWeights {
@@ -298,12 +319,13 @@ impl ActorWeights {
         a.clear();
         a.extend_from_slice(obs);
         let last = self.layers.len() - 1;
+        let squash = self.mean_output == MeanOutput::Tanh;
         for (k, l) in self.layers.iter().enumerate() {
             b.clear();
             for o in 0..l.outputs {
                 let row = &l.weight[o * l.inputs..(o + 1) * l.inputs];
                 let s: f32 = row.iter().zip(a.iter()).map(|(w, x)| w * x).sum::<f32>() + l.bias[o];
-                b.push(if k < last { s.tanh() } else { s });
+                b.push(if k < last || squash { s.tanh() } else { s });
             }
             std::mem::swap(a, b);
         }
@@ -314,6 +336,65 @@ impl ActorWeights {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plain_actor_matches_candle_for_both_mean_outputs() -> Result<()> {
+        let obs: Vec<f32> = (0..21).map(|k| (k as f32 * 0.37).sin()).collect();
+        let x = Tensor::from_slice(&obs, (3, 7), &Device::Cpu)?;
+        let mut outs = Vec::new();
+        for mo in [MeanOutput::Linear, MeanOutput::Tanh] {
+            let mut cfg = NetConfig::new(7);
+            cfg.mean_output = mo;
+            let net = ActorCritic::new(cfg, 3)?;
+            let mut map: std::collections::HashMap<String, Tensor> =
+                net.tensors()?.into_iter().collect();
+            // Large weights so that tanh(μ) differs visibly from μ.
+            map.insert(
+                "actor.mu.weight".into(),
+                map["actor.mu.weight"].affine(300.0, 0.2)?,
+            );
+            let net = ActorCritic::from_tensors(cfg, &map).map_err(|(n, m)| {
+                crate::PolicyError::Candle(candle_core::Error::Msg(format!("{n}: {m}")))
+            })?;
+            let want: Vec<Vec<f32>> = net.actor_mean(&x)?.to_vec2()?;
+            let aw = net.actor_weights()?;
+            let mut scratch = [Vec::new(), Vec::new()];
+            for r in 0..3 {
+                let mut out = [0.0; 3];
+                aw.mean(&obs[r * 7..(r + 1) * 7], &mut scratch, &mut out);
+                for k in 0..3 {
+                    assert!(
+                        (out[k] - want[r][k]).abs() < 1e-5,
+                        "{mo:?} {out:?} {want:?}"
+                    );
+                }
+            }
+            outs.push(want);
+        }
+        // Same weights: the tanh actor is tanh of the linear one, and bounded.
+        let mut beyond = false;
+        for (l, t) in outs[0].iter().flatten().zip(outs[1].iter().flatten()) {
+            assert!((l.tanh() - t).abs() < 1e-5, "{l} {t}");
+            assert!(t.abs() < 1.0);
+            beyond |= l.abs() > 1.0;
+        }
+        assert!(beyond, "test weights should push the linear mean beyond ±1");
+        // Old metadata without the field reads as linear; the field round-trips.
+        let mut cfg = NetConfig::new(7);
+        let mut v =
+            serde_json::to_value(cfg).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        if let Some(m) = v.as_object_mut() {
+            m.remove("mean_output");
+        }
+        let old: NetConfig =
+            serde_json::from_value(v).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        assert_eq!(old.mean_output, MeanOutput::Linear);
+        cfg.mean_output = MeanOutput::Tanh;
+        let text =
+            serde_json::to_string(&cfg).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        assert!(text.contains("\"mean_output\":\"tanh\""), "{text}");
+        Ok(())
+    }
 
     #[test]
     fn plain_actor_matches_candle_and_critic_is_permutation_invariant() -> Result<()> {

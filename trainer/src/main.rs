@@ -3,7 +3,8 @@
 //! ```text
 //! trainer eval  --scenario FILE --controller NAME [--episodes N] [--seed S] [--agents N] [--json] [--out DIR]
 //! trainer bench --scenario FILE [--agents N] [--steps K] [--json]
-//! trainer train --scenario FILE [--algo mappo] --out DIR [--steps N] [--seed S] [--resume] [--agents-range MIN..MAX]
+//! trainer train --scenario FILE [--algo mappo|maddpg] --out DIR [--steps N] [--seed S] [--resume] [--agents-range MIN..MAX]
+//! trainer curves --run DIR [--run DIR ...] --out FILE.png
 //! ```
 
 mod bench;
@@ -29,8 +30,10 @@ enum Command {
     Eval(EvalArgs),
     /// Measure the model step (single-threaded) and print agent-steps/s and physics steps/s.
     Bench(BenchArgs),
-    /// Train a MAPPO flocking policy (see `train` module docs for the outputs).
+    /// Train a flocking policy with MAPPO or MADDPG (see the `train` module docs for the outputs).
     Train(train::TrainArgs),
+    /// Training curves of several runs on one plot (from each run's metrics.csv).
+    Curves(train::curves::CurvesArgs),
     /// Every controller on every scenario (100 episodes each, unseen seeds): a markdown
     /// table (thesis Tables 6 and 7) plus per-cell CSVs and plots.
     Report(report::ReportArgs),
@@ -87,6 +90,11 @@ fn main() -> anyhow::Result<()> {
         Command::Bench(a) => bench::run(&a),
         Command::Report(a) => {
             let path = report::run(&a)?;
+            println!("wrote {}", path.display());
+            Ok(())
+        }
+        Command::Curves(a) => {
+            let path = train::curves::run(&a)?;
             println!("wrote {}", path.display());
             Ok(())
         }

@@ -1,6 +1,9 @@
-//! `trainer train`: MAPPO — one parameter-shared policy for every drone, trained
-//! with PPO against a centralised, permutation-invariant critic (centralised
-//! training, decentralised execution).
+//! `trainer train`: MAPPO (`--algo mappo`, the default) — one parameter-shared
+//! policy for every drone, trained with PPO against a centralised,
+//! permutation-invariant critic (centralised training, decentralised execution) —
+//! or MADDPG (`--algo maddpg`, see [`maddpg`]) on the same scenarios, observation,
+//! action and reward. Flags of one algorithm given with the other are errors.
+//! [`curves`] draws several runs' training curves on one plot.
 //!
 //! Writes into `--out DIR`:
 //! - `policy.json` + `policy.safetensors`: the latest checkpoint (what
@@ -33,6 +36,9 @@
 //! no faster here (≈ 85–100 µs per sample per update either way, on a loaded
 //! machine), so the update stays single-threaded and bit-reproducible.
 
+mod common;
+pub mod curves;
+pub mod maddpg;
 pub mod plot;
 pub mod ppo;
 pub mod rollout;
@@ -40,21 +46,17 @@ pub mod rollout;
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
 use candle_core::Tensor;
 use flock::metrics::Summary;
-use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
-use flock::rng::{derive_seed, episode_seed, Rng};
-use flock::scenario::Scenario;
-use policy::checkpoint::{self, Checkpoint, Metadata};
+use flock::obs::ObsLayout;
+use flock::rng::{derive_seed, Rng};
+use policy::checkpoint::{self, Checkpoint};
 use policy::net::{ActorCritic, NetConfig};
 use policy::norm::RunningMeanStd;
 use policy::optim::Adam;
-use policy::PolicyController;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use ppo::Hyper;
@@ -66,8 +68,6 @@ pub const SNAPSHOT_EVERY: u64 = 25;
 pub const EVAL_SEED: u64 = 1_000_003;
 
 const INIT_STREAM: u64 = 0x494E_4954; // "INIT"
-const TRAIN_STREAM: u64 = 0x5452_4149; // "TRAI"
-const AGENTS_STREAM: u64 = 0x4147_4E54; // "AGNT"
 const SAMPLE_STREAM: u64 = 0x5341_4D50; // "SAMP"
 const SHUFFLE_STREAM: u64 = 0x5348_5546; // "SHUF"
 
@@ -78,7 +78,7 @@ pub struct TrainArgs {
     /// episode, uniformly). They must share the observation layout and v_max.
     #[arg(long, required = true)]
     pub scenario: Vec<PathBuf>,
-    /// Algorithm (only `mappo`).
+    /// Algorithm: `mappo` (PPO, on-policy) or `maddpg` (off-policy, see `maddpg`).
     #[arg(long, default_value = "mappo")]
     pub algo: String,
     /// Output folder (checkpoints, metrics.csv, training.png, eval.json).
@@ -107,18 +107,40 @@ pub struct TrainArgs {
     /// Episodes collected per update.
     #[arg(long)]
     pub envs: Option<usize>,
-    /// PPO epochs per update.
+    /// PPO epochs per update (MAPPO only).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Minibatches per epoch.
+    /// Minibatches per epoch (MAPPO only).
     #[arg(long)]
     pub minibatches: Option<usize>,
-    /// Adam learning rate.
+    /// Adam learning rate (MADDPG: the actor's).
     #[arg(long)]
     pub lr: Option<f64>,
-    /// Entropy coefficient.
+    /// Entropy coefficient (MAPPO only).
     #[arg(long)]
     pub ent_coef: Option<f64>,
+    /// Replay buffer size in agent transitions (MADDPG only).
+    #[arg(long)]
+    pub buffer: Option<usize>,
+    /// Agent transitions per gradient step, whole swarm-steps (MADDPG only).
+    #[arg(long)]
+    pub batch: Option<usize>,
+    /// Polyak coefficient τ of the target networks (MADDPG only).
+    #[arg(long)]
+    pub tau: Option<f64>,
+    /// Exploration noise std in units of v_max, `START` or `START..END`, annealed
+    /// linearly over the first run's `--steps` (MADDPG only).
+    #[arg(long)]
+    pub noise_std: Option<String>,
+    /// Agent transitions collected before learning starts (MADDPG only).
+    #[arg(long)]
+    pub warmup: Option<usize>,
+    /// Sampled transitions per collected transition (MADDPG only).
+    #[arg(long)]
+    pub replay_ratio: Option<f64>,
+    /// Critic learning rate (MADDPG only).
+    #[arg(long)]
+    pub critic_lr: Option<f64>,
     /// Control ticks a decision is held.
     #[arg(long)]
     pub action_repeat: Option<u32>,
@@ -195,11 +217,48 @@ pub struct TrainOutcome {
     pub eval: Vec<(String, Summary)>,
 }
 
-/// Runs `trainer train`.
+/// Runs `trainer train` with the algorithm of `--algo`.
 pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
-    if a.algo != "mappo" {
-        bail!("--algo {}: only `mappo` is implemented", a.algo);
+    let given = |flags: &[(&str, bool)]| -> Vec<String> {
+        flags
+            .iter()
+            .filter(|(_, g)| *g)
+            .map(|(f, _)| format!("--{f}"))
+            .collect()
+    };
+    match a.algo.as_str() {
+        "mappo" => {
+            let wrong = given(&[
+                ("buffer", a.buffer.is_some()),
+                ("batch", a.batch.is_some()),
+                ("tau", a.tau.is_some()),
+                ("noise-std", a.noise_std.is_some()),
+                ("warmup", a.warmup.is_some()),
+                ("replay-ratio", a.replay_ratio.is_some()),
+                ("critic-lr", a.critic_lr.is_some()),
+            ]);
+            if !wrong.is_empty() {
+                bail!("{}: MADDPG only; not with --algo mappo", wrong.join(", "));
+            }
+            run_mappo(a)
+        }
+        "maddpg" => {
+            let wrong = given(&[
+                ("epochs", a.epochs.is_some()),
+                ("minibatches", a.minibatches.is_some()),
+                ("ent-coef", a.ent_coef.is_some()),
+            ]);
+            if !wrong.is_empty() {
+                bail!("{}: MAPPO only; not with --algo maddpg", wrong.join(", "));
+            }
+            maddpg::run(a)
+        }
+        other => bail!("--algo {other}: expected `mappo` or `maddpg`"),
     }
+}
+
+/// `trainer train --algo mappo`.
+fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     // Candle single-threaded (see the module docs); our pool is sized explicitly.
     std::env::set_var("RAYON_NUM_THREADS", "1");
     let pool = rayon::ThreadPoolBuilder::new()
@@ -215,41 +274,12 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     } else {
         fresh(a)?
     };
-    // Per scenario file: its scenarios by drone count.
-    let mut scen: Vec<BTreeMap<usize, Arc<Scenario>>> = Vec::new();
-    for (file, range) in st.scenario_files.iter().zip(&st.agents_ranges) {
-        let mut base = Scenario::load(Path::new(file))
-            .map_err(anyhow::Error::new)
-            .with_context(|| format!("loading the scenario {file}"))?;
-        if let Some(t) = st.max_time_s {
-            let mut c = base.config.clone();
-            c.max_time_s = t;
-            base = Scenario::from_config(c, &base.source).map_err(anyhow::Error::new)?;
-        }
-        let mut by_n = BTreeMap::new();
-        for n in range[0]..=range[1] {
-            let s = base
-                .with_agents(n)
-                .map_err(|e| anyhow::anyhow!("--agents-range: {file} with {n} drones: {e}"))?;
-            by_n.insert(n, Arc::new(s));
-        }
-        scen.push(by_n);
-    }
-    let first = Arc::clone(scen[0].values().next().context("no scenario")?);
-    let v_max = first.config.v_max_m_s;
-    for by_n in &scen {
-        let s = by_n.values().next().context("no scenario")?;
-        if ObsLayout::of(s).len() != ck.meta.net.obs_dim || s.config.v_max_m_s != v_max {
-            bail!(
-                "--scenario {}: its observation length ({}) or v_max ({} m/s) differs from the policy's ({}, {} m/s); scenarios trained together must share sensing and v_max",
-                s.source.display(),
-                ObsLayout::of(s).len(),
-                s.config.v_max_m_s,
-                ck.meta.net.obs_dim,
-                v_max
-            );
-        }
-    }
+    let (scen, v_max) = common::load_scenarios(
+        &st.scenario_files,
+        &st.agents_ranges,
+        st.max_time_s,
+        ck.meta.net.obs_dim,
+    )?;
     let h = st.hyper.clone();
     let mut value_norm = RunningMeanStd {
         mean: vec![st.value_norm[0]],
@@ -258,52 +288,14 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     };
 
     // metrics.csv: keep rows of updates already in the checkpoint.
-    let csv_path = a.out.join("metrics.csv");
-    let mut rows = vec![CSV_HEADER.to_string()];
-    if a.resume {
-        if let Ok(text) = std::fs::read_to_string(&csv_path) {
-            rows.extend(
-                text.lines()
-                    .skip(1)
-                    .filter(|l| {
-                        l.split(',')
-                            .next()
-                            .and_then(|u| u.parse::<u64>().ok())
-                            .is_some_and(|u| u <= st.updates)
-                    })
-                    .map(str::to_string),
-            );
-        }
-    }
-    let mut csv = std::fs::File::create(&csv_path)
-        .with_context(|| format!("creating {}", csv_path.display()))?;
-    writeln!(csv, "{}", rows.join("\n"))?;
-
-    let bar = indicatif::ProgressBar::new(a.steps);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} train [{bar:25}] {human_pos}/{human_len} agent-steps {per_sec} ETA {eta} {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_position(st.env_steps.min(a.steps));
-    bar.reset_eta();
+    let mut csv = common::open_csv(&a.out.join("metrics.csv"), CSV_HEADER, a.resume, st.updates)?;
+    let bar = common::progress_bar(a.steps, st.env_steps);
     let t_run = Instant::now();
     let wall0 = st.wall_s;
     while st.env_steps < a.steps {
         let u = st.updates;
-        let mut scenarios = Vec::with_capacity(h.envs);
-        let mut seeds = Vec::with_capacity(h.envs);
-        for e in 0..h.envs as u64 {
-            let k = st.episodes + e;
-            let mut pick = Rng::new(derive_seed(st.seed, &[AGENTS_STREAM, k]));
-            let si = pick.below(scen.len());
-            let [lo, hi] = st.agents_ranges[si];
-            let n = lo + pick.below(hi - lo + 1);
-            scenarios.push(Arc::clone(&scen[si][&n]));
-            seeds.push(derive_seed(st.seed, &[TRAIN_STREAM, k]));
-        }
+        let (scenarios, seeds) =
+            common::pick_episodes(st.seed, st.episodes, h.envs, &scen, &st.agents_ranges);
         let mut rng = Rng::new(derive_seed(st.seed, &[SAMPLE_STREAM, u]));
         let (mut batch, rs) = rollout::collect(
             &ck.net,
@@ -330,26 +322,17 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         st.wall_s = wall0 + t_run.elapsed().as_secs_f64();
         st.adam_steps = opt.steps;
         st.value_norm = [value_norm.mean[0], value_norm.var[0], value_norm.count];
-        let ne = rs.episodes.len().max(1) as f64;
-        let avg =
-            |f: &dyn Fn(&rollout::EpisodeOut) -> f64| rs.episodes.iter().map(f).sum::<f64>() / ne;
-        let ret = avg(&|e| e.terms[6]);
-        let succ = avg(&|e| e.metrics.success_rate);
-        let coll = avg(&|e| e.metrics.collision_rate);
-        let deconf = avg(&|e| e.metrics.deconfliction_rate);
+        let ep = common::EpisodeAverages::of(&rs.episodes);
+        let (ret, succ, coll) = (ep.ret, ep.success, ep.collision);
         st.curve.push([st.env_steps as f64, ret, succ, coll]);
         let secs = rs.env_s + rs.infer_s + update_s;
         let row = format!(
-            "{},{},{:.2},{},{:.4},{:.4},{:.4},{:.4},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{:.3},{:.3},{:.3},{:.1},{},{:.4}",
+            "{},{},{:.2},{},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{:.3},{:.3},{:.3},{:.1},{}",
             st.updates,
             st.env_steps,
             st.wall_s,
             st.episodes,
-            ret,
-            succ,
-            coll,
-            deconf,
-            (0..6).map(|k| format!("{:.4}", avg(&|e| e.terms[k]))).collect::<Vec<_>>().join(","),
+            ep.head_columns(),
             us.policy_loss,
             us.value_loss,
             us.entropy,
@@ -362,11 +345,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
             rs.infer_s,
             update_s,
             rs.agent_steps as f64 / secs.max(1e-9),
-            (0..4)
-                .map(|k| format!("{:.4}", avg(&|e| e.collisions[k])))
-                .collect::<Vec<_>>()
-                .join(","),
-            avg(&|e| e.timeouts),
+            ep.tail_columns(),
         );
         writeln!(csv, "{row}")?;
         csv.flush()?;
@@ -379,7 +358,12 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
             ck.save(&dir.join(format!("update-{:05}.json", st.updates)))?;
         }
         if st.updates % 5 == 1 {
-            plot::training(&a.out.join("training.png"), &st.curve, &ck.meta.scenario)?;
+            plot::training(
+                &a.out.join("training.png"),
+                &st.curve,
+                "MAPPO",
+                &ck.meta.scenario,
+            )?;
         }
         bar.set_position(st.env_steps.min(a.steps));
         bar.set_message(format!(
@@ -388,39 +372,16 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ));
     }
     bar.finish_and_clear();
-    plot::training(&a.out.join("training.png"), &st.curve, &ck.meta.scenario)?;
+    plot::training(
+        &a.out.join("training.png"),
+        &st.curve,
+        "MAPPO",
+        &ck.meta.scenario,
+    )?;
     let mut eval = Vec::new();
     if a.eval_episodes > 0 {
-        let mut all = serde_json::Map::new();
-        for by_n in &scen {
-            let Some(sc) = by_n.values().next_back() else {
-                continue;
-            };
-            let ctl =
-                PolicyController::from_checkpoint(&ck, sc, format!("policy:{}", a.out.display()))?;
-            let results: Vec<_> = pool.install(|| {
-                (0..a.eval_episodes)
-                    .into_par_iter()
-                    .map(|k| {
-                        let mut c = ctl.clone();
-                        flock::episode::run(sc, &mut c, k, episode_seed(EVAL_SEED, k as u64), None)
-                    })
-                    .collect()
-            });
-            let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
-            let info = report::RunInfo {
-                controller: format!("policy:{}", a.out.display()),
-                seed: EVAL_SEED,
-            };
-            let key = format!("{}@{}", sc.config.name, sc.config.agents);
-            all.insert(key.clone(), report::summary_json(&summary, sc, &info));
-            eval.push((key, summary));
-        }
-        let json = serde_json::Value::Object(all);
-        checkpoint::write_atomic(
-            &a.out.join("eval.json"),
-            serde_json::to_string_pretty(&json)?.as_bytes(),
-        )?;
+        let (e, json) = common::final_eval(&a.out, &ck, &scen, a.eval_episodes, &pool)?;
+        eval = e;
         ck.meta.eval = Some(json);
         save_all(&a.out, &mut ck, &opt, &mut st)?;
     }
@@ -431,34 +392,8 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
 }
 
 fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
-    let mut loaded = Vec::new();
-    for f in &a.scenario {
-        loaded.push(
-            Scenario::load(f)
-                .map_err(anyhow::Error::new)
-                .with_context(|| format!("--scenario {}", f.display()))?,
-        );
-    }
-    let s = loaded
-        .first()
-        .context("--scenario: at least one is needed")?;
-    let ranges: Vec<[usize; 2]> = match a.agents_range.len() {
-        0 => loaded
-            .iter()
-            .map(|s| [s.config.agents, s.config.agents])
-            .collect(),
-        1 => vec![parse_range(&a.agents_range[0])?; loaded.len()],
-        n if n == loaded.len() => a
-            .agents_range
-            .iter()
-            .map(|r| parse_range(r))
-            .collect::<anyhow::Result<_>>()?,
-        n => bail!(
-            "--agents-range given {n} times for {} scenarios: give it once, or once per --scenario",
-            loaded.len()
-        ),
-    };
-    let files: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
+    let (loaded, ranges, files) = common::resolve_scenarios(a)?;
+    let s = &loaded[0];
     let mut h = Hyper::default();
     if let Some(v) = a.envs {
         h.envs = v.max(1);
@@ -494,32 +429,15 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
     cfg.log_std_init = h.log_std_init;
     cfg.log_std_init_z = h.log_std_init_z;
     let net = ActorCritic::new(cfg, derive_seed(a.seed, &[INIT_STREAM]))?;
-    let meta = Metadata {
-        format: checkpoint::FORMAT.into(),
-        format_version: checkpoint::FORMAT_VERSION,
-        obs_layout_version: OBS_LAYOUT_VERSION,
-        net: cfg,
-        v_max_m_s: s.config.v_max_m_s,
-        action_repeat: h.action_repeat,
-        action_smoothing: h.action_smoothing,
-        airframe: s.config.airframe.clone(),
-        scenario: loaded
-            .iter()
-            .map(|s| s.config.name.as_str())
-            .collect::<Vec<_>>()
-            .join("+"),
-        scenario_file: files.join(","),
-        hyperparameters: serde_json::to_value(&h)?,
-        seed: a.seed,
-        env_steps: 0,
-        updates: 0,
-        git_commit: git_commit(),
-        obs_norm_count: 0.0,
-        weights_file: String::new(),
-        weights_bytes: 0,
-        weights_fnv64: String::new(),
-        eval: None,
-    };
+    let meta = common::metadata(
+        &loaded,
+        &files,
+        cfg,
+        h.action_repeat,
+        h.action_smoothing,
+        serde_json::to_value(&h)?,
+        a.seed,
+    );
     let ck = Checkpoint {
         meta,
         net,
@@ -552,6 +470,15 @@ fn resume(
 ) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
     let text = std::fs::read(state_json)
         .with_context(|| format!("--resume: reading {}", state_json.display()))?;
+    let algo = serde_json::from_slice::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v.get("algo").and_then(|a| a.as_str()).map(str::to_string));
+    if let Some(algo) = algo {
+        bail!(
+            "--resume: {} was written by --algo {algo}; resume it with --algo {algo}",
+            state_json.display()
+        );
+    }
     let st: TrainState = serde_json::from_slice(&text)
         .with_context(|| format!("--resume: {} is not a train state", state_json.display()))?;
     let ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;

@@ -1,5 +1,6 @@
 //! `training.png`: mean episode return, success rate and collision rate against
-//! agent steps (the thesis's Figure 11), three panels.
+//! agent steps (the thesis's Figure 11), three panels; and the same panels with
+//! several runs, one colour each ([`compare`], `trainer curves`).
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -21,15 +22,15 @@ fn fonts() -> anyhow::Result<()> {
     .map_err(anyhow::Error::msg)
 }
 
-/// Draws the curve (rows of (agent steps, return, success, collision)).
-pub fn training(path: &Path, curve: &[[f64; 4]], scenario: &str) -> anyhow::Result<()> {
+/// Draws the curve (rows of (agent steps, return, success, collision)) of `algo`.
+pub fn training(path: &Path, curve: &[[f64; 4]], algo: &str, scenario: &str) -> anyhow::Result<()> {
     fonts()?;
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing {}: {e}", path.display());
     let root = BitMapBackend::new(path, (900, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(
-            &format!("MAPPO training on {scenario}"),
+            &format!("{algo} training on {scenario}"),
             ("sans-serif", 22).into_font(),
         )
         .map_err(|e| err(&e))?;
@@ -81,6 +82,98 @@ pub fn training(path: &Path, curve: &[[f64; 4]], scenario: &str) -> anyhow::Resu
                 colour.stroke_width(2),
             ))
             .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+/// One colour per run (tab10).
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+/// Draws several runs' curves (label, rows of (agent steps, return, success,
+/// collision)) on the same three panels, one colour per run, with a legend.
+pub fn compare(path: &Path, runs: &[(String, Vec<[f64; 4]>)], title: &str) -> anyhow::Result<()> {
+    fonts()?;
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing {}: {e}", path.display());
+    let root = BitMapBackend::new(path, (1000, 1000)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22).into_font())
+        .map_err(|e| err(&e))?;
+    let panels = root.split_evenly((3, 1));
+    let x_max = runs
+        .iter()
+        .filter_map(|(_, c)| c.last().map(|r| r[0]))
+        .fold(1.0f64, f64::max);
+    let labels = ["mean episode return", "success rate", "collision rate"];
+    for (p, (area, label)) in panels.iter().zip(labels).enumerate() {
+        let col = p + 1;
+        let (mut lo, mut hi) = if col == 1 {
+            runs.iter()
+                .flat_map(|(_, c)| c.iter())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
+                    (a.min(r[col]), b.max(r[col]))
+                })
+        } else {
+            (0.0, 1.0)
+        };
+        if !lo.is_finite() || !hi.is_finite() {
+            (lo, hi) = (0.0, 1.0);
+        }
+        if hi - lo < 1e-9 {
+            hi = lo + 1.0;
+        }
+        let pad = 0.05 * (hi - lo);
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("agent steps (millions)")
+            .x_label_formatter(&|x| {
+                let d = if x_max >= 1e7 { 0 } else { 2 };
+                format!("{:.*}", d, x / 1e6)
+            })
+            .y_label_formatter(&|y| format!("{y:.1}"))
+            .y_desc(label)
+            .label_style(("sans-serif", 14).into_font())
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (k, (name, curve)) in runs.iter().enumerate() {
+            let colour = PALETTE[k % PALETTE.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    curve.iter().map(|r| (r[0], r[col])),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|e| err(&e))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+        }
+        if p == 0 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14).into_font())
+                .position(SeriesLabelPosition::LowerRight)
+                .draw()
+                .map_err(|e| err(&e))?;
+        }
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())

@@ -87,6 +87,40 @@ pub struct RolloutStats {
     pub infer_s: f64,
 }
 
+/// The summary of a finished episode, from its environment and each drone's
+/// reward-term sums.
+pub fn episode_out(env: &Env, drone_terms: &[[f64; 7]]) -> EpisodeOut {
+    let n = drone_terms.len().max(1) as f64;
+    let mut terms = [0.0; 7];
+    for t in drone_terms {
+        for (a, v) in terms.iter_mut().zip(t) {
+            *a += v / n;
+        }
+    }
+    let mut collisions = [0.0; 4];
+    let mut timeouts = 0.0;
+    for ev in env.events() {
+        let k = match ev.kind {
+            EventKind::CollisionObstacle => 0,
+            EventKind::CollisionDrone(_) => 1,
+            EventKind::CollisionGround => 2,
+            EventKind::CollisionCeiling => 3,
+            EventKind::Timeout => {
+                timeouts += 1.0 / n;
+                continue;
+            }
+            _ => continue,
+        };
+        collisions[k] += 1.0 / n;
+    }
+    EpisodeOut {
+        metrics: env.metrics(),
+        terms,
+        collisions,
+        timeouts,
+    }
+}
+
 /// Per-environment bookkeeping.
 struct Slot {
     env: Env,
@@ -267,35 +301,7 @@ pub fn collect(
     }
     for s in &slots {
         stats.agent_steps += s.steps;
-        let n = s.terms.len().max(1) as f64;
-        let mut terms = [0.0; 7];
-        for t in &s.terms {
-            for (a, v) in terms.iter_mut().zip(t) {
-                *a += v / n;
-            }
-        }
-        let mut collisions = [0.0; 4];
-        let mut timeouts = 0.0;
-        for ev in s.env.events() {
-            let k = match ev.kind {
-                EventKind::CollisionObstacle => 0,
-                EventKind::CollisionDrone(_) => 1,
-                EventKind::CollisionGround => 2,
-                EventKind::CollisionCeiling => 3,
-                EventKind::Timeout => {
-                    timeouts += 1.0 / n;
-                    continue;
-                }
-                _ => continue,
-            };
-            collisions[k] += 1.0 / n;
-        }
-        stats.episodes.push(EpisodeOut {
-            metrics: s.env.metrics(),
-            terms,
-            collisions,
-            timeouts,
-        });
+        stats.episodes.push(episode_out(&s.env, &s.terms));
     }
     // Advantages and returns per trajectory.
     b.advantages = vec![0.0; b.len()];

@@ -2,7 +2,7 @@
 
 use super::*;
 
-fn args(out: &Path, steps: u64) -> TrainArgs {
+pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
     TrainArgs {
         scenario: vec![PathBuf::from("../configs/scenarios/open-5.toml")],
         algo: "mappo".into(),
@@ -18,6 +18,13 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         minibatches: Some(2),
         lr: Some(1e-3),
         ent_coef: None,
+        buffer: None,
+        batch: None,
+        tau: None,
+        noise_std: None,
+        warmup: None,
+        replay_ratio: None,
+        critic_lr: None,
         action_repeat: None,
         action_smoothing: None,
         hidden: Some(32),
@@ -25,7 +32,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
     }
 }
 
-fn tmp(tag: &str) -> PathBuf {
+pub(crate) fn tmp(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("trainer-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d

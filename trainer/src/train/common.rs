@@ -1,0 +1,334 @@
+//! What MAPPO and MADDPG share: the scenario mixture and its per-episode seeding,
+//! metrics.csv's common columns, the progress bar, the checkpoint metadata and the
+//! final evaluation. Both algorithms draw episode k's scenario, drone count and world
+//! seed from the same streams, so under the same `--seed` they train on the same
+//! sequence of worlds.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::sync::Arc;
+
+use anyhow::{bail, Context};
+use flock::metrics::Summary;
+use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
+use flock::rng::{derive_seed, episode_seed, Rng};
+use flock::scenario::Scenario;
+use policy::checkpoint::{self, Checkpoint, Metadata};
+use policy::net::NetConfig;
+use policy::PolicyController;
+use rayon::prelude::*;
+
+use super::rollout::EpisodeOut;
+use super::{git_commit, parse_range, TrainArgs, EVAL_SEED};
+
+pub(crate) const TRAIN_STREAM: u64 = 0x5452_4149; // "TRAI"
+pub(crate) const AGENTS_STREAM: u64 = 0x4147_4E54; // "AGNT"
+
+/// Per scenario file: its scenarios by drone count.
+pub(crate) type ScenarioSet = Vec<BTreeMap<usize, Arc<Scenario>>>;
+
+/// The scenario files of `--scenario` (loaded), the drone-count range of each
+/// (`--agents-range`), and the file names.
+pub(crate) fn resolve_scenarios(
+    a: &TrainArgs,
+) -> anyhow::Result<(Vec<Scenario>, Vec<[usize; 2]>, Vec<String>)> {
+    let mut loaded = Vec::new();
+    for f in &a.scenario {
+        loaded.push(
+            Scenario::load(f)
+                .map_err(anyhow::Error::new)
+                .with_context(|| format!("--scenario {}", f.display()))?,
+        );
+    }
+    if loaded.is_empty() {
+        bail!("--scenario: at least one is needed");
+    }
+    let ranges: Vec<[usize; 2]> = match a.agents_range.len() {
+        0 => loaded
+            .iter()
+            .map(|s| [s.config.agents, s.config.agents])
+            .collect(),
+        1 => vec![parse_range(&a.agents_range[0])?; loaded.len()],
+        n if n == loaded.len() => a
+            .agents_range
+            .iter()
+            .map(|r| parse_range(r))
+            .collect::<anyhow::Result<_>>()?,
+        n => bail!(
+            "--agents-range given {n} times for {} scenarios: give it once, or once per --scenario",
+            loaded.len()
+        ),
+    };
+    let files: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
+    Ok((loaded, ranges, files))
+}
+
+/// Loads every (file, drone count) scenario, checking that they share the
+/// observation length `obs_dim` and v_max; returns them and v_max.
+pub(crate) fn load_scenarios(
+    files: &[String],
+    ranges: &[[usize; 2]],
+    max_time_s: Option<f64>,
+    obs_dim: usize,
+) -> anyhow::Result<(ScenarioSet, f64)> {
+    let mut scen: ScenarioSet = Vec::new();
+    for (file, range) in files.iter().zip(ranges) {
+        let mut base = Scenario::load(Path::new(file))
+            .map_err(anyhow::Error::new)
+            .with_context(|| format!("loading the scenario {file}"))?;
+        if let Some(t) = max_time_s {
+            let mut c = base.config.clone();
+            c.max_time_s = t;
+            base = Scenario::from_config(c, &base.source).map_err(anyhow::Error::new)?;
+        }
+        let mut by_n = BTreeMap::new();
+        for n in range[0]..=range[1] {
+            let s = base
+                .with_agents(n)
+                .map_err(|e| anyhow::anyhow!("--agents-range: {file} with {n} drones: {e}"))?;
+            by_n.insert(n, Arc::new(s));
+        }
+        scen.push(by_n);
+    }
+    let first = Arc::clone(
+        scen.first()
+            .and_then(|m| m.values().next())
+            .context("no scenario")?,
+    );
+    let v_max = first.config.v_max_m_s;
+    for by_n in &scen {
+        let s = by_n.values().next().context("no scenario")?;
+        if ObsLayout::of(s).len() != obs_dim || s.config.v_max_m_s != v_max {
+            bail!(
+                "--scenario {}: its observation length ({}) or v_max ({} m/s) differs from the policy's ({}, {} m/s); scenarios trained together must share sensing and v_max",
+                s.source.display(),
+                ObsLayout::of(s).len(),
+                s.config.v_max_m_s,
+                obs_dim,
+                v_max
+            );
+        }
+    }
+    Ok((scen, v_max))
+}
+
+/// Scenarios and world seeds of training episodes `first .. first + count`.
+pub(crate) fn pick_episodes(
+    seed: u64,
+    first: u64,
+    count: usize,
+    scen: &ScenarioSet,
+    ranges: &[[usize; 2]],
+) -> (Vec<Arc<Scenario>>, Vec<u64>) {
+    let mut scenarios = Vec::with_capacity(count);
+    let mut seeds = Vec::with_capacity(count);
+    for e in 0..count as u64 {
+        let k = first + e;
+        let mut pick = Rng::new(derive_seed(seed, &[AGENTS_STREAM, k]));
+        let si = pick.below(scen.len());
+        let [lo, hi] = ranges[si];
+        let n = lo + pick.below(hi - lo + 1);
+        scenarios.push(Arc::clone(&scen[si][&n]));
+        seeds.push(derive_seed(seed, &[TRAIN_STREAM, k]));
+    }
+    (scenarios, seeds)
+}
+
+/// Checkpoint metadata of a fresh run.
+pub(crate) fn metadata(
+    loaded: &[Scenario],
+    files: &[String],
+    net: NetConfig,
+    action_repeat: u32,
+    action_smoothing: f64,
+    hyperparameters: serde_json::Value,
+    seed: u64,
+) -> Metadata {
+    let s = &loaded[0];
+    Metadata {
+        format: checkpoint::FORMAT.into(),
+        format_version: checkpoint::FORMAT_VERSION,
+        obs_layout_version: OBS_LAYOUT_VERSION,
+        net,
+        v_max_m_s: s.config.v_max_m_s,
+        action_repeat,
+        action_smoothing,
+        airframe: s.config.airframe.clone(),
+        scenario: loaded
+            .iter()
+            .map(|s| s.config.name.as_str())
+            .collect::<Vec<_>>()
+            .join("+"),
+        scenario_file: files.join(","),
+        hyperparameters,
+        seed,
+        env_steps: 0,
+        updates: 0,
+        git_commit: git_commit(),
+        obs_norm_count: 0.0,
+        weights_file: String::new(),
+        weights_bytes: 0,
+        weights_fnv64: String::new(),
+        eval: None,
+    }
+}
+
+/// Creates metrics.csv with `header`, keeping (on `resume`) the rows of updates
+/// up to `updates` already in it.
+pub(crate) fn open_csv(
+    path: &Path,
+    header: &str,
+    resume: bool,
+    updates: u64,
+) -> anyhow::Result<std::fs::File> {
+    let mut rows = vec![header.to_string()];
+    if resume {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            rows.extend(
+                text.lines()
+                    .skip(1)
+                    .filter(|l| {
+                        l.split(',')
+                            .next()
+                            .and_then(|u| u.parse::<u64>().ok())
+                            .is_some_and(|u| u <= updates)
+                    })
+                    .map(str::to_string),
+            );
+        }
+    }
+    let mut csv =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    writeln!(csv, "{}", rows.join("\n"))?;
+    Ok(csv)
+}
+
+/// The training progress bar, at `at` of `steps` agent steps.
+pub(crate) fn progress_bar(steps: u64, at: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} train [{bar:25}] {human_pos}/{human_len} agent-steps {per_sec} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_position(at.min(steps));
+    bar.reset_eta();
+    bar
+}
+
+/// Averages over the episodes of one update, as metrics.csv reports them.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct EpisodeAverages {
+    /// Mean episode return (per drone).
+    pub ret: f64,
+    /// Success rate.
+    pub success: f64,
+    /// Collision rate.
+    pub collision: f64,
+    /// Deconfliction rate.
+    pub deconfliction: f64,
+    /// Reward terms goal .. corridor.
+    pub terms: [f64; 6],
+    /// Hit obstacle, drone, ground, ceiling.
+    pub hits: [f64; 4],
+    /// Share timed out.
+    pub timeout: f64,
+}
+
+impl EpisodeAverages {
+    pub(crate) fn of(eps: &[EpisodeOut]) -> Self {
+        let ne = eps.len().max(1) as f64;
+        let avg = |f: &dyn Fn(&EpisodeOut) -> f64| eps.iter().map(f).sum::<f64>() / ne;
+        let mut terms = [0.0; 6];
+        for (k, t) in terms.iter_mut().enumerate() {
+            *t = avg(&|e| e.terms[k]);
+        }
+        let mut hits = [0.0; 4];
+        for (k, t) in hits.iter_mut().enumerate() {
+            *t = avg(&|e| e.collisions[k]);
+        }
+        Self {
+            ret: avg(&|e| e.terms[6]),
+            success: avg(&|e| e.metrics.success_rate),
+            collision: avg(&|e| e.metrics.collision_rate),
+            deconfliction: avg(&|e| e.metrics.deconfliction_rate),
+            terms,
+            hits,
+            timeout: avg(&|e| e.timeouts),
+        }
+    }
+
+    /// `mean_return,success_rate,collision_rate,deconfliction_rate,r_goal..r_corridor`.
+    pub(crate) fn head_columns(&self) -> String {
+        format!(
+            "{:.4},{:.4},{:.4},{:.4},{}",
+            self.ret,
+            self.success,
+            self.collision,
+            self.deconfliction,
+            self.terms
+                .iter()
+                .map(|t| format!("{t:.4}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
+    }
+
+    /// `hit_obstacle,hit_drone,hit_ground,hit_ceiling,timeout`.
+    pub(crate) fn tail_columns(&self) -> String {
+        format!(
+            "{},{:.4}",
+            self.hits
+                .iter()
+                .map(|t| format!("{t:.4}"))
+                .collect::<Vec<_>>()
+                .join(","),
+            self.timeout
+        )
+    }
+}
+
+/// The final evaluation (`episodes` per scenario file, at its largest drone count,
+/// seeds from [`EVAL_SEED`]): per scenario (name@N, summary) and the eval.json value.
+pub(crate) fn final_eval(
+    out: &Path,
+    ck: &Checkpoint,
+    scen: &ScenarioSet,
+    episodes: usize,
+    pool: &rayon::ThreadPool,
+) -> anyhow::Result<(Vec<(String, Summary)>, serde_json::Value)> {
+    let mut eval = Vec::new();
+    let mut all = serde_json::Map::new();
+    for by_n in scen {
+        let Some(sc) = by_n.values().next_back() else {
+            continue;
+        };
+        let ctl = PolicyController::from_checkpoint(ck, sc, format!("policy:{}", out.display()))?;
+        let results: Vec<_> = pool.install(|| {
+            (0..episodes)
+                .into_par_iter()
+                .map(|k| {
+                    let mut c = ctl.clone();
+                    flock::episode::run(sc, &mut c, k, episode_seed(EVAL_SEED, k as u64), None)
+                })
+                .collect()
+        });
+        let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
+        let info = report::RunInfo {
+            controller: format!("policy:{}", out.display()),
+            seed: EVAL_SEED,
+        };
+        let key = format!("{}@{}", sc.config.name, sc.config.agents);
+        all.insert(key.clone(), report::summary_json(&summary, sc, &info));
+        eval.push((key, summary));
+    }
+    let json = serde_json::Value::Object(all);
+    checkpoint::write_atomic(
+        &out.join("eval.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    Ok((eval, json))
+}
