@@ -31,7 +31,7 @@ enum Command {
     /// Measure the model step (single-threaded) and print agent-steps/s and physics steps/s.
     Bench(BenchArgs),
     /// Train a flocking policy with MAPPO or MADDPG (see the `train` module docs for the outputs).
-    Train(train::TrainArgs),
+    Train(Box<train::TrainArgs>),
     /// Training curves of several runs on one plot (from each run's metrics.csv).
     Curves(train::curves::CurvesArgs),
     /// Every controller on every scenario (100 episodes each, unseen seeds): a markdown

@@ -30,9 +30,10 @@ pub(crate) type ScenarioSet = Vec<BTreeMap<usize, Arc<Scenario>>>;
 
 /// The scenario files of `--scenario` (loaded), the drone-count range of each
 /// (`--agents-range`), and the file names.
-pub(crate) fn resolve_scenarios(
-    a: &TrainArgs,
-) -> anyhow::Result<(Vec<Scenario>, Vec<[usize; 2]>, Vec<String>)> {
+pub(crate) type Resolved = (Vec<Scenario>, Vec<[usize; 2]>, Vec<String>);
+
+/// Resolves `--scenario` and `--agents-range` (see [`Resolved`]).
+pub(crate) fn resolve_scenarios(a: &TrainArgs) -> anyhow::Result<Resolved> {
     let mut loaded = Vec::new();
     for f in &a.scenario {
         loaded.push(

@@ -129,7 +129,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub tau: Option<f64>,
     /// Exploration noise std in units of v_max, `START` or `START..END`, annealed
-    /// linearly over the first run's `--steps` (MADDPG only).
+    /// linearly over `--steps` (MADDPG only).
     #[arg(long)]
     pub noise_std: Option<String>,
     /// Agent transitions collected before learning starts (MADDPG only).

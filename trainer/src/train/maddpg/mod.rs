@@ -11,7 +11,9 @@
 //!   actions (see [`critic`]), parameter-shared, for any N.
 //! - **Targets**: actor and critic, Polyak-averaged with τ after every step.
 //! - **Exploration**: Gaussian, std annealed linearly from `noise_std` to
-//!   `noise_std_end` over `anneal_steps` agent steps (the first run's `--steps`),
+//!   `noise_std_end` over `--steps` agent steps (of the current invocation: a
+//!   resumed run with the same `--steps` continues the schedule exactly; a larger
+//!   one stretches what is left of it),
 //!   the vertical component scaled by `noise_z_scale` (as MAPPO's smaller vertical
 //!   std: random climbs and descents put drones into the ground); actions clipped
 //!   to [−1, 1]. Warm-up uses the (near-zero) initial actor with noise, not uniform
@@ -109,8 +111,6 @@ pub struct Hyper {
     pub noise_std_end: f64,
     /// Vertical std = this · horizontal std.
     pub noise_z_scale: f64,
-    /// Agent steps over which the std is annealed.
-    pub anneal_steps: u64,
     /// Episodes (environments) collected per update.
     pub envs: usize,
     /// Control ticks a decision is held.
@@ -126,19 +126,18 @@ impl Default for Hyper {
         Self {
             gamma: 0.99,
             reward_scale: 0.1,
-            tau: 0.005,
-            lr: 3e-4,
+            tau: 0.05,
+            lr: 1e-4,
             critic_lr: 1e-3,
             adam_eps: 1e-5,
             max_grad_norm: 10.0,
             buffer: 200_000,
-            batch: 512,
+            batch: 256,
             warmup: 10_000,
-            replay_ratio: 4.0,
+            replay_ratio: 8.0,
             noise_std: 0.3,
             noise_std_end: 0.05,
             noise_z_scale: 0.5,
-            anneal_steps: 2_000_000,
             envs: 8,
             action_repeat: 5,
             action_smoothing: 0.5,
@@ -148,9 +147,9 @@ impl Default for Hyper {
 }
 
 impl Hyper {
-    /// The exploration std after `env_steps` agent steps.
-    pub fn noise_at(&self, env_steps: u64) -> f64 {
-        let f = (env_steps as f64 / self.anneal_steps.max(1) as f64).min(1.0);
+    /// The exploration std after `env_steps` of `total_steps` agent steps.
+    pub fn noise_at(&self, env_steps: u64, total_steps: u64) -> f64 {
+        let f = (env_steps as f64 / total_steps.max(1) as f64).min(1.0);
         self.noise_std + (self.noise_std_end - self.noise_std) * f
     }
 }
@@ -202,10 +201,7 @@ fn parse_noise(s: &str) -> anyhow::Result<(f64, Option<f64>)> {
 }
 
 fn hyper_of(a: &TrainArgs) -> anyhow::Result<Hyper> {
-    let mut h = Hyper {
-        anneal_steps: a.steps,
-        ..Hyper::default()
-    };
+    let mut h = Hyper::default();
     if let Some(v) = a.envs {
         h.envs = v.max(1);
     }
@@ -479,7 +475,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         let (scenarios, seeds) =
             common::pick_episodes(st.seed, st.episodes, h.envs, &scen, &st.agents_ranges);
         let noise = collect::Noise {
-            std: h.noise_at(st.env_steps),
+            std: h.noise_at(st.env_steps, a.steps),
             z_scale: h.noise_z_scale,
         };
         let mut rng = Rng::new(derive_seed(st.seed, &[NOISE_STREAM, u]));

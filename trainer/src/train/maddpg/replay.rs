@@ -121,7 +121,7 @@ impl Replay {
         }
         let mut total = 0;
         while total < rows.max(1) {
-            let k = rng.below(self.steps.len());
+            let k = rng.below(self.len());
             total += self.steps[k].len();
             out.push(k);
         }

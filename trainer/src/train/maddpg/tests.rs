@@ -18,8 +18,6 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
     a.lr = None;
     a.envs = Some(4);
     a.warmup = Some(1000);
-    a.batch = Some(256);
-    a.replay_ratio = Some(4.0);
     a
 }
 
@@ -253,13 +251,12 @@ fn noise_schedule_anneals_linearly_then_holds() {
     let h = Hyper {
         noise_std: 0.3,
         noise_std_end: 0.05,
-        anneal_steps: 1000,
         ..Hyper::default()
     };
-    assert!((h.noise_at(0) - 0.3).abs() < 1e-12);
-    assert!((h.noise_at(500) - 0.175).abs() < 1e-12);
-    assert!((h.noise_at(1000) - 0.05).abs() < 1e-12);
-    assert!((h.noise_at(5000) - 0.05).abs() < 1e-12);
+    assert!((h.noise_at(0, 1000) - 0.3).abs() < 1e-12);
+    assert!((h.noise_at(500, 1000) - 0.175).abs() < 1e-12);
+    assert!((h.noise_at(1000, 1000) - 0.05).abs() < 1e-12);
+    assert!((h.noise_at(5000, 1000) - 0.05).abs() < 1e-12);
     assert_eq!(parse_noise("0.3..0.1").expect("ok"), (0.3, Some(0.1)));
     assert_eq!(parse_noise("0.2").expect("ok"), (0.2, None));
     assert!(parse_noise("x").is_err() && parse_noise("5").is_err());
@@ -315,11 +312,19 @@ fn smoke_run_on_a_tiny_scenario_improves_the_return() {
 #[test]
 fn resume_after_n_updates_equals_an_uninterrupted_run() {
     // Warm-up 1000 < 720 · 2: gradient steps happen before and after the cut.
+    // The noise schedule is annealed over --steps, which the first half gives
+    // smaller (a run killed at update 2 would have had the full --steps): a
+    // constant std makes the two first halves the same.
     let (a, b) = (tmp("resume-a"), tmp("resume-b"));
     let steps = 3600 * 4;
-    crate::train::run(&args(&a, steps)).expect("uninterrupted");
-    crate::train::run(&args(&b, 3600 * 2)).expect("first half");
-    let mut more = args(&b, steps);
+    let with = |out: &Path, steps: u64| {
+        let mut x = args(out, steps);
+        x.noise_std = Some("0.2..0.2".into());
+        x
+    };
+    crate::train::run(&with(&a, steps)).expect("uninterrupted");
+    crate::train::run(&with(&b, 3600 * 2)).expect("first half");
+    let mut more = with(&b, steps);
     more.resume = true;
     crate::train::run(&more).expect("resumed");
     for f in [
