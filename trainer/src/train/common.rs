@@ -10,6 +10,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{bail, Context};
+use flock::controllers::Action;
+use flock::env::Env;
 use flock::metrics::Summary;
 use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
 use flock::rng::{derive_seed, episode_seed, Rng};
@@ -112,6 +114,53 @@ pub(crate) fn load_scenarios(
         }
     }
     Ok((scen, v_max))
+}
+
+/// Steps `env` up to `repeat` control ticks with the held `actions` (stopping when
+/// it is done), adding each drone's per-tick reward to `acc` and its reward terms to
+/// `terms`, and the flying drones' control steps to `steps`.
+pub(crate) fn step_held(
+    env: &mut Env,
+    actions: &[Action],
+    repeat: u32,
+    acc: &mut [f64],
+    terms: &mut [[f64; 7]],
+    steps: &mut u64,
+) {
+    for _ in 0..repeat {
+        if env.done() {
+            break;
+        }
+        *steps += env.flying() as u64;
+        env.step(actions);
+        for (i, r) in env.rewards().iter().enumerate() {
+            acc[i] += r.total;
+            for (t, v) in terms[i].iter_mut().zip(r.as_array()) {
+                *t += v;
+            }
+        }
+    }
+}
+
+/// After update `updates` was saved: a copy of the checkpoint every
+/// [`super::SNAPSHOT_EVERY`] updates in `out/checkpoints/`, and `training.png`
+/// redrawn every 5.
+pub(crate) fn snapshot_and_plot(
+    out: &Path,
+    ck: &mut Checkpoint,
+    updates: u64,
+    curve: &[[f64; 4]],
+    algo: &str,
+) -> anyhow::Result<()> {
+    if updates % super::SNAPSHOT_EVERY == 0 {
+        let dir = out.join("checkpoints");
+        std::fs::create_dir_all(&dir)?;
+        ck.save(&dir.join(format!("update-{updates:05}.json")))?;
+    }
+    if updates % 5 == 1 {
+        super::plot::training(&out.join("training.png"), curve, algo, &ck.meta.scenario)?;
+    }
+    Ok(())
 }
 
 /// Scenarios and world seeds of training episodes `first .. first + count`.

@@ -365,19 +365,7 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ck.meta.env_steps = st.env_steps;
         ck.meta.updates = st.updates;
         save_all(&a.out, &mut ck, &opt, &mut st)?;
-        if st.updates % SNAPSHOT_EVERY == 0 {
-            let dir = a.out.join("checkpoints");
-            std::fs::create_dir_all(&dir)?;
-            ck.save(&dir.join(format!("update-{:05}.json", st.updates)))?;
-        }
-        if st.updates % 5 == 1 {
-            plot::training(
-                &a.out.join("training.png"),
-                &st.curve,
-                "MAPPO",
-                &ck.meta.scenario,
-            )?;
-        }
+        common::snapshot_and_plot(&a.out, &mut ck, st.updates, &st.curve, "MAPPO")?;
         bar.set_position(st.env_steps.min(a.steps));
         bar.set_message(format!(
             "upd {} ret {ret:.1} succ {succ:.2} coll {coll:.2} std {:.2}",

@@ -24,67 +24,17 @@ fn fonts() -> anyhow::Result<()> {
 
 /// Draws the curve (rows of (agent steps, return, success, collision)) of `algo`.
 pub fn training(path: &Path, curve: &[[f64; 4]], algo: &str, scenario: &str) -> anyhow::Result<()> {
-    fonts()?;
-    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing {}: {e}", path.display());
-    let root = BitMapBackend::new(path, (900, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let root = root
-        .titled(
-            &format!("{algo} training on {scenario}"),
-            ("sans-serif", 22).into_font(),
-        )
-        .map_err(|e| err(&e))?;
-    let panels = root.split_evenly((3, 1));
-    let x_max = curve.last().map_or(1.0, |r| r[0]).max(1.0);
-    let specs: [(&str, usize, RGBColor); 3] = [
-        ("mean episode return", 1, RGBColor(30, 80, 220)),
-        ("success rate", 2, RGBColor(0, 150, 0)),
-        ("collision rate", 3, RGBColor(214, 39, 40)),
+    let colours = [
+        RGBColor(30, 80, 220),
+        RGBColor(0, 150, 0),
+        RGBColor(214, 39, 40),
     ];
-    for (area, (label, col, colour)) in panels.iter().zip(specs) {
-        let (mut lo, mut hi) = if col == 1 {
-            curve
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
-                    (a.min(r[col]), b.max(r[col]))
-                })
-        } else {
-            (0.0, 1.0)
-        };
-        if !lo.is_finite() || !hi.is_finite() {
-            (lo, hi) = (0.0, 1.0);
-        }
-        if hi - lo < 1e-9 {
-            hi = lo + 1.0;
-        }
-        let pad = 0.05 * (hi - lo);
-        let mut chart = ChartBuilder::on(area)
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
-            .map_err(|e| err(&e))?;
-        chart
-            .configure_mesh()
-            .x_desc("agent steps (millions)")
-            .x_label_formatter(&|x| {
-                let d = if x_max >= 1e7 { 0 } else { 2 };
-                format!("{:.*}", d, x / 1e6)
-            })
-            .y_label_formatter(&|y| format!("{y:.1}"))
-            .y_desc(label)
-            .label_style(("sans-serif", 14).into_font())
-            .draw()
-            .map_err(|e| err(&e))?;
-        chart
-            .draw_series(LineSeries::new(
-                curve.iter().map(|r| (r[0], r[col])),
-                colour.stroke_width(2),
-            ))
-            .map_err(|e| err(&e))?;
-    }
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
+    draw(
+        path,
+        (900, 900),
+        &format!("{algo} training on {scenario}"),
+        |p| vec![(None, curve, colours[p])],
+    )
 }
 
 /// One colour per run (tab10).
@@ -102,24 +52,51 @@ const PALETTE: [RGBColor; 8] = [
 /// Draws several runs' curves (label, rows of (agent steps, return, success,
 /// collision)) on the same three panels, one colour per run, with a legend.
 pub fn compare(path: &Path, runs: &[(String, Vec<[f64; 4]>)], title: &str) -> anyhow::Result<()> {
+    draw(path, (1000, 1000), title, |_| {
+        runs.iter()
+            .enumerate()
+            .map(|(k, (name, c))| {
+                (
+                    Some(name.as_str()),
+                    c.as_slice(),
+                    PALETTE[k % PALETTE.len()],
+                )
+            })
+            .collect()
+    })
+}
+
+/// A curve of one panel: its legend label (none: no legend), rows, colour.
+type Series<'a> = (Option<&'a str>, &'a [[f64; 4]], RGBColor);
+
+/// The three panels (return, success, collision vs agent steps) with the series
+/// `series(panel)` gives each; the return panel's y range covers every series, the
+/// rates' is [0, 1]. A legend is drawn on the first panel when the series are labelled.
+fn draw<'a>(
+    path: &Path,
+    size: (u32, u32),
+    title: &str,
+    series: impl Fn(usize) -> Vec<Series<'a>>,
+) -> anyhow::Result<()> {
     fonts()?;
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("drawing {}: {e}", path.display());
-    let root = BitMapBackend::new(path, (1000, 1000)).into_drawing_area();
+    let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 22).into_font())
         .map_err(|e| err(&e))?;
     let panels = root.split_evenly((3, 1));
-    let x_max = runs
-        .iter()
-        .filter_map(|(_, c)| c.last().map(|r| r[0]))
-        .fold(1.0f64, f64::max);
     let labels = ["mean episode return", "success rate", "collision rate"];
     for (p, (area, label)) in panels.iter().zip(labels).enumerate() {
         let col = p + 1;
+        let runs = series(p);
+        let x_max = runs
+            .iter()
+            .filter_map(|(_, c, _)| c.last().map(|r| r[0]))
+            .fold(1.0f64, f64::max);
         let (mut lo, mut hi) = if col == 1 {
             runs.iter()
-                .flat_map(|(_, c)| c.iter())
+                .flat_map(|(_, c, _)| c.iter())
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
                     (a.min(r[col]), b.max(r[col]))
                 })
@@ -151,20 +128,22 @@ pub fn compare(path: &Path, runs: &[(String, Vec<[f64; 4]>)], title: &str) -> an
             .label_style(("sans-serif", 14).into_font())
             .draw()
             .map_err(|e| err(&e))?;
-        for (k, (name, curve)) in runs.iter().enumerate() {
-            let colour = PALETTE[k % PALETTE.len()];
-            chart
+        let mut labelled = false;
+        for (name, curve, colour) in runs {
+            let drawn = chart
                 .draw_series(LineSeries::new(
                     curve.iter().map(|r| (r[0], r[col])),
                     colour.stroke_width(2),
                 ))
-                .map_err(|e| err(&e))?
-                .label(name.as_str())
-                .legend(move |(x, y)| {
+                .map_err(|e| err(&e))?;
+            if let Some(name) = name {
+                labelled = true;
+                drawn.label(name).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
                 });
+            }
         }
-        if p == 0 {
+        if p == 0 && labelled {
             chart
                 .configure_series_labels()
                 .background_style(WHITE.mix(0.8))

@@ -27,6 +27,7 @@ use policy::net::{ActorCritic, Groups};
 use policy::norm::RunningMeanStd;
 use rayon::prelude::*;
 
+use super::common::step_held;
 use super::ppo::{gae, Hyper};
 
 /// Samples of one update, flat (sample k: `obs[k·D..]`, `actions[k·3..]`, ...).
@@ -246,19 +247,14 @@ pub fn collect(
         // Step every running environment `repeat` ticks, in parallel.
         pool.install(|| {
             slots.par_iter_mut().for_each(|s| {
-                for _ in 0..repeat {
-                    if s.env.done() {
-                        break;
-                    }
-                    s.steps += s.env.flying() as u64;
-                    s.env.step(&s.actions);
-                    for (i, r) in s.env.rewards().iter().enumerate() {
-                        s.acc[i] += r.total;
-                        for (t, v) in s.terms[i].iter_mut().zip(r.as_array()) {
-                            *t += v;
-                        }
-                    }
-                }
+                step_held(
+                    &mut s.env,
+                    &s.actions,
+                    repeat,
+                    &mut s.acc,
+                    &mut s.terms,
+                    &mut s.steps,
+                )
             })
         });
         let t2 = Instant::now();

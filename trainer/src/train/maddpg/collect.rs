@@ -25,6 +25,7 @@ use policy::norm::RunningMeanStd;
 use rayon::prelude::*;
 
 use super::replay::SwarmStep;
+use crate::train::common::step_held;
 use crate::train::rollout::{episode_out, RolloutStats};
 
 /// Exploration of one rollout.
@@ -129,19 +130,14 @@ pub fn collect(
         stats.infer_s += (t1 - t0).as_secs_f64();
         pool.install(|| {
             slots.par_iter_mut().for_each(|s| {
-                for _ in 0..repeat {
-                    if s.env.done() {
-                        break;
-                    }
-                    s.steps += s.env.flying() as u64;
-                    s.env.step(&s.actions);
-                    for (i, r) in s.env.rewards().iter().enumerate() {
-                        s.acc[i] += r.total;
-                        for (t, v) in s.terms[i].iter_mut().zip(r.as_array()) {
-                            *t += v;
-                        }
-                    }
-                }
+                step_held(
+                    &mut s.env,
+                    &s.actions,
+                    repeat,
+                    &mut s.acc,
+                    &mut s.terms,
+                    &mut s.steps,
+                )
             })
         });
         let t2 = Instant::now();

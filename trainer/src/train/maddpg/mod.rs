@@ -69,7 +69,7 @@ use policy::norm::RunningMeanStd;
 use policy::optim::Adam;
 use serde::{Deserialize, Serialize};
 
-use super::{common, plot, TrainArgs, TrainOutcome, SNAPSHOT_EVERY};
+use super::{common, plot, TrainArgs, TrainOutcome};
 use critic::QCritic;
 use learn::{Learner, Minibatch, StepStats};
 use replay::Replay;
@@ -560,19 +560,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ck.meta.env_steps = st.env_steps;
         ck.meta.updates = st.updates;
         save_all(&a.out, &mut ck, &l, &replay, &mut st)?;
-        if st.updates % SNAPSHOT_EVERY == 0 {
-            let dir = a.out.join("checkpoints");
-            std::fs::create_dir_all(&dir)?;
-            ck.save(&dir.join(format!("update-{:05}.json", st.updates)))?;
-        }
-        if st.updates % 5 == 1 {
-            plot::training(
-                &a.out.join("training.png"),
-                &st.curve,
-                "MADDPG",
-                &ck.meta.scenario,
-            )?;
-        }
+        common::snapshot_and_plot(&a.out, &mut ck, st.updates, &st.curve, "MADDPG")?;
         bar.set_position(st.env_steps.min(a.steps));
         bar.set_message(format!(
             "upd {} ret {:.1} succ {:.2} coll {:.2} noise {:.2} Q {:.1}",
