@@ -8,7 +8,8 @@
 //! - `--lockstep` (default): after the clock of tick k it waits until every live
 //!   agent of a flying drone has answered with a setpoint tagged k (or the agent
 //!   timeout hands that drone to the failsafe), then steps. Deterministic: the same
-//!   seed reproduces `trainer eval` exactly.
+//!   seed reproduces `trainer eval` exactly. `--max-speed X` caps it at X times real
+//!   time (same trajectory, slower wall clock).
 //! - `--realtime [--speed X]`: ticks on the wall clock at the control rate × X and
 //!   uses each drone's latest setpoint; setpoints older than the agent timeout hand
 //!   the drone to the failsafe.
@@ -69,6 +70,11 @@ pub struct Args {
     /// Real-time speed factor.
     #[arg(long, default_value_t = 1.0, requires = "realtime")]
     pub speed: f64,
+    /// Lockstep: never run faster than X times real time (a real-time-factor cap, like
+    /// Gazebo's `real_time_factor`); without it, as fast as the agents answer. The
+    /// trajectory is the same either way.
+    #[arg(long, value_name = "X", conflicts_with_all = ["realtime", "mavlink_base_port"])]
+    pub max_speed: Option<f64>,
     /// Number of episodes.
     #[arg(long, default_value_t = 1)]
     pub episodes: usize,
@@ -134,6 +140,11 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     if !(args.speed.is_finite() && args.speed > 0.0) {
         anyhow::bail!("--speed must be a positive number, got {}", args.speed);
+    }
+    if let Some(x) = args.max_speed {
+        if !(x.is_finite() && x > 0.0) {
+            anyhow::bail!("--max-speed must be a positive number, got {x}");
+        }
     }
     if !(args.agent_timeout_s.is_finite() && args.agent_timeout_s > 0.0) {
         anyhow::bail!(

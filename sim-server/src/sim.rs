@@ -442,6 +442,9 @@ fn serve(
     let timeout = Duration::from_secs_f64(args.agent_timeout_s);
     let stale_ticks = (args.agent_timeout_s * f64::from(scenario.config.control_hz)).ceil() as u64;
     let period = Duration::from_secs_f64(scenario.control_dt_s() / args.speed);
+    let pace = args
+        .max_speed
+        .map(|x| Duration::from_secs_f64(scenario.control_dt_s() / x));
     let mut results = Vec::with_capacity(args.episodes);
     let mut total_ticks = 0u64;
     let mut missed = 0u64;
@@ -499,6 +502,15 @@ fn serve(
         let mut actions = vec![Action::default(); n];
         let mut next = Instant::now();
         while !env.done() {
+            if let (false, Some(p)) = (realtime, pace) {
+                next += p;
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                } else {
+                    next = now; // slower than the cap: no catching up
+                }
+            }
             let k = env.tick();
             let t_pub = Instant::now();
             shared.lock().current = Some((k, t_pub));

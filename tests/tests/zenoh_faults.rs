@@ -130,13 +130,17 @@ impl Observer {
         }
     }
 
-    /// Waits until `pred` holds for something heard; panics past `limit`.
+    /// Waits until `pred` holds for something heard; panics past `limit`, or at once
+    /// if the episode ends first (nothing awaited here can happen after that).
     fn until(&self, limit: Duration, what: &str, mut pred: impl FnMut(&Heard) -> bool) {
         let deadline = Instant::now() + limit;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             match self.rx.recv_timeout(left) {
                 Ok(h) if pred(&h) => return,
+                Ok(Heard::Clock(c)) if c.phase != ClockPhase::Running => {
+                    panic!("the episode ended (clock {c:?}) before {what}")
+                }
                 Ok(_) => {}
                 Err(_) => panic!("waited {limit:?} for {what}"),
             }
@@ -195,6 +199,11 @@ fn killed_agents_fall_to_failsafe_the_rest_fly_on_and_a_restarted_one_rejoins() 
                 "--lockstep",
                 "--agent-timeout-s",
                 "10",
+                // Lockstep runs at whatever pace the agents allow (a few thousand
+                // ticks/s here); capped at 10× real time, the restarted agent has
+                // about 14 s of episode to start and rejoin in, not 2.
+                "--max-speed",
+                "10",
             ],
         ),
         &dir,
@@ -235,6 +244,13 @@ fn killed_agents_fall_to_failsafe_the_rest_fly_on_and_a_restarted_one_rejoins() 
     let j = json_line(&sim);
     assert_eq!(j["agents"], 10, "{j}");
     assert_eq!(j["failsafe_events"], 2, "{j}");
+    // The cap held: 50 Hz ticks at no more than 10× real time.
+    let ticks = j["ticks"].as_f64().expect("ticks");
+    let wall = j["wall_s"].as_f64().expect("wall_s");
+    assert!(
+        wall >= ticks / 50.0 / 10.0,
+        "{ticks} ticks in {wall} s is faster than --max-speed 10: {j}"
+    );
     let ev = events(&out);
     let of_kind = |k: &str| -> Vec<u32> {
         ev.iter()
@@ -438,8 +454,11 @@ fn agents_wait_for_a_restarted_sim_server_and_resume() {
     let mut agents: Vec<Proc> = (0..5)
         .map(|i| Proc::start(agent(i, swarm, &ep), &dir, &format!("agent-{i}")))
         .collect();
+    // The first server is capped at 10× real time so that it is still running when the
+    // test kills it at tick 100 (uncapped it may finish the episode in 2 s).
+    let first_args = [&common[..], &["--max-speed", "10"]].concat();
     let mut first = Proc::start(
-        sim_server(scenario, swarm, &ep, &dir.join("first"), &common),
+        sim_server(scenario, swarm, &ep, &dir.join("first"), &first_args),
         &dir,
         "sim-server-1",
     );
@@ -492,5 +511,34 @@ fn agents_wait_for_a_restarted_sim_server_and_resume() {
             a == b,
             "{f} differs:\n--- after restart\n{a}\n--- in-process\n{b}"
         );
+    }
+}
+
+#[test]
+fn bad_pacing_flags_are_refused_with_their_names() {
+    let scenario = "configs/scenarios/open-5.toml";
+    for (extra, says) in [
+        (
+            &["--max-speed", "0"][..],
+            "--max-speed must be a positive number, got 0",
+        ),
+        (
+            &["--max-speed", "nan"][..],
+            "--max-speed must be a positive number",
+        ),
+        (&["--realtime", "--max-speed", "2"][..], "--max-speed"),
+        (
+            &["--speed=-1", "--realtime"][..],
+            "--speed must be a positive number",
+        ),
+    ] {
+        let mut c = Command::new(bin("sim-server", "sim-server"));
+        c.current_dir(root())
+            .args(["--scenario", scenario, "--listen", "tcp/127.0.0.1:9"])
+            .args(extra);
+        let r = run_bounded(c, LIMIT);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success(), "{extra:?} was accepted");
+        assert!(err.contains(says), "{extra:?}: {err}");
     }
 }
