@@ -4,7 +4,7 @@
 //!
 //! | term | definition |
 //! |---|---|
-//! | r_g | progress (d_prev − d) / (v_max·Δt), in [−1, 1], plus `arrival_bonus` on arrival |
+//! | r_g | progress (d_prev − d) / (v_max·Δt), in [−1, `progress_cap`], plus `arrival_bonus` on arrival |
 //! | r_c | −`collision_penalty` on a collision, minus max(0, 1 − d_obs / d_min^b) near an obstacle (d_obs: distance to the nearest obstacle surface) |
 //! | R_sep | −Σ over observed neighbours closer than d_shape^sep of (1 − d / d_shape^sep), minus `loss_of_separation_penalty` for each closer than d_min^sep (a loss of separation) |
 //! | R_coh | −min(1, max(0, ‖c‖ − d_max^coh) / d_max^coh), c = centroid of observed neighbours relative to the drone |
@@ -104,8 +104,8 @@ pub struct RewardInputs<'a> {
 
 /// Computes the weighted reward terms.
 pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'_>) -> RewardTerms {
-    let progress =
-        ((x.prev_goal_distance_m - x.goal_distance_m) / (x.v_max_m_s * x.dt_s)).clamp(-1.0, 1.0);
+    let progress = ((x.prev_goal_distance_m - x.goal_distance_m) / (x.v_max_m_s * x.dt_s))
+        .clamp(-1.0, cfg.progress_cap);
     let r_g = progress + if x.arrived { cfg.arrival_bonus } else { 0.0 };
 
     let near = (1.0 - x.obstacle_distance_m / cfg.d_min_obstacle_m).max(0.0);
@@ -191,6 +191,7 @@ mod tests {
             loss_of_separation_penalty: 0.0,
             eps_alignment: 0.1,
             d_max_cohesion_m: 4.0,
+            progress_cap: 1.0,
         }
     }
     fn cor() -> CorridorConfig {
@@ -238,6 +239,22 @@ mod tests {
         x.goal_distance_m = 51.0;
         x.arrived = true;
         assert!((compute(&cfg(), &cor(), &x).goal - 9.0).abs() < EPS);
+    }
+
+    #[test]
+    fn progress_saturates_at_the_cap() {
+        // Cap 0.6 = 1.8 m/s of v_max 3: 0.05 m in 0.02 s (2.5 m/s, progress 0.833)
+        // earns 0.6; 0.03 m (1.5 m/s, 0.5) is below the cap and unchanged; moving away
+        // is not capped from below (−1).
+        let mut c = cfg();
+        c.progress_cap = 0.6;
+        let mut x = base(&[]);
+        x.goal_distance_m = 49.95;
+        assert!((compute(&c, &cor(), &x).goal - 0.6).abs() < 1e-9);
+        x.goal_distance_m = 49.97;
+        assert!((compute(&c, &cor(), &x).goal - 0.5).abs() < 1e-9);
+        x.goal_distance_m = 51.0;
+        assert!((compute(&c, &cor(), &x).goal + 1.0).abs() < EPS);
     }
 
     #[test]

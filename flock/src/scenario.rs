@@ -218,6 +218,14 @@ pub struct RewardConfig {
     pub eps_alignment: f64,
     /// d_max^coh: distance to the local flock centroid beyond which R_coh is negative (m).
     pub d_max_cohesion_m: f64,
+    /// The progress part of r_g saturates at this fraction of v_max (a preferred speed:
+    /// flying faster toward the goal earns nothing more). 1 (the default) = no cap.
+    #[serde(default = "no_progress_cap")]
+    pub progress_cap: f64,
+}
+
+fn no_progress_cap() -> f64 {
+    1.0
 }
 
 /// A validated scenario with its airframe resolved.
@@ -484,6 +492,13 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     ck.positive("reward.d_min_obstacle_m", r.d_min_obstacle_m)?;
     ck.positive("reward.d_min_separation_m", r.d_min_separation_m)?;
     ck.range("reward.eps_alignment", r.eps_alignment, 0.0, 2.0)?;
+    if !(r.progress_cap > 0.0 && r.progress_cap <= 1.0) {
+        return Err(ConfigError::invalid(
+            file,
+            "reward.progress_cap",
+            format!("must be in (0, 1], got {}", r.progress_cap),
+        ));
+    }
     if r.d_min_separation_m >= c.sensing.d_com_m {
         return Err(ConfigError::invalid(
             file,

@@ -111,6 +111,12 @@ fn out_of_range_value_names_key_and_range() {
     let text = demo_text().replace("airframe = \"sih-quadx\"", "airframe = \"nope\"");
     let err = Scenario::parse(&text, Path::new("bad.toml")).expect_err("must fail");
     assert!(err.to_string().contains("`airframe`"), "{err}");
+    let text = demo_text().replace("[reward]", "[reward]\nprogress_cap = 1.5");
+    let err = Scenario::parse(&text, Path::new("bad.toml")).expect_err("must fail");
+    assert!(
+        err.to_string().contains("reward.progress_cap") && err.to_string().contains("(0, 1]"),
+        "{err}"
+    );
 }
 
 #[test]

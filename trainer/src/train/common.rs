@@ -67,6 +67,53 @@ pub(crate) fn resolve_scenarios(a: &TrainArgs) -> anyhow::Result<Resolved> {
     Ok((loaded, ranges, files))
 }
 
+/// The scenarios a resumed run trains on: those it started with (stored in its train
+/// state), or with `--new-stage` those of `--scenario`/`--agents-range` now, which must
+/// keep the checkpoint's v_max (the action bounds); the metadata then names them.
+pub(crate) fn resumed_scenarios(
+    a: &TrainArgs,
+    files: &mut Vec<String>,
+    ranges: &mut Vec<[usize; 2]>,
+    meta: &mut Metadata,
+) -> anyhow::Result<()> {
+    let asked: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
+    if !a.new_stage {
+        if asked != *files {
+            eprintln!(
+                "note: --resume continues on {} (the scenarios it started with), not {} (--new-stage switches)",
+                files.join(", "),
+                asked.join(", ")
+            );
+        }
+        return Ok(());
+    }
+    let (loaded, new_ranges, new_files) = resolve_scenarios(a)?;
+    for (s, f) in loaded.iter().zip(&new_files) {
+        if s.config.v_max_m_s != meta.v_max_m_s {
+            bail!(
+                "--new-stage: {f} has v_max_m_s {} but the checkpoint's actions are scaled to {}",
+                s.config.v_max_m_s,
+                meta.v_max_m_s
+            );
+        }
+    }
+    eprintln!(
+        "note: --new-stage: from update {} on {} (was {})",
+        meta.updates,
+        new_files.join(", "),
+        files.join(", ")
+    );
+    meta.scenario = loaded
+        .iter()
+        .map(|s| s.config.name.as_str())
+        .collect::<Vec<_>>()
+        .join("+");
+    meta.scenario_file = new_files.join(",");
+    *files = new_files;
+    *ranges = new_ranges;
+    Ok(())
+}
+
 /// Loads every (file, drone count) scenario, checking that they share the
 /// observation length `obs_dim` and v_max; returns them and v_max.
 pub(crate) fn load_scenarios(

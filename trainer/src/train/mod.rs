@@ -93,6 +93,11 @@ pub struct TrainArgs {
     /// Continue from the checkpoint and train state in `--out`.
     #[arg(long)]
     pub resume: bool,
+    /// With `--resume`: continue on the `--scenario` files and `--agents-range` given
+    /// now instead of those the run started with (a new curriculum stage; weights,
+    /// normalisers, optimiser, counters and RNG streams carry on).
+    #[arg(long, requires = "resume")]
+    pub new_stage: bool,
     /// Drone counts to train on, `MIN..MAX` (inclusive; one drawn per episode):
     /// once for every scenario, or once per `--scenario` in the same order
     /// (default: each scenario's own count).
@@ -487,9 +492,9 @@ fn resume(
             state_json.display()
         );
     }
-    let st: TrainState = serde_json::from_slice(&text)
+    let mut st: TrainState = serde_json::from_slice(&text)
         .with_context(|| format!("--resume: {} is not a train state", state_json.display()))?;
-    let ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
+    let mut ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
     if ck.meta.updates != st.updates {
         bail!(
             "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",
@@ -507,14 +512,12 @@ fn resume(
     .context("--resume: loading the optimiser state")?;
     let mut opt = Adam::new(st.hyper.lr, st.hyper.adam_eps);
     opt.restore(&tensors, st.adam_steps);
-    let asked: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
-    if asked != st.scenario_files {
-        eprintln!(
-            "note: --resume continues on {} (the scenarios it started with), not {}",
-            st.scenario_files.join(", "),
-            asked.join(", ")
-        );
-    }
+    common::resumed_scenarios(
+        a,
+        &mut st.scenario_files,
+        &mut st.agents_ranges,
+        &mut ck.meta,
+    )?;
     Ok((st, ck, opt))
 }
 

@@ -10,6 +10,7 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         steps,
         seed: 3,
         resume: false,
+        new_stage: false,
         agents_range: vec!["3..3".into()],
         max_time_s: Some(6.0),
         threads: 2,
@@ -79,6 +80,51 @@ fn resume_after_n_updates_equals_an_uninterrupted_run() {
     assert!(sa == sb, "optimiser state differs after resume");
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn new_stage_switches_the_scenarios_of_a_resumed_run_and_only_then() {
+    let out = tmp("stage");
+    run(&args(&out, 3600)).expect("stage 1");
+    let state = |out: &Path| -> TrainState {
+        serde_json::from_slice(&std::fs::read(out.join("train_state.json")).expect("state"))
+            .expect("state json")
+    };
+    // Plain --resume keeps the scenarios it started with, whatever --scenario says.
+    let mut same = args(&out, 3600 * 2);
+    same.resume = true;
+    same.scenario = vec![PathBuf::from("../configs/scenarios/obstacles-5.toml")];
+    run(&same).expect("resumed");
+    let st = state(&out);
+    assert_eq!(st.updates, 2);
+    assert_eq!(st.scenario_files, ["../configs/scenarios/open-5.toml"]);
+    assert_eq!(st.agents_ranges, [[3, 3]]);
+    // --new-stage trains on the new ones from here on and records them.
+    let mut next = same.clone();
+    next.steps = 3600 * 2 + 4 * 1200;
+    next.new_stage = true;
+    next.agents_range = vec!["4..4".into()];
+    run(&next).expect("new stage");
+    let st = state(&out);
+    assert!(st.updates >= 3, "{}", st.updates);
+    assert_eq!(st.scenario_files, ["../configs/scenarios/obstacles-5.toml"]);
+    assert_eq!(st.agents_ranges, [[4, 4]]);
+    let ck = Checkpoint::load(&out.join("policy.json")).expect("checkpoint");
+    assert_eq!(ck.meta.scenario, "obstacles-5");
+    assert_eq!(ck.meta.updates, st.updates);
+    // A stage whose v_max differs from the checkpoint's action bounds is refused.
+    let text = std::fs::read_to_string("../configs/scenarios/obstacles-5.toml").expect("toml");
+    let slow = out.join("slow.toml");
+    std::fs::write(&slow, text.replace("v_max_m_s = 3.0", "v_max_m_s = 2.0")).expect("write");
+    let mut bad = next.clone();
+    bad.scenario = vec![slow];
+    bad.steps = st.env_steps + 4 * 1200;
+    let err = format!("{:#}", run(&bad).expect_err("v_max changed"));
+    assert!(
+        err.contains("--new-stage") && err.contains("v_max_m_s 2"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

@@ -355,13 +355,13 @@ fn resume(
             state_json.display()
         );
     }
-    let st: TrainState = serde_json::from_value(v).with_context(|| {
+    let mut st: TrainState = serde_json::from_value(v).with_context(|| {
         format!(
             "--resume: {} is not a MADDPG train state",
             state_json.display()
         )
     })?;
-    let ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
+    let mut ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
     if ck.meta.updates != st.updates {
         bail!(
             "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",
@@ -390,14 +390,12 @@ fn resume(
     critic_opt.restore(&strip(&t, "critic_opt."), st.critic_adam_steps);
     let replay = Replay::load(&a.out.join("replay.bin"), st.replay_bytes, &st.replay_fnv64)
         .context("--resume: loading the replay buffer")?;
-    let asked: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
-    if asked != st.scenario_files {
-        eprintln!(
-            "note: --resume continues on {} (the scenarios it started with), not {}",
-            st.scenario_files.join(", "),
-            asked.join(", ")
-        );
-    }
+    common::resumed_scenarios(
+        a,
+        &mut st.scenario_files,
+        &mut st.agents_ranges,
+        &mut ck.meta,
+    )?;
     let learner = Learner {
         critic,
         target_actor,
