@@ -4,7 +4,7 @@
 //!
 //! | term | definition |
 //! |---|---|
-//! | r_g | progress (d_prev − d) / (v_max·Δt), in [−1, `progress_cap`], plus `arrival_bonus` on arrival |
+//! | r_g | progress p = (d_prev − d) / (v_max·Δt) clipped to [−1, 1], as min(p, c) − k·max(0, p − c) (c = `progress_cap`, k = `overspeed_penalty`; 1 and 0 by default), plus `arrival_bonus` on arrival |
 //! | r_c | −`collision_penalty` on a collision, minus max(0, 1 − d_obs / d_min^b) near an obstacle (d_obs: distance to the nearest obstacle surface) |
 //! | R_sep | −Σ over observed neighbours closer than d_shape^sep of (1 − d / d_shape^sep), minus `loss_of_separation_penalty` for each closer than d_min^sep (a loss of separation) |
 //! | R_coh | −min(1, max(0, ‖c‖ − d_max^coh) / d_max^coh), c = centroid of observed neighbours relative to the drone |
@@ -104,8 +104,10 @@ pub struct RewardInputs<'a> {
 
 /// Computes the weighted reward terms.
 pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'_>) -> RewardTerms {
-    let progress = ((x.prev_goal_distance_m - x.goal_distance_m) / (x.v_max_m_s * x.dt_s))
-        .clamp(-1.0, cfg.progress_cap);
+    let p =
+        ((x.prev_goal_distance_m - x.goal_distance_m) / (x.v_max_m_s * x.dt_s)).clamp(-1.0, 1.0);
+    let progress =
+        p.min(cfg.progress_cap) - cfg.overspeed_penalty * (p - cfg.progress_cap).max(0.0);
     let r_g = progress + if x.arrived { cfg.arrival_bonus } else { 0.0 };
 
     let near = (1.0 - x.obstacle_distance_m / cfg.d_min_obstacle_m).max(0.0);
@@ -192,6 +194,7 @@ mod tests {
             eps_alignment: 0.1,
             d_max_cohesion_m: 4.0,
             progress_cap: 1.0,
+            overspeed_penalty: 0.0,
         }
     }
     fn cor() -> CorridorConfig {
@@ -255,6 +258,15 @@ mod tests {
         assert!((compute(&c, &cor(), &x).goal - 0.5).abs() < 1e-9);
         x.goal_distance_m = 51.0;
         assert!((compute(&c, &cor(), &x).goal + 1.0).abs() < EPS);
+        // With an overspeed penalty of 1.5: 0.6 − 1.5·(0.8333 − 0.6) = 0.25 at 2.5 m/s;
+        // at v_max (p = 1): 0.6 − 1.5·0.4 = 0; below the cap nothing changes.
+        c.overspeed_penalty = 1.5;
+        x.goal_distance_m = 49.95;
+        assert!((compute(&c, &cor(), &x).goal - 0.25).abs() < 1e-9);
+        x.goal_distance_m = 49.94;
+        assert!(compute(&c, &cor(), &x).goal.abs() < 1e-9);
+        x.goal_distance_m = 49.97;
+        assert!((compute(&c, &cor(), &x).goal - 0.5).abs() < 1e-9);
     }
 
     #[test]

@@ -222,6 +222,10 @@ pub struct RewardConfig {
     /// flying faster toward the goal earns nothing more). 1 (the default) = no cap.
     #[serde(default = "no_progress_cap")]
     pub progress_cap: f64,
+    /// Progress beyond `progress_cap` costs this much per unit: the progress part of r_g
+    /// is min(p, cap) − overspeed_penalty·max(0, p − cap). 0 (the default) = none.
+    #[serde(default)]
+    pub overspeed_penalty: f64,
 }
 
 fn no_progress_cap() -> f64 {
@@ -486,6 +490,7 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
             "reward.loss_of_separation_penalty",
             r.loss_of_separation_penalty,
         ),
+        ("reward.overspeed_penalty", r.overspeed_penalty),
     ] {
         ck.range(k, v, 0.0, 1e4)?;
     }

@@ -52,6 +52,30 @@ fn every_config_file_loads() {
                 );
                 scenarios += 1;
             }
+            k if k.starts_with("mappo-stage") => {
+                // Training stages: a scenario of configs/scenarios with only its
+                // [reward] changed (same world, sensing and airframe).
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let base = configs_dir()
+                    .join("scenarios")
+                    .join(f.file_name().expect("file name"));
+                let b = Scenario::load(&base).unwrap_or_else(|e| panic!("{}: {e}", base.display()));
+                let mut c = s.config.clone();
+                c.reward = b.config.reward.clone();
+                assert_eq!(
+                    c,
+                    b.config,
+                    "{} differs from {} outside [reward]",
+                    f.display(),
+                    base.display()
+                );
+                assert_ne!(
+                    s.config.reward,
+                    b.config.reward,
+                    "{}: same reward as its base",
+                    f.display()
+                );
+            }
             other => panic!(
                 "config {} in unknown folder {other}: add a loader to this test",
                 f.display()
