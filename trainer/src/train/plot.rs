@@ -133,7 +133,7 @@ fn draw<'a>(
             let drawn = chart
                 .draw_series(LineSeries::new(
                     curve.iter().map(|r| (r[0], r[col])),
-                    colour.stroke_width(2),
+                    colour.stroke_width(1),
                 ))
                 .map_err(|e| err(&e))?;
             if let Some(name) = name {
