@@ -1,31 +1,32 @@
 #!/usr/bin/env bash
 # Trains the MAPPO flocking policy the way policies/flock-mappo was trained: one
 # parameter-shared policy over obstacles-5 (3–8 drones), obstacles-20 (10–30) and
-# obstacles-50 (40–100), one scenario and drone count drawn per episode, in three
+# obstacles-50 (40–100), one scenario and drone count drawn per episode, in four
 # stages that differ only in the reward (configs/training/mappo-stageN/):
 #
 #   1. configs/scenarios/*          to 180 M agent steps (the base reward)
 #   2. mappo-stage2: progress_cap 0.7                         to 240 M
 #   3. mappo-stage3: progress_cap 0.6, loss_of_separation 8   to 300 M
+#   4. mappo-stage4: loss_of_separation 16                    to 360 M
 #
-# Stages 2 and 3 are `--resume --new-stage`: weights, normalisers, optimiser, counters and
+# Stages 2–4 are `--resume --new-stage`: weights, normalisers, optimiser, counters and
 # RNG streams carry on, and the learning-rate decay follows the new `--steps`.
 #
 #   scripts/train-mappo.sh [OUT_DIR] [SEED] [LAST_STAGE]
 #
-# OUT_DIR defaults to out/train-mappo, SEED to 0, LAST_STAGE to 3. A stage whose step
+# OUT_DIR defaults to out/train-mappo, SEED to 0, LAST_STAGE to 4. A stage whose step
 # count the run has already reached is skipped, so an interrupted run is continued
 # by running the script again (the interrupted stage resumes from its last update).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/train-mappo}
 seed=${2:-0}
-last=${3:-3}
+last=${3:-4}
 cargo build --release -p trainer
 trainer=./target/release/trainer
 ranges=(3..8 10..30 40..100)
-steps=(0 180000000 240000000 300000000)
-(( last >= 1 && last <= 3 )) || { echo "LAST_STAGE must be 1, 2 or 3, got $last" >&2; exit 2; }
+steps=(0 180000000 240000000 300000000 360000000)
+(( last >= 1 && last <= 4 )) || { echo "LAST_STAGE must be 1 to 4, got $last" >&2; exit 2; }
 
 at_steps() { # agent steps the run in $out has reached (0 if none)
   if [[ -f "$out/train_state.json" ]]; then
