@@ -17,11 +17,12 @@ use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
 use flock::rng::{derive_seed, episode_seed, Rng};
 use flock::scenario::Scenario;
 use policy::checkpoint::{self, Checkpoint, Metadata};
+use policy::controller::{action_to_velocity, smooth};
 use policy::net::NetConfig;
 use policy::PolicyController;
 use rayon::prelude::*;
 
-use super::rollout::EpisodeOut;
+use super::rollout::{episode_out, EpisodeOut, RolloutStats};
 use super::{git_commit, parse_range, TrainArgs, EVAL_SEED};
 
 pub(crate) const TRAIN_STREAM: u64 = 0x5452_4149; // "TRAI"
@@ -163,29 +164,72 @@ pub(crate) fn load_scenarios(
     Ok((scen, v_max))
 }
 
-/// Steps `env` up to `repeat` control ticks with the held `actions` (stopping when
-/// it is done), adding each drone's per-tick reward to `acc` and its reward terms to
-/// `terms`, and the flying drones' control steps to `steps`.
-pub(crate) fn step_held(
-    env: &mut Env,
-    actions: &[Action],
-    repeat: u32,
-    acc: &mut [f64],
-    terms: &mut [[f64; 7]],
-    steps: &mut u64,
-) {
-    for _ in 0..repeat {
-        if env.done() {
-            break;
+/// One environment of a rollout (MAPPO) or collection (MADDPG): each drone's decision
+/// is held for `repeat` control ticks while its reward accumulates.
+pub(crate) struct Held {
+    pub(crate) env: Env,
+    /// The velocity setpoint each drone holds.
+    pub(crate) actions: Vec<Action>,
+    /// Reward of each drone since its last decision.
+    pub(crate) acc: Vec<f64>,
+    /// Episode sums of each reward term, per drone.
+    pub(crate) terms: Vec<[f64; 7]>,
+    /// Agent control steps taken.
+    pub(crate) steps: u64,
+}
+
+impl Held {
+    /// A fresh episode of `scenario` with `seed`.
+    pub(crate) fn new(scenario: &Arc<Scenario>, seed: u64) -> Self {
+        let n = scenario.config.agents;
+        Held {
+            env: Env::with_shared(Arc::clone(scenario), seed),
+            actions: vec![Action::default(); n],
+            acc: vec![0.0; n],
+            terms: vec![[0.0; 7]; n],
+            steps: 0,
         }
-        *steps += env.flying() as u64;
-        env.step(actions);
-        for (i, r) in env.rewards().iter().enumerate() {
-            acc[i] += r.total;
-            for (t, v) in terms[i].iter_mut().zip(r.as_array()) {
-                *t += v;
+    }
+
+    /// Drone `i` decides `a` (heading frame, units of v_max): its setpoint becomes the
+    /// smoothed velocity and its reward sum restarts.
+    pub(crate) fn decide(&mut self, i: usize, a: &[f32; 3], v_max_m_s: f64, smoothing: f64) {
+        let v = action_to_velocity(a, v_max_m_s, self.env.observations()[i].yaw_rad);
+        self.actions[i] = Action {
+            velocity_enu: smooth(&self.actions[i].velocity_enu, &v, smoothing),
+        };
+        self.acc[i] = 0.0;
+    }
+
+    /// Steps up to `repeat` control ticks (fewer if the episode ends) with the held
+    /// setpoints, accumulating each drone's reward and reward terms.
+    fn step(&mut self, repeat: u32) {
+        for _ in 0..repeat {
+            if self.env.done() {
+                break;
+            }
+            self.steps += self.env.flying() as u64;
+            self.env.step(&self.actions);
+            for (i, r) in self.env.rewards().iter().enumerate() {
+                self.acc[i] += r.total;
+                for (t, v) in self.terms[i].iter_mut().zip(r.as_array()) {
+                    *t += v;
+                }
             }
         }
+    }
+}
+
+/// Steps every environment `repeat` ticks, in parallel on `pool`.
+pub(crate) fn step_all(pool: &rayon::ThreadPool, slots: &mut [Held], repeat: u32) {
+    pool.install(|| slots.par_iter_mut().for_each(|s| s.step(repeat)));
+}
+
+/// Adds the finished episodes' steps and outcomes to `stats`.
+pub(crate) fn finish(slots: &[Held], stats: &mut RolloutStats) {
+    for s in slots {
+        stats.agent_steps += s.steps;
+        stats.episodes.push(episode_out(&s.env, &s.terms));
     }
 }
 

@@ -15,19 +15,16 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use flock::controllers::Action;
 use flock::env::{Env, Status};
 use flock::metrics::{EpisodeMetrics, EventKind};
 use flock::obs::ObsLayout;
 use flock::rng::Rng;
 use flock::scenario::Scenario;
-use policy::controller::{action_to_velocity, smooth};
 use policy::gaussian;
 use policy::net::{ActorCritic, Groups};
 use policy::norm::RunningMeanStd;
-use rayon::prelude::*;
 
-use super::common::step_held;
+use super::common::{finish, step_all, Held};
 use super::ppo::{gae, Hyper};
 
 /// Samples of one update, flat (sample k: `obs[k·D..]`, `actions[k·3..]`, ...).
@@ -122,19 +119,6 @@ pub fn episode_out(env: &Env, drone_terms: &[[f64; 7]]) -> EpisodeOut {
     }
 }
 
-/// Per-environment bookkeeping.
-struct Slot {
-    env: Env,
-    actions: Vec<Action>,
-    /// Pending sample index of each drone (awaiting its reward), if flying.
-    pending: Vec<Option<usize>>,
-    /// Decision reward accumulated since the last decision.
-    acc: Vec<f64>,
-    /// Episode sums of each reward term, per drone.
-    terms: Vec<[f64; 7]>,
-    steps: u64,
-}
-
 /// Collects one episode per scenario (seeds `seeds`), with the policy sampled
 /// from `rng`. Values are denormalised with `value_norm`; observations are
 /// normalised with `obs_norm` (not updated here).
@@ -154,20 +138,15 @@ pub fn collect(
     // observation (its length is the same for all).
     let layouts: Vec<ObsLayout> = scenarios.iter().map(|s| ObsLayout::of(s)).collect();
     let d = layouts[0].len();
-    let mut slots: Vec<Slot> = scenarios
+    let mut slots: Vec<Held> = scenarios
         .iter()
         .zip(seeds)
-        .map(|(s, seed)| {
-            let n = s.config.agents;
-            Slot {
-                env: Env::with_shared(Arc::clone(s), *seed),
-                actions: vec![Action::default(); n],
-                pending: vec![None; n],
-                acc: vec![0.0; n],
-                terms: vec![[0.0; 7]; n],
-                steps: 0,
-            }
-        })
+        .map(|(s, seed)| Held::new(s, *seed))
+        .collect();
+    // Per environment, the pending sample index of each drone (awaiting its reward).
+    let mut pending: Vec<Vec<Option<usize>>> = scenarios
+        .iter()
+        .map(|s| vec![None; s.config.agents])
         .collect();
     let mut b = Batch {
         obs_dim: d,
@@ -178,7 +157,7 @@ pub fn collect(
     let mut traj_of: Vec<Vec<usize>> = slots
         .iter()
         .map(|s| {
-            let n = s.pending.len();
+            let n = s.actions.len();
             let base = trajectories.len();
             trajectories.extend((0..n).map(|_| Vec::new()));
             (base..base + n).collect()
@@ -232,47 +211,31 @@ pub fn collect(
                 .push(value_norm.denormalize_scalar(f64::from(v[k])) as f32);
             b.group.push(gid[k]);
             b.rewards.push(0.0);
-            let s = &mut slots[e];
-            let v = action_to_velocity(&a, v_max_m_s, s.env.observations()[i].yaw_rad);
-            s.actions[i] = Action {
-                velocity_enu: smooth(&s.actions[i].velocity_enu, &v, h.action_smoothing),
-            };
-            s.pending[i] = Some(idx);
-            s.acc[i] = 0.0;
+            slots[e].decide(i, &a, v_max_m_s, h.action_smoothing);
+            pending[e][i] = Some(idx);
             trajectories[traj_of[e][i]].push(idx);
         }
         b.obs.extend_from_slice(&x);
         let t1 = Instant::now();
         stats.infer_s += (t1 - t0).as_secs_f64();
         // Step every running environment `repeat` ticks, in parallel.
-        pool.install(|| {
-            slots.par_iter_mut().for_each(|s| {
-                step_held(
-                    &mut s.env,
-                    &s.actions,
-                    repeat,
-                    &mut s.acc,
-                    &mut s.terms,
-                    &mut s.steps,
-                )
-            })
-        });
+        step_all(pool, &mut slots, repeat);
         let t2 = Instant::now();
         stats.env_s += (t2 - t1).as_secs_f64();
         // Close the decisions: rewards, terminals, truncations.
         let mut trunc: Vec<(usize, usize)> = Vec::new();
-        for (e, s) in slots.iter_mut().enumerate() {
-            for i in 0..s.pending.len() {
-                let Some(idx) = s.pending[i] else { continue };
+        for (e, (s, pend)) in slots.iter_mut().zip(&mut pending).enumerate() {
+            for (i, p) in pend.iter_mut().enumerate() {
+                let Some(idx) = *p else { continue };
                 b.rewards[idx] = s.acc[i] as f32;
                 s.acc[i] = 0.0;
                 match s.env.status()[i] {
                     Status::Flying if s.env.done() => {
                         trunc.push((e, i));
-                        s.pending[i] = None;
+                        *p = None;
                     }
                     Status::Flying => {}
-                    _ => s.pending[i] = None, // terminal: bootstrap 0
+                    _ => *p = None, // terminal: bootstrap 0
                 }
             }
         }
@@ -295,10 +258,7 @@ pub fn collect(
         stats.infer_s += t2.elapsed().as_secs_f64();
         decision += 1;
     }
-    for s in &slots {
-        stats.agent_steps += s.steps;
-        stats.episodes.push(episode_out(&s.env, &s.terms));
-    }
+    finish(&slots, &mut stats);
     // Advantages and returns per trajectory.
     b.advantages = vec![0.0; b.len()];
     b.returns = vec![0.0; b.len()];

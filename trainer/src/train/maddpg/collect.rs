@@ -14,19 +14,16 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use flock::controllers::Action;
-use flock::env::{Env, Status};
+use flock::env::Status;
 use flock::obs::ObsLayout;
 use flock::rng::Rng;
 use flock::scenario::Scenario;
-use policy::controller::{action_to_velocity, smooth};
 use policy::net::ActorCritic;
 use policy::norm::RunningMeanStd;
-use rayon::prelude::*;
 
 use super::replay::SwarmStep;
-use crate::train::common::step_held;
-use crate::train::rollout::{episode_out, RolloutStats};
+use crate::train::common::{finish, step_all, Held};
+use crate::train::rollout::RolloutStats;
 
 /// Exploration of one rollout.
 #[derive(Debug, Clone, Copy)]
@@ -35,14 +32,6 @@ pub struct Noise {
     pub std: f64,
     /// The vertical component's std is `z_scale · std`.
     pub z_scale: f64,
-}
-
-struct Slot {
-    env: Env,
-    actions: Vec<Action>,
-    acc: Vec<f64>,
-    terms: Vec<[f64; 7]>,
-    steps: u64,
 }
 
 /// Collects one episode per scenario (seeds `seeds`); returns its swarm-steps in
@@ -62,19 +51,10 @@ pub fn collect(
 ) -> anyhow::Result<(Vec<SwarmStep>, RolloutStats)> {
     let layouts: Vec<ObsLayout> = scenarios.iter().map(|s| ObsLayout::of(s)).collect();
     let d = layouts[0].len();
-    let mut slots: Vec<Slot> = scenarios
+    let mut slots: Vec<Held> = scenarios
         .iter()
         .zip(seeds)
-        .map(|(s, seed)| {
-            let n = s.config.agents;
-            Slot {
-                env: Env::with_shared(Arc::clone(s), *seed),
-                actions: vec![Action::default(); n],
-                acc: vec![0.0; n],
-                terms: vec![[0.0; 7]; n],
-                steps: 0,
-            }
-        })
+        .map(|(s, seed)| Held::new(s, *seed))
         .collect();
     let mut out = Vec::new();
     let mut stats = RolloutStats::default();
@@ -119,27 +99,11 @@ pub fn collect(
             if let Some((step, _)) = open[e].as_mut() {
                 step.actions.extend_from_slice(&a);
             }
-            let s = &mut slots[e];
-            let v = action_to_velocity(&a, v_max_m_s, s.env.observations()[i].yaw_rad);
-            s.actions[i] = Action {
-                velocity_enu: smooth(&s.actions[i].velocity_enu, &v, action_smoothing),
-            };
-            s.acc[i] = 0.0;
+            slots[e].decide(i, &a, v_max_m_s, action_smoothing);
         }
         let t1 = Instant::now();
         stats.infer_s += (t1 - t0).as_secs_f64();
-        pool.install(|| {
-            slots.par_iter_mut().for_each(|s| {
-                step_held(
-                    &mut s.env,
-                    &s.actions,
-                    repeat,
-                    &mut s.acc,
-                    &mut s.terms,
-                    &mut s.steps,
-                )
-            })
-        });
+        step_all(pool, &mut slots, repeat);
         let t2 = Instant::now();
         stats.env_s += (t2 - t1).as_secs_f64();
         // Close the swarm-steps: rewards, done flags, next observations.
@@ -156,9 +120,6 @@ pub fn collect(
         }
         stats.infer_s += t2.elapsed().as_secs_f64();
     }
-    for s in &slots {
-        stats.agent_steps += s.steps;
-        stats.episodes.push(episode_out(&s.env, &s.terms));
-    }
+    finish(&slots, &mut stats);
     Ok((out, stats))
 }
