@@ -1,32 +1,42 @@
 #!/usr/bin/env bash
-# Trains the MAPPO flocking policy the way policies/flock-mappo was trained: one
-# parameter-shared policy over obstacles-5 (3–8 drones), obstacles-20 (10–30) and
-# obstacles-50 (40–100), one scenario and drone count drawn per episode, in four
-# stages that differ only in the reward (configs/training/mappo-stageN/):
+# Trains the MAPPO flocking policies the way they were trained: one parameter-shared
+# policy over obstacles-5 (3–8 drones), obstacles-20 (10–30) and obstacles-50 (40–100),
+# one scenario and drone count drawn per episode, in stages that differ only in the
+# reward (configs/training/mappo-stageN/).
 #
-#   1. configs/scenarios/*          to 180 M agent steps (the base reward)
-#   2. mappo-stage2: progress_cap 0.7                         to 240 M
-#   3. mappo-stage3: progress_cap 0.6, loss_of_separation 8   to 300 M
-#   4. mappo-stage4: loss_of_separation 16                    to 360 M
+# Recipe `full` (policies/flock-mappo, about 102 min here):
+#   1. configs/scenarios/*                                         to 180 M agent steps
+#   2. mappo-stage2: progress_cap 0.7                              to 240 M
+#   3. mappo-stage3: progress_cap 0.6, loss_of_separation 8        to 300 M
+#   4. mappo-stage4: loss_of_separation 16                         to 360 M
+#   5. mappo-stage5: collision_penalty 200, separation shaping 3 m to 400 M,
+#      then the same stage resumed to 420 M (that is how the shipped run went: the
+#      learning-rate decay restarts from where it was toward the new end)
+# Recipe `fast` (policies/flock-mappo-fast, about 53 min here): stage 1, then
+# mappo-stage5 directly to 240 M.
 #
-# Stages 2–4 are `--resume --new-stage`: weights, normalisers, optimiser, counters and
-# RNG streams carry on, and the learning-rate decay follows the new `--steps`.
+# Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
+# counters and RNG streams carry on, and the learning-rate decay follows the new
+# `--steps`.
 #
-#   scripts/train-mappo.sh [OUT_DIR] [SEED] [LAST_STAGE]
+#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast]
 #
-# OUT_DIR defaults to out/train-mappo, SEED to 0, LAST_STAGE to 4. A stage whose step
-# count the run has already reached is skipped, so an interrupted run is continued
-# by running the script again (the interrupted stage resumes from its last update).
+# OUT_DIR defaults to out/train-mappo, SEED to 0, the recipe to full. A step whose step
+# count the run has already reached is skipped, so an interrupted run is continued by
+# running the script again (the interrupted step resumes from its last update).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-out/train-mappo}
 seed=${2:-0}
-last=${3:-4}
+recipe=${3:-full}
+case "$recipe" in
+  full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000) ;;
+  fast) plan=(1:180000000 5:240000000) ;;
+  *) echo "the recipe must be 'full' or 'fast', got '$recipe'" >&2; exit 2 ;;
+esac
 cargo build --release -p trainer
 trainer=./target/release/trainer
 ranges=(3..8 10..30 40..100)
-steps=(0 180000000 240000000 300000000 360000000)
-(( last >= 1 && last <= 4 )) || { echo "LAST_STAGE must be 1 to 4, got $last" >&2; exit 2; }
 
 at_steps() { # agent steps the run in $out has reached (0 if none)
   if [[ -f "$out/train_state.json" ]]; then
@@ -45,9 +55,10 @@ scenario_args() { # --scenario/--agents-range pairs of stage $1
   done
 }
 
-for stage in $(seq 1 "$last"); do
+for step in "${plan[@]}"; do
+  stage=${step%%:*} to=${step##*:}
   done_steps=$(at_steps)
-  (( done_steps >= ${steps[$stage]} )) && { echo "stage $stage: already at $done_steps steps"; continue; }
+  (( done_steps >= to )) && { echo "stage $stage to $to: already at $done_steps steps"; continue; }
   mapfile -t sc < <(scenario_args "$stage")
   if (( stage == 1 )); then
     extra=(--seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr-decay --eval-episodes 0)
@@ -56,6 +67,6 @@ for stage in $(seq 1 "$last"); do
     # A stage already under way (its files recorded in the train state) resumes as is.
     if grep -q "mappo-stage$stage/" "$out/train_state.json"; then extra=(--resume); else extra=(--resume --new-stage); fi
   fi
-  echo "stage $stage: to ${steps[$stage]} agent steps"
-  "$trainer" train "${sc[@]}" --out "$out" --steps "${steps[$stage]}" "${extra[@]}"
+  echo "stage $stage: to $to agent steps"
+  "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${extra[@]}"
 done
