@@ -4,7 +4,7 @@
 # one scenario and drone count drawn per episode, in stages that differ only in the
 # reward (configs/training/mappo-stageN/).
 #
-# Recipe `full` (policies/flock-mappo, about 102 min here):
+# Recipe `full` (policies/flock-mappo, about 111 min here):
 #   1. configs/scenarios/*                                         to 180 M agent steps
 #   2. mappo-stage2: progress_cap 0.7                              to 240 M
 #   3. mappo-stage3: progress_cap 0.6, loss_of_separation 8        to 300 M
@@ -12,8 +12,9 @@
 #   5. mappo-stage5: collision_penalty 200, separation shaping 3 m to 400 M,
 #      then the same stage resumed to 420 M (that is how the shipped run went: the
 #      learning-rate decay restarts from where it was toward the new end)
-# Recipe `fast` (policies/flock-mappo-fast, about 53 min here): stage 1, then
-# mappo-stage5 directly to 240 M.
+#   6. mappo-stage6: obstacle-proximity shaping from 2.5 m           to 460 M
+# Recipe `fast` (policies/flock-mappo-fast, about 55 min here): stage 1, then
+# mappo-stage6 directly to 240 M.
 #
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
 # counters and RNG streams carry on, and the learning-rate decay follows the new
@@ -30,8 +31,8 @@ out=${1:-out/train-mappo}
 seed=${2:-0}
 recipe=${3:-full}
 case "$recipe" in
-  full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000) ;;
-  fast) plan=(1:180000000 5:240000000) ;;
+  full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000) ;;
+  fast) plan=(1:180000000 6:240000000) ;;
   *) echo "the recipe must be 'full' or 'fast', got '$recipe'" >&2; exit 2 ;;
 esac
 cargo build --release -p trainer
