@@ -32,10 +32,7 @@ fn unix_now() -> f64 {
 }
 
 fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .map(|a| a.port())
-        .expect("binding a UDP socket")
+    wire::free_udp_ports(1)
 }
 
 /// Samples received on one key expression: (key, payload, Unix time).

@@ -4,15 +4,13 @@
 //! (the router's own and the client's); the bridges have no autopilot, so each logs the
 //! command and that it has no link to forward it on.
 
-use std::net::UdpSocket;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use starling_tests::{bin, fresh_dir, run_bounded, Proc};
 
 fn free_udp_port() -> u16 {
-    let s = UdpSocket::bind("127.0.0.1:0").expect("bind udp");
-    s.local_addr().expect("addr").port()
+    wire::free_udp_ports(1)
 }
 
 fn wait_for(p: &Proc, what: &str, limit: Duration) {

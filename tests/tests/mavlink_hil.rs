@@ -14,7 +14,6 @@
 //! it. Agents and bridges must hear each other (states one way, setpoints the other);
 //! peers connected only to a peer sim-server don't (a peer does not route for others).
 
-use std::net::UdpSocket;
 use std::process::Command;
 use std::time::Duration;
 
@@ -24,18 +23,6 @@ const N: u16 = 5;
 const SWARM: &str = "hil";
 /// An obstacles-5 episode takes about a minute of real time.
 const LIMIT: Duration = Duration::from_secs(240);
-
-/// A base port P with udp 127.0.0.1:P..P+N all free (the bridges listen there).
-fn free_udp_base(n: u16) -> u16 {
-    for attempt in 0..200u32 {
-        let base = 20_000 + ((std::process::id() * 7919 + attempt * 104_729) % 30_000) as u16;
-        let ok = (0..n).all(|i| UdpSocket::bind(("127.0.0.1", base + i)).is_ok());
-        if ok {
-            return base;
-        }
-    }
-    panic!("no {n} consecutive free UDP ports on 127.0.0.1");
-}
 
 #[test]
 fn agents_fly_simulated_px4_vehicles_through_bridges() {
@@ -47,7 +34,7 @@ fn agents_fly_simulated_px4_vehicles_through_bridges() {
         bin("bridge-mavlink", "bridge-mavlink"),
     );
     let ep = format!("tcp/127.0.0.1:{}", wire::free_tcp_port());
-    let base = free_udp_base(N);
+    let base = wire::free_udp_ports(N); // udp 127.0.0.1:base..base+N (the bridges listen there)
 
     let mut sim = Command::new(sim_bin);
     sim.args([

@@ -11,7 +11,6 @@
 //!
 //! Expected values: PX4 v1.16 SITL as observed (ECOSYSTEM.md, "PX4 / ArduPilot facts").
 
-use std::net::UdpSocket;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -20,8 +19,7 @@ use starling_tests::{bin, fresh_dir, python, root, run_bounded, Proc};
 
 /// A UDP port on 127.0.0.1 that was free a moment ago.
 fn free_udp_port() -> u16 {
-    let s = UdpSocket::bind("127.0.0.1:0").expect("bind udp");
-    s.local_addr().expect("addr").port()
+    wire::free_udp_ports(1)
 }
 
 /// open-5 with a shorter episode (`max_time_s`).

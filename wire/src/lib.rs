@@ -49,4 +49,4 @@ pub use msg::{
     ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg,
     MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, YawMsg, READY_TICK,
 };
-pub use session::{free_tcp_port, parse_endpoint, Mode, SessionOptions};
+pub use session::{free_tcp_port, free_udp_ports, parse_endpoint, Mode, SessionOptions};

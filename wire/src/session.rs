@@ -288,22 +288,82 @@ pub fn parse_endpoint(s: &str) -> Result<String, WireError> {
     Ok(endpoint.to_string())
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0, read the port, release
-/// it). For tests; another process may take it in between.
+/// Where [`free_tcp_port`] and [`free_udp_ports`] look: below Linux's default ephemeral
+/// range (32768–60999). A port found free there stays free until it is used, because
+/// neither an outgoing connection nor a `bind` to port 0 (of any process) is given one.
+/// Picking with `bind(0)` instead returns an ephemeral port, which a Zenoh client's
+/// outgoing connection could take before the listener binds it ("Address already in use").
+const FREE_PORTS: std::ops::Range<u32> = 20_000..32_768;
+
+/// Hands out `n` consecutive candidate ports: a start that differs per process, then
+/// sequentially, so the threads of one process never get the same port twice.
+fn next_ports(n: u32) -> u32 {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let span = FREE_PORTS.end - FREE_PORTS.start;
+    let start = std::process::id().wrapping_mul(2_654_435_761) % span;
+    loop {
+        let k = NEXT.fetch_add(n, Ordering::Relaxed);
+        let first = (start.wrapping_add(k)) % span;
+        if first + n <= span {
+            return FREE_PORTS.start + first;
+        }
+    }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago, from [`FREE_PORTS`] (below the
+/// kernel's ephemeral range). For tests and local runs; each call of one process returns
+/// a different port.
 ///
 /// # Panics
-/// If no socket can be bound on 127.0.0.1 at all.
+/// If no port of that range can be bound on 127.0.0.1.
 pub fn free_tcp_port() -> u16 {
-    std::net::TcpListener::bind(("127.0.0.1", 0))
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("binding a TCP socket on 127.0.0.1:0")
+    for _ in 0..(FREE_PORTS.end - FREE_PORTS.start) {
+        let p = next_ports(1) as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", p)).is_ok() {
+            return p;
+        }
+    }
+    panic!("no free TCP port on 127.0.0.1 in {FREE_PORTS:?}")
+}
+
+/// The first of `n` consecutive UDP ports on 127.0.0.1 that were all free a moment ago,
+/// from the same range and sequence as [`free_tcp_port`].
+///
+/// # Panics
+/// If `n` is 0 or no such run of ports can be bound.
+pub fn free_udp_ports(n: u16) -> u16 {
+    assert!(n > 0, "free_udp_ports(0)");
+    for _ in 0..(FREE_PORTS.end - FREE_PORTS.start) {
+        let base = next_ports(u32::from(n)) as u16;
+        if (0..n).all(|i| std::net::UdpSocket::bind(("127.0.0.1", base + i)).is_ok()) {
+            return base;
+        }
+    }
+    panic!("no {n} consecutive free UDP ports on 127.0.0.1 in {FREE_PORTS:?}")
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn free_ports_are_distinct_bindable_and_below_the_ephemeral_range() {
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..50 {
+            let p = free_tcp_port();
+            assert!((20_000..32_768).contains(&p), "{p}");
+            assert!(seen.insert(p), "port {p} handed out twice");
+            std::net::TcpListener::bind(("127.0.0.1", p)).unwrap();
+        }
+        let base = free_udp_ports(4);
+        assert!((20_000..=32_764).contains(&base), "{base}");
+        for i in 0..4 {
+            assert!(seen.insert(base + i), "port {} handed out twice", base + i);
+            std::net::UdpSocket::bind(("127.0.0.1", base + i)).unwrap();
+        }
+    }
 
     #[test]
     fn accepts_good_endpoints() {
