@@ -114,11 +114,7 @@ mod tests {
     /// Two connections on loopback: V2 frames pass; with signing, only the right key passes.
     #[test]
     fn loopback_signing() {
-        let port = std::net::UdpSocket::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
+        let port = wire::free_udp_ports(1);
         let key = [9u8; 32];
         let rx = open(&format!("udpin:127.0.0.1:{port}"), Some(key)).unwrap();
         let good = open(&format!("udpout:127.0.0.1:{port}"), Some(key)).unwrap();
