@@ -31,10 +31,6 @@ fn unix_now() -> f64 {
         .unwrap_or(0.0)
 }
 
-fn free_udp_port() -> u16 {
-    wire::free_udp_ports(1)
-}
-
 /// Samples received on one key expression: (key, payload, Unix time).
 type Samples = Arc<Mutex<Vec<(String, Vec<u8>, f64)>>>;
 
@@ -213,7 +209,7 @@ fn px4_offboard_sequence_setpoints_and_states() {
     let mut hub = Hub::new();
     let states = hub.collect(keys.cell_state_all());
     let events = hub.collect(keys.event_all());
-    let port = free_udp_port();
+    let port = wire::free_udp_ports(1);
     let (_ap, log) = autopilot(
         &dir,
         "autopilot",
@@ -483,7 +479,7 @@ fn land_command_reaches_every_bridge_of_the_swarm() {
     let dir = fresh_dir("mavlink-bridge", "land");
     bin("bridge-mavlink", "bridge-mavlink"); // built before any autopilot clock starts
     let hub = Hub::new();
-    let (p0, p1) = (free_udp_port(), free_udp_port());
+    let (p0, p1) = (wire::free_udp_ports(1), wire::free_udp_ports(1));
     let (_a0, log0) = autopilot(&dir, "ap0", p0, &["--sysid", "1", "--start-ned", "0,0,-6"]);
     let (_a1, log1) = autopilot(&dir, "ap1", p1, &["--sysid", "2", "--start-ned", "0,0,-6"]);
     let vehicles = dir.join("vehicles.toml");
@@ -604,7 +600,7 @@ fn signing_right_key_flies_wrong_key_is_ignored() {
         "{err}"
     );
 
-    let (p0, p1) = (free_udp_port(), free_udp_port());
+    let (p0, p1) = (wire::free_udp_ports(1), wire::free_udp_ports(1));
     let (_a0, good_log) = autopilot(
         &dir,
         "ap-good",
@@ -718,7 +714,7 @@ fn link_loss_stops_streaming_and_never_replays_an_old_setpoint() {
     let keys = Keys::new("starling", "mb-link").expect("keys");
     let mut hub = Hub::new();
     let events = hub.collect(keys.event_all());
-    let port = free_udp_port();
+    let port = wire::free_udp_ports(1);
     let (_ap, log) = autopilot(
         &dir,
         "autopilot",

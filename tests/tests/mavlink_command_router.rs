@@ -9,10 +9,6 @@ use std::time::{Duration, Instant};
 
 use starling_tests::{bin, fresh_dir, run_bounded, Proc};
 
-fn free_udp_port() -> u16 {
-    wire::free_udp_ports(1)
-}
-
 fn wait_for(p: &Proc, what: &str, limit: Duration) {
     let t = Instant::now();
     while !p.stderr().contains(what) {
@@ -34,7 +30,10 @@ fn land_reaches_router_and_client_bridges() {
     let start = |uav: &str, mode: &[&str], name: &str| {
         let mut c = Command::new(&bridge);
         c.args(["--uav", uav, "--swarm", "cmd"])
-            .args(["--mavlink", &format!("udpin:127.0.0.1:{}", free_udp_port())])
+            .args([
+                "--mavlink",
+                &format!("udpin:127.0.0.1:{}", wire::free_udp_ports(1)),
+            ])
             .args(mode);
         Proc::start(c, &dir, name)
     };

@@ -17,11 +17,6 @@ use std::time::Duration;
 
 use starling_tests::{bin, fresh_dir, python, root, run_bounded, Proc};
 
-/// A UDP port on 127.0.0.1 that was free a moment ago.
-fn free_udp_port() -> u16 {
-    wire::free_udp_ports(1)
-}
-
 /// open-5 with a shorter episode (`max_time_s`).
 fn scenario(dir: &Path, max_time_s: f64) -> String {
     let text =
@@ -76,7 +71,7 @@ fn mavsdk_flies_offboard_north() {
     let dir = fresh_dir("mavlink-vehicle", "mavsdk");
     // 14 s episode: arm + 1.5 s of setpoints + offboard, 4 s north, then hold to the end.
     let sc = scenario(&dir, 14.0);
-    let port = free_udp_port();
+    let port = wire::free_udp_ports(1);
     let out_dir = dir.join("out");
     let out_s = out_dir.to_str().expect("utf-8").to_string();
     let mut sim = sim_server(&dir, &sc, port, &["--out", &out_s]);
@@ -162,7 +157,7 @@ fn pymavlink_sees_px4_heartbeat_rates_acks_and_failsafe() {
     let py = python(&["pymavlink"]);
     let dir = fresh_dir("mavlink-vehicle", "pymavlink");
     let sc = scenario(&dir, 60.0);
-    let port = free_udp_port();
+    let port = wire::free_udp_ports(1);
     let mut sim = sim_server(&dir, &sc, port, &["--offboard-loss-land-s", "2"]);
     let mut cmd = Command::new(&py);
     cmd.env("MAVLINK20", "1")
@@ -255,7 +250,7 @@ fn signing_key_signs_everything_and_drops_unsigned_frames() {
         .map(|i| i.wrapping_mul(37).wrapping_add(11))
         .collect();
     std::fs::write(&key_file, &key).expect("write key");
-    let port = free_udp_port();
+    let port = wire::free_udp_ports(1);
     let key_s = key_file.to_str().expect("utf-8").to_string();
     let mut sim = sim_server(&dir, &sc, port, &["--mavlink-signing-key", &key_s]);
     let mut cmd = Command::new(&py);

@@ -311,6 +311,14 @@ fn next_ports(n: u32) -> u32 {
     }
 }
 
+/// The first of the next `n` consecutive candidates (from [`next_ports`]) that all pass
+/// `bindable`, trying at most the whole range.
+fn first_free(n: u16, bindable: impl Fn(u16) -> bool) -> Option<u16> {
+    (0..FREE_PORTS.end - FREE_PORTS.start)
+        .map(|_| next_ports(u32::from(n)) as u16)
+        .find(|&base| (0..n).all(|i| bindable(base + i)))
+}
+
 /// A TCP port on 127.0.0.1 that was free a moment ago, from [`FREE_PORTS`] (below the
 /// kernel's ephemeral range). For tests and local runs; each call of one process returns
 /// a different port.
@@ -318,13 +326,8 @@ fn next_ports(n: u32) -> u32 {
 /// # Panics
 /// If no port of that range can be bound on 127.0.0.1.
 pub fn free_tcp_port() -> u16 {
-    for _ in 0..(FREE_PORTS.end - FREE_PORTS.start) {
-        let p = next_ports(1) as u16;
-        if std::net::TcpListener::bind(("127.0.0.1", p)).is_ok() {
-            return p;
-        }
-    }
-    panic!("no free TCP port on 127.0.0.1 in {FREE_PORTS:?}")
+    first_free(1, |p| std::net::TcpListener::bind(("127.0.0.1", p)).is_ok())
+        .unwrap_or_else(|| panic!("no free TCP port on 127.0.0.1 in {FREE_PORTS:?}"))
 }
 
 /// The first of `n` consecutive UDP ports on 127.0.0.1 that were all free a moment ago,
@@ -334,13 +337,9 @@ pub fn free_tcp_port() -> u16 {
 /// If `n` is 0 or no such run of ports can be bound.
 pub fn free_udp_ports(n: u16) -> u16 {
     assert!(n > 0, "free_udp_ports(0)");
-    for _ in 0..(FREE_PORTS.end - FREE_PORTS.start) {
-        let base = next_ports(u32::from(n)) as u16;
-        if (0..n).all(|i| std::net::UdpSocket::bind(("127.0.0.1", base + i)).is_ok()) {
-            return base;
-        }
-    }
-    panic!("no {n} consecutive free UDP ports on 127.0.0.1 in {FREE_PORTS:?}")
+    first_free(n, |p| std::net::UdpSocket::bind(("127.0.0.1", p)).is_ok()).unwrap_or_else(|| {
+        panic!("no {n} consecutive free UDP ports on 127.0.0.1 in {FREE_PORTS:?}")
+    })
 }
 
 #[cfg(test)]
