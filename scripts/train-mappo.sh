@@ -4,7 +4,7 @@
 # one scenario and drone count drawn per episode, in stages that differ only in the
 # reward (configs/training/mappo-stageN/).
 #
-# Recipe `full` (policies/flock-mappo, about 111 min here):
+# Recipe `full` (policies/flock-mappo, about 118 min here):
 #   1. configs/scenarios/*                                         to 180 M agent steps
 #   2. mappo-stage2: progress_cap 0.7                              to 240 M
 #   3. mappo-stage3: progress_cap 0.6, loss_of_separation 8        to 300 M
@@ -13,8 +13,9 @@
 #      then the same stage resumed to 420 M (that is how the shipped run went: the
 #      learning-rate decay restarts from where it was toward the new end)
 #   6. mappo-stage6: obstacle-proximity shaping from 2.5 m           to 460 M
-# Recipe `fast` (policies/flock-mappo-fast, about 55 min here): stage 1, then
-# mappo-stage6 directly to 240 M.
+#   7. mappo-stage7: obstacle_approach_penalty 3                     to 500 M
+# Recipe `fast` (policies/flock-mappo-fast, about 52 min here): stage 1, then
+# mappo-stage7 directly to 240 M.
 #
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
 # counters and RNG streams carry on, and the learning-rate decay follows the new
@@ -31,8 +32,8 @@ out=${1:-out/train-mappo}
 seed=${2:-0}
 recipe=${3:-full}
 case "$recipe" in
-  full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000) ;;
-  fast) plan=(1:180000000 6:240000000) ;;
+  full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000 7:500000000) ;;
+  fast) plan=(1:180000000 7:240000000) ;;
   *) echo "the recipe must be 'full' or 'fast', got '$recipe'" >&2; exit 2 ;;
 esac
 cargo build --release -p trainer

@@ -101,6 +101,8 @@ pub struct Env {
     obs: Vec<Observation>,
     rewards: Vec<RewardTerms>,
     nearest_obstacle: Vec<f64>,
+    /// `nearest_obstacle` one control tick earlier (the obstacle approach rate of r_c).
+    prev_nearest_obstacle: Vec<f64>,
     goal_distance: Vec<f64>,
     stats: EpisodeStats,
     events: Vec<Event>,
@@ -151,6 +153,7 @@ impl Env {
             obs: vec![Observation::default(); n],
             rewards: vec![RewardTerms::default(); n],
             nearest_obstacle: vec![f64::INFINITY; n],
+            prev_nearest_obstacle: vec![f64::INFINITY; n],
             goal_distance,
             stats,
             events: Vec::new(),
@@ -430,6 +433,7 @@ impl Env {
                 d_obs =
                     d_obs.min(self.world.obstacles[k as usize].distance(Vector2::new(p.x, p.y)));
             }
+            self.prev_nearest_obstacle[i] = self.nearest_obstacle[i];
             self.nearest_obstacle[i] = d_obs;
             if kinds[i].is_none() {
                 if d_obs < r_body {
@@ -634,6 +638,7 @@ impl Env {
                     arrived: arrived[i],
                     collided: collided[i],
                     obstacle_distance_m: self.nearest_obstacle[i],
+                    prev_obstacle_distance_m: self.prev_nearest_obstacle[i],
                     neighbours: &o.neighbours,
                     velocity_enu: st.velocity_enu,
                     corridor_lateral_m: lat,

@@ -5,7 +5,7 @@
 //! | term | definition |
 //! |---|---|
 //! | r_g | progress p = (d_prev − d) / (v_max·Δt) clipped to [−1, 1], as min(p, c) − k·max(0, p − c) (c = `progress_cap`, k = `overspeed_penalty`; 1 and 0 by default), plus `arrival_bonus` on arrival |
-//! | r_c | −`collision_penalty` on a collision, minus max(0, 1 − d_obs / d_min^b) near an obstacle (d_obs: distance to the nearest obstacle surface) |
+//! | r_c | −`collision_penalty` on a collision, minus (1 + k·a)·max(0, 1 − d_obs / d_min^b) near an obstacle (d_obs: distance to the nearest obstacle surface; a = closing rate (d_obs,prev − d_obs) / (v_max·Δt) clipped to [0, 1]; k = `obstacle_approach_penalty`, 0 by default) |
 //! | R_sep | −Σ over observed neighbours closer than d_shape^sep of (1 − d / d_shape^sep), minus `loss_of_separation_penalty` for each closer than d_min^sep (a loss of separation) |
 //! | R_coh | −min(1, max(0, ‖c‖ − d_max^coh) / d_max^coh), c = centroid of observed neighbours relative to the drone |
 //! | R_ali | −max(0, (1 − cos∠(v, v̄)) − ε_ali) / 2, v̄ = mean observed neighbour velocity (0 without neighbours or when either speed < 0.1 m/s) |
@@ -88,6 +88,8 @@ pub struct RewardInputs<'a> {
     pub collided: bool,
     /// Distance to the nearest obstacle surface (m), `f64::INFINITY` if none near.
     pub obstacle_distance_m: f64,
+    /// The same at the previous tick (m).
+    pub prev_obstacle_distance_m: f64,
     /// Observed neighbours.
     pub neighbours: &'a [NeighbourObs],
     /// Own velocity (ENU).
@@ -111,7 +113,18 @@ pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'
     let r_g = progress + if x.arrived { cfg.arrival_bonus } else { 0.0 };
 
     let near = (1.0 - x.obstacle_distance_m / cfg.d_min_obstacle_m).max(0.0);
-    let r_c = -near
+    let approach = if near > 0.0 && cfg.obstacle_approach_penalty > 0.0 {
+        let a = (x.prev_obstacle_distance_m - x.obstacle_distance_m) / (x.v_max_m_s * x.dt_s);
+        // A previous distance of ∞ (nothing was near) is no approach rate.
+        if a.is_finite() {
+            cfg.obstacle_approach_penalty * a.clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    } else {
+        0.0
+    };
+    let r_c = -near * (1.0 + approach)
         - if x.collided {
             cfg.collision_penalty
         } else {
@@ -195,6 +208,7 @@ mod tests {
             d_max_cohesion_m: 4.0,
             progress_cap: 1.0,
             overspeed_penalty: 0.0,
+            obstacle_approach_penalty: 0.0,
         }
     }
     fn cor() -> CorridorConfig {
@@ -211,6 +225,7 @@ mod tests {
             arrived: false,
             collided: false,
             obstacle_distance_m: f64::INFINITY,
+            prev_obstacle_distance_m: f64::INFINITY,
             neighbours: n,
             velocity_enu: Vector3::new(2.0, 0.0, 0.0),
             corridor_lateral_m: 0.0,
@@ -279,6 +294,38 @@ mod tests {
         x.obstacle_distance_m = 3.0;
         x.collided = false;
         assert_eq!(compute(&cfg(), &cor(), &x).collision, 0.0);
+    }
+
+    #[test]
+    fn closing_on_an_obstacle_costs_more_than_passing_it() {
+        let mut c = cfg();
+        c.obstacle_approach_penalty = 3.0;
+        let mut x = base(&[]);
+        // Passing at a constant 0.5 m: only the proximity, 0.75 · 2 = 1.5.
+        x.obstacle_distance_m = 0.5;
+        x.prev_obstacle_distance_m = 0.5;
+        assert!((compute(&c, &cor(), &x).collision + 1.5).abs() < EPS);
+        // Closing 0.03 m in a 0.02 s tick at v_max 3 m/s: a = 0.03 / 0.06 = 0.5, so
+        // −0.75 · (1 + 3 · 0.5) · 2 = −3.75.
+        x.prev_obstacle_distance_m = 0.53;
+        assert!((compute(&c, &cor(), &x).collision + 3.75).abs() < EPS);
+        // A closing rate above v_max (another obstacle became the nearest) counts as 1:
+        // −0.75 · 4 · 2 = −6.
+        x.prev_obstacle_distance_m = 1.5;
+        assert!((compute(&c, &cor(), &x).collision + 6.0).abs() < EPS);
+        // Moving away, or nothing near before: proximity only.
+        x.prev_obstacle_distance_m = 0.4;
+        assert!((compute(&c, &cor(), &x).collision + 1.5).abs() < EPS);
+        x.prev_obstacle_distance_m = f64::INFINITY;
+        assert!((compute(&c, &cor(), &x).collision + 1.5).abs() < EPS);
+        // Beyond d_min^b nothing, however fast the approach.
+        x.obstacle_distance_m = 2.5;
+        x.prev_obstacle_distance_m = 2.56;
+        assert_eq!(compute(&c, &cor(), &x).collision, 0.0);
+        // Off by default: the closing case above costs what it did before.
+        x.obstacle_distance_m = 0.5;
+        x.prev_obstacle_distance_m = 0.53;
+        assert!((compute(&cfg(), &cor(), &x).collision + 1.5).abs() < EPS);
     }
 
     #[test]

@@ -226,6 +226,12 @@ pub struct RewardConfig {
     /// is min(p, cap) − overspeed_penalty·max(0, p − cap). 0 (the default) = none.
     #[serde(default)]
     pub overspeed_penalty: f64,
+    /// Closing on an obstacle costs this much per unit inside r_c: −k·a·max(0, 1 − d_obs /
+    /// d_min^b), a = the rate at which d_obs shrinks over the tick / v_max, clipped to
+    /// [0, 1]. Flying past an obstacle at a constant distance costs nothing more; flying
+    /// at it near d_min^b does. 0 (the default) = none.
+    #[serde(default)]
+    pub obstacle_approach_penalty: f64,
 }
 
 fn no_progress_cap() -> f64 {
@@ -491,6 +497,10 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
             r.loss_of_separation_penalty,
         ),
         ("reward.overspeed_penalty", r.overspeed_penalty),
+        (
+            "reward.obstacle_approach_penalty",
+            r.obstacle_approach_penalty,
+        ),
     ] {
         ck.range(k, v, 0.0, 1e4)?;
     }
