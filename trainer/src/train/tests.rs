@@ -85,7 +85,19 @@ fn resume_after_n_updates_equals_an_uninterrupted_run() {
 #[test]
 fn new_stage_switches_the_scenarios_of_a_resumed_run_and_only_then() {
     let out = tmp("stage");
-    run(&args(&out, 3600)).expect("stage 1");
+    let mut first = args(&out, 3600);
+    first.eval_episodes = 1;
+    run(&first).expect("stage 1");
+    let eval_of = |out: &Path| {
+        Checkpoint::load(&out.join("policy.json"))
+            .expect("checkpoint")
+            .meta
+            .eval
+    };
+    assert!(
+        eval_of(&out).is_some(),
+        "stage 1 recorded its final evaluation"
+    );
     let state = |out: &Path| -> TrainState {
         serde_json::from_slice(&std::fs::read(out.join("train_state.json")).expect("state"))
             .expect("state json")
@@ -95,6 +107,10 @@ fn new_stage_switches_the_scenarios_of_a_resumed_run_and_only_then() {
     same.resume = true;
     same.scenario = vec![PathBuf::from("../configs/scenarios/obstacles-5.toml")];
     run(&same).expect("resumed");
+    assert!(
+        eval_of(&out).is_none(),
+        "an evaluation of the weights before the resume was kept"
+    );
     let st = state(&out);
     assert_eq!(st.updates, 2);
     assert_eq!(st.scenario_files, ["../configs/scenarios/open-5.toml"]);

@@ -557,6 +557,8 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         csv.flush()?;
         ck.meta.env_steps = st.env_steps;
         ck.meta.updates = st.updates;
+        // The weights changed: an evaluation a resumed checkpoint carried is stale.
+        ck.meta.eval = None;
         save_all(&a.out, &mut ck, &l, &replay, &mut st)?;
         common::snapshot_and_plot(&a.out, &mut ck, st.updates, &st.curve, "MADDPG")?;
         bar.set_position(st.env_steps.min(a.steps));
