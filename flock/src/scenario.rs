@@ -5,6 +5,14 @@
 //! (`deny_unknown_fields`) and every value is range-checked by
 //! [`Scenario::from_config`], with errors that name the file and the dotted key.
 //!
+//! # Overlays
+//! A file may start from another: a top-level `base = "other.toml"` (relative to the
+//! file) loads that one first, and the file's own keys replace its keys, table by table
+//! (a `[reward]` table in the overlay changes only the reward keys it names). Bases may
+//! themselves have a base. The merged document is parsed as strictly as a plain file:
+//! an unknown key in either is an error naming the overlay, its base chain and the key.
+//! A relative `airframe` path inherited from a base stays relative to the base's folder.
+//!
 //! ```
 //! let s = flock::scenario::Scenario::load(std::path::Path::new("../configs/scenarios/demo.toml")).unwrap();
 //! assert!(s.config.agents >= 1);
@@ -15,7 +23,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
-use crate::error::{load_toml, parse_toml, Check, ConfigError};
+use crate::error::{parse_toml, Check, ConfigError};
 
 /// Largest swarm the model accepts.
 pub const MAX_AGENTS: usize = 1000;
@@ -238,6 +246,78 @@ fn no_progress_cap() -> f64 {
     1.0
 }
 
+/// Most `base` links followed from one file.
+const MAX_BASE_DEPTH: usize = 8;
+
+/// `table` (read from `path`) merged over its `base` chain; `chain` holds the files
+/// read so far, the first being the one asked for.
+fn resolve_base(
+    mut table: toml::Table,
+    path: &Path,
+    chain: &mut Vec<PathBuf>,
+) -> Result<toml::Table, ConfigError> {
+    let Some(base) = table.remove("base") else {
+        return Ok(table);
+    };
+    let toml::Value::String(base) = base else {
+        return Err(ConfigError::invalid(
+            path,
+            "base",
+            "must be a string: the path of the scenario this file overlays",
+        ));
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let base_path = dir.join(&base);
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if chain.iter().any(|p| same(p, &base_path)) {
+        return Err(ConfigError::invalid(
+            path,
+            "base",
+            format!("`{base}` is already in the chain of bases (a cycle)"),
+        ));
+    }
+    if chain.len() > MAX_BASE_DEPTH {
+        return Err(ConfigError::invalid(
+            path,
+            "base",
+            format!("more than {MAX_BASE_DEPTH} bases in a chain"),
+        ));
+    }
+    let text = std::fs::read_to_string(&base_path).map_err(|source| ConfigError::Io {
+        file: base_path.clone(),
+        source,
+    })?;
+    let mut base_table: toml::Table = parse_toml(&text, &base_path)?;
+    // A relative airframe file of the base is relative to the base's folder.
+    if let Some(toml::Value::String(af)) = base_table.get_mut("airframe") {
+        if af.ends_with(".toml") && Path::new(af.as_str()).is_relative() {
+            let base_dir = base_path.parent().unwrap_or(Path::new("."));
+            let abs = std::path::absolute(base_dir.join(af.as_str()))
+                .unwrap_or_else(|_| base_dir.join(af.as_str()));
+            *af = abs.display().to_string();
+        }
+    }
+    chain.push(base_path.clone());
+    let mut merged = resolve_base(base_table, &base_path, chain)?;
+    merge_into(&mut merged, table);
+    Ok(merged)
+}
+
+/// Writes `over` into `base`: tables merge key by key, anything else replaces.
+fn merge_into(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_into(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
 /// A validated scenario with its airframe resolved.
 #[derive(Debug, Clone)]
 pub struct Scenario {
@@ -250,16 +330,39 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// Reads, parses and validates a scenario file.
+    /// Reads, parses and validates a scenario file (an overlay with `base = ...`
+    /// included; see the module docs).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let config: ScenarioConfig = load_toml(path)?;
-        Self::from_config(config, path)
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
     }
 
     /// Parses and validates scenario text; `path` names it in errors and anchors a
-    /// relative airframe path.
+    /// relative airframe path and a relative `base`.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let config: ScenarioConfig = parse_toml(text, path)?;
+        let table: toml::Table = parse_toml(text, path)?;
+        if !table.contains_key("base") {
+            // A plain file: parsed from its text, so errors carry line numbers.
+            let config: ScenarioConfig = parse_toml(text, path)?;
+            return Self::from_config(config, path);
+        }
+        let mut chain = vec![path.to_path_buf()];
+        let merged = resolve_base(table, path, &mut chain)?;
+        let bases: Vec<String> = chain[1..].iter().map(|p| p.display().to_string()).collect();
+        let config: ScenarioConfig =
+            toml::Value::Table(merged)
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    file: path.to_path_buf(),
+                    message: format!(
+                        "{} (in the file merged over its base {})",
+                        e.message().trim_end(),
+                        bases.join(" <- ")
+                    ),
+                })?;
         Self::from_config(config, path)
     }
 

@@ -53,12 +53,23 @@ fn every_config_file_loads() {
                 scenarios += 1;
             }
             k if k.starts_with("mappo-stage") => {
-                // Training stages: a scenario of configs/scenarios with only its
-                // [reward] changed (same world, sensing and airframe).
+                // Training stages: overlays of the scenario of the same name in
+                // configs/scenarios that set only [reward] keys (same world, sensing
+                // and airframe).
+                let raw: toml::Table = toml::from_str(&std::fs::read_to_string(f).expect("read"))
+                    .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let mut keys: Vec<&str> = raw.keys().map(String::as_str).collect();
+                keys.sort_unstable();
+                assert_eq!(keys, ["base", "reward"], "{}", f.display());
+                let name = f.file_name().and_then(|n| n.to_str()).expect("file name");
+                assert_eq!(
+                    raw["base"].as_str(),
+                    Some(format!("../../scenarios/{name}").as_str()),
+                    "{}",
+                    f.display()
+                );
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
-                let base = configs_dir()
-                    .join("scenarios")
-                    .join(f.file_name().expect("file name"));
+                let base = configs_dir().join("scenarios").join(name);
                 let b = Scenario::load(&base).unwrap_or_else(|e| panic!("{}: {e}", base.display()));
                 let mut c = s.config.clone();
                 c.reward = b.config.reward.clone();
@@ -178,4 +189,119 @@ fn scenario_round_trips_through_toml_text_with_its_airframe() {
         assert_eq!(back.config, s.config);
         assert_eq!(back.airframe.config, s.airframe.config);
     }
+}
+
+/// A fresh folder under the temp dir for one test.
+fn scratch(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("flock-configs-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("scratch dir");
+    d
+}
+
+#[test]
+fn overlay_replaces_only_the_keys_it_names_through_a_chain_of_bases() {
+    let d = scratch("overlay");
+    std::fs::create_dir_all(d.join("a/b")).expect("dirs");
+    std::fs::write(d.join("base.toml"), demo_text()).expect("base");
+    // a/mid.toml: 7 drones and a heavier goal term; a/b/top.toml: a collision
+    // penalty, and the goal weight again.
+    std::fs::write(
+        d.join("a/mid.toml"),
+        "base = \"../base.toml\"\nagents = 7\n[reward]\nw_goal = 2.5\n",
+    )
+    .expect("mid");
+    std::fs::write(
+        d.join("a/b/top.toml"),
+        "base = \"../mid.toml\"\n[reward]\ncollision_penalty = 321.0\nw_goal = 4.0\n",
+    )
+    .expect("top");
+    let demo = Scenario::load(&configs_dir().join("scenarios/demo.toml")).expect("demo");
+    let mid = Scenario::load(&d.join("a/mid.toml")).expect("mid loads");
+    let top = Scenario::load(&d.join("a/b/top.toml")).expect("top loads");
+    let mut want = demo.config.clone();
+    want.agents = 7;
+    want.reward.w_goal = 2.5;
+    assert_eq!(mid.config, want);
+    want.reward.w_goal = 4.0;
+    want.reward.collision_penalty = 321.0;
+    assert_eq!(top.config, want);
+    assert_eq!(top.source, d.join("a/b/top.toml"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn overlay_errors_name_the_file_the_key_and_the_base() {
+    let d = scratch("overlay-err");
+    std::fs::write(d.join("base.toml"), demo_text()).expect("base");
+    let write = |name: &str, text: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, text).expect("write");
+        p
+    };
+    // An unknown key in the overlay is rejected like one in a plain file.
+    let p = write(
+        "typo.toml",
+        "base = \"base.toml\"\n[reward]\nw_gaol = 1.0\n",
+    );
+    let msg = Scenario::load(&p).expect_err("unknown key").to_string();
+    assert!(
+        msg.contains("typo.toml") && msg.contains("w_gaol") && msg.contains("base.toml"),
+        "{msg}"
+    );
+    // A range error names the overlay and the dotted key.
+    let p = write(
+        "range.toml",
+        "base = \"base.toml\"\n[sensing]\ntheta_scan_deg = 400.0\n",
+    );
+    match Scenario::load(&p).expect_err("out of range") {
+        ConfigError::Invalid { file, key, .. } => {
+            assert_eq!(file, p);
+            assert_eq!(key, "sensing.theta_scan_deg");
+        }
+        other => panic!("wrong error {other}"),
+    }
+    // A missing base names the file it looked for.
+    let p = write("lost.toml", "base = \"nowhere.toml\"\n");
+    let msg = Scenario::load(&p).expect_err("missing base").to_string();
+    assert!(
+        msg.contains("nowhere.toml") && msg.contains("cannot read"),
+        "{msg}"
+    );
+    // A cycle and a non-string base are errors on the key `base`.
+    write("x.toml", "base = \"y.toml\"\n");
+    let p = write("y.toml", "base = \"x.toml\"\n");
+    let msg = Scenario::load(&p).expect_err("cycle").to_string();
+    assert!(msg.contains("`base`") && msg.contains("cycle"), "{msg}");
+    let p = write("num.toml", "base = 3\n");
+    let msg = Scenario::load(&p).expect_err("not a string").to_string();
+    assert!(msg.contains("num.toml") && msg.contains("`base`"), "{msg}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn relative_airframe_of_a_base_stays_relative_to_the_base() {
+    let d = scratch("overlay-airframe");
+    std::fs::create_dir_all(d.join("a")).expect("a");
+    std::fs::create_dir_all(d.join("b")).expect("b");
+    std::fs::copy(
+        configs_dir().join("airframes/cf2x.toml"),
+        d.join("a/frame.toml"),
+    )
+    .expect("airframe");
+    std::fs::write(
+        d.join("a/base.toml"),
+        demo_text().replace("airframe = \"sih-quadx\"", "airframe = \"frame.toml\""),
+    )
+    .expect("base");
+    std::fs::write(
+        d.join("b/over.toml"),
+        "base = \"../a/base.toml\"\nagents = 4\n",
+    )
+    .expect("over");
+    let s = Scenario::load(&d.join("b/over.toml")).expect("loads from b/");
+    let cf2x = Airframe::load(&configs_dir().join("airframes/cf2x.toml")).expect("cf2x");
+    assert_eq!(s.airframe.config, cf2x.config);
+    assert_eq!(s.config.agents, 4);
+    let _ = std::fs::remove_dir_all(&d);
 }
