@@ -9,7 +9,7 @@
 //! | R_sep | −Σ over observed neighbours closer than d_shape^sep of (1 − d / d_shape^sep), minus `loss_of_separation_penalty` for each closer than d_min^sep (a loss of separation) |
 //! | R_coh | −min(1, max(0, ‖c‖ − d_max^coh) / d_max^coh), c = centroid of observed neighbours relative to the drone |
 //! | R_ali | −max(0, (1 − cos∠(v, v̄)) − ε_ali) / 2, v̄ = mean observed neighbour velocity (0 without neighbours or when either speed < 0.1 m/s) |
-//! | r_cor | −min(1, max(0, \|d_lat\| − half-width) / half-width + max(0, \|d_ver\| − half-height) / half-height) (0 when the corridor is off) |
+//! | r_cor | −min(m, max(0, \|d_lat\| − half-width) / half-width + max(0, \|d_ver\| − half-height) / half-height), m = `corridor_cap` (1 by default; 0 when the corridor is off) |
 //!
 //! [`RewardTerms`] holds each term already multiplied by its weights, so the terms
 //! add up to `total` and can be logged separately.
@@ -167,7 +167,7 @@ pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'
             (x.corridor_lateral_m.abs() - corridor.half_width_m).max(0.0) / corridor.half_width_m;
         let ver = (x.corridor_vertical_m.abs() - corridor.half_height_m).max(0.0)
             / corridor.half_height_m;
-        -(lat + ver).min(1.0)
+        -(lat + ver).min(cfg.corridor_cap)
     } else {
         0.0
     };
@@ -209,6 +209,7 @@ mod tests {
             progress_cap: 1.0,
             overspeed_penalty: 0.0,
             obstacle_approach_penalty: 0.0,
+            corridor_cap: 1.0,
         }
     }
     fn cor() -> CorridorConfig {
@@ -383,6 +384,14 @@ mod tests {
         x.corridor_vertical_m = 2.5; // (2.5 − 2)/2 = 0.25 → −0.45 · 0.3
         assert!((compute(&cfg(), &cor(), &x).corridor + 0.135).abs() < 1e-12);
         x.corridor_vertical_m = 20.0; // clipped at −1
+        assert!((compute(&cfg(), &cor(), &x).corridor + 0.3).abs() < 1e-12);
+        // A cap of 2: 0.2 + (20 − 2)/2 = 9.2 → −2 · 0.3; and at 5 m up, 0.2 + 1.5 = 1.7
+        // is under it → −1.7 · 0.3 (the default cap would give −1 · 0.3).
+        let mut c = cfg();
+        c.corridor_cap = 2.0;
+        assert!((compute(&c, &cor(), &x).corridor + 0.6).abs() < 1e-12);
+        x.corridor_vertical_m = 5.0;
+        assert!((compute(&c, &cor(), &x).corridor + 0.51).abs() < 1e-12);
         assert!((compute(&cfg(), &cor(), &x).corridor + 0.3).abs() < 1e-12);
         let off = CorridorConfig {
             enabled: false,

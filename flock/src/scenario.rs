@@ -240,9 +240,19 @@ pub struct RewardConfig {
     /// at it near d_min^b does. 0 (the default) = none.
     #[serde(default)]
     pub obstacle_approach_penalty: f64,
+    /// Most r_cor can cost per tick (m in −min(m, lateral + vertical excess)). 1 (the
+    /// default) saturates once a drone is a half-width outside, so a drone already that
+    /// far out sideways pays nothing more for leaving it vertically; a larger cap keeps
+    /// pricing both.
+    #[serde(default = "default_corridor_cap")]
+    pub corridor_cap: f64,
 }
 
 fn no_progress_cap() -> f64 {
+    1.0
+}
+
+fn default_corridor_cap() -> f64 {
     1.0
 }
 
@@ -608,6 +618,7 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         ck.range(k, v, 0.0, 1e4)?;
     }
     ck.positive("reward.d_min_obstacle_m", r.d_min_obstacle_m)?;
+    ck.positive("reward.corridor_cap", r.corridor_cap)?;
     ck.positive("reward.d_min_separation_m", r.d_min_separation_m)?;
     ck.range("reward.eps_alignment", r.eps_alignment, 0.0, 2.0)?;
     if !(r.progress_cap > 0.0 && r.progress_cap <= 1.0) {
