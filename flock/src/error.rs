@@ -124,11 +124,15 @@ impl Check<'_> {
 pub(crate) fn load_toml<T: serde::de::DeserializeOwned>(
     path: &std::path::Path,
 ) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+    parse_toml(&read_text(path)?, path)
+}
+
+/// Reads a config file's text; an error names the file.
+pub(crate) fn read_text(path: &std::path::Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
         file: path.to_path_buf(),
         source,
-    })?;
-    parse_toml(&text, path)
+    })
 }
 
 /// Parses strict TOML text; `path` is used in error messages only.

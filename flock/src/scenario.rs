@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
-use crate::error::{parse_toml, Check, ConfigError};
+use crate::error::{parse_toml, read_text, Check, ConfigError};
 
 /// Largest swarm the model accepts.
 pub const MAX_AGENTS: usize = 1000;
@@ -296,11 +296,7 @@ fn resolve_base(
             format!("more than {MAX_BASE_DEPTH} bases in a chain"),
         ));
     }
-    let text = std::fs::read_to_string(&base_path).map_err(|source| ConfigError::Io {
-        file: base_path.clone(),
-        source,
-    })?;
-    let mut base_table: toml::Table = parse_toml(&text, &base_path)?;
+    let mut base_table: toml::Table = parse_toml(&read_text(&base_path)?, &base_path)?;
     // A relative airframe file of the base is relative to the base's folder.
     if let Some(toml::Value::String(af)) = base_table.get_mut("airframe") {
         if af.ends_with(".toml") && Path::new(af.as_str()).is_relative() {
@@ -343,11 +339,7 @@ impl Scenario {
     /// Reads, parses and validates a scenario file (an overlay with `base = ...`
     /// included; see the module docs).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            file: path.to_path_buf(),
-            source,
-        })?;
-        Self::parse(&text, path)
+        Self::parse(&read_text(path)?, path)
     }
 
     /// Parses and validates scenario text; `path` names it in errors and anchors a
