@@ -63,8 +63,13 @@ pub struct Metadata {
     pub env_steps: u64,
     /// PPO updates done.
     pub updates: u64,
-    /// `git rev-parse HEAD` of the training build's tree, if available.
+    /// `git rev-parse HEAD` of the training build's tree when the run started, if
+    /// available (`-dirty` appended when tracked files had uncommitted changes).
     pub git_commit: Option<String>,
+    /// The same at each `--resume`, as `update N: COMMIT` (N: the update it continued
+    /// from); absent for a run never resumed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub resumed_git_commits: Vec<String>,
     /// Rows seen by the observation normaliser.
     pub obs_norm_count: f64,
     /// Weights file, relative to this JSON file's folder.
@@ -325,6 +330,7 @@ mod tests {
                 env_steps: 0,
                 updates: 0,
                 git_commit: None,
+                resumed_git_commits: Vec::new(),
                 obs_norm_count: 0.0,
                 weights_file: String::new(),
                 weights_bytes: 0,

@@ -77,6 +77,11 @@ pub(crate) fn resumed_scenarios(
     ranges: &mut Vec<[usize; 2]>,
     meta: &mut Metadata,
 ) -> anyhow::Result<()> {
+    meta.resumed_git_commits.push(format!(
+        "update {}: {}",
+        meta.updates,
+        git_commit().unwrap_or_else(|| "unknown".into())
+    ));
     let asked: Vec<String> = a.scenario.iter().map(|f| f.display().to_string()).collect();
     if !a.new_stage {
         if asked != *files {
@@ -307,6 +312,7 @@ pub(crate) fn metadata(
         env_steps: 0,
         updates: 0,
         git_commit: git_commit(),
+        resumed_git_commits: Vec::new(),
         obs_norm_count: 0.0,
         weights_file: String::new(),
         weights_bytes: 0,

@@ -128,6 +128,13 @@ fn new_stage_switches_the_scenarios_of_a_resumed_run_and_only_then() {
     let ck = Checkpoint::load(&out.join("policy.json")).expect("checkpoint");
     assert_eq!(ck.meta.scenario, "obstacles-5");
     assert_eq!(ck.meta.updates, st.updates);
+    // Each resume recorded the code it continued with, at the update it started from.
+    let r = &ck.meta.resumed_git_commits;
+    assert_eq!(r.len(), 2, "{r:?}");
+    assert!(
+        r[0].starts_with("update 1: ") && r[1].starts_with("update 2: "),
+        "{r:?}"
+    );
     // A stage whose v_max differs from the checkpoint's action bounds is refused.
     let text = std::fs::read_to_string("../configs/scenarios/obstacles-5.toml").expect("toml");
     let slow = out.join("slow.toml");
