@@ -113,14 +113,10 @@ pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'
     let r_g = progress + if x.arrived { cfg.arrival_bonus } else { 0.0 };
 
     let near = (1.0 - x.obstacle_distance_m / cfg.d_min_obstacle_m).max(0.0);
-    let approach = if near > 0.0 && cfg.obstacle_approach_penalty > 0.0 {
-        let a = (x.prev_obstacle_distance_m - x.obstacle_distance_m) / (x.v_max_m_s * x.dt_s);
-        // A previous distance of ∞ (nothing was near) is no approach rate.
-        if a.is_finite() {
-            cfg.obstacle_approach_penalty * a.clamp(0.0, 1.0)
-        } else {
-            0.0
-        }
+    // Closing rate; a previous distance of ∞ (nothing was near) is no approach.
+    let a = (x.prev_obstacle_distance_m - x.obstacle_distance_m) / (x.v_max_m_s * x.dt_s);
+    let approach = if a.is_finite() {
+        cfg.obstacle_approach_penalty * a.clamp(0.0, 1.0)
     } else {
         0.0
     };
@@ -302,31 +298,32 @@ mod tests {
         let mut c = cfg();
         c.obstacle_approach_penalty = 3.0;
         let mut x = base(&[]);
+        let r_c = |c: &RewardConfig, x: &RewardInputs<'_>| compute(c, &cor(), x).collision;
         // Passing at a constant 0.5 m: only the proximity, 0.75 · 2 = 1.5.
         x.obstacle_distance_m = 0.5;
         x.prev_obstacle_distance_m = 0.5;
-        assert!((compute(&c, &cor(), &x).collision + 1.5).abs() < EPS);
+        assert!((r_c(&c, &x) + 1.5).abs() < EPS);
         // Closing 0.03 m in a 0.02 s tick at v_max 3 m/s: a = 0.03 / 0.06 = 0.5, so
         // −0.75 · (1 + 3 · 0.5) · 2 = −3.75.
         x.prev_obstacle_distance_m = 0.53;
-        assert!((compute(&c, &cor(), &x).collision + 3.75).abs() < EPS);
+        assert!((r_c(&c, &x) + 3.75).abs() < EPS);
         // A closing rate above v_max (another obstacle became the nearest) counts as 1:
         // −0.75 · 4 · 2 = −6.
         x.prev_obstacle_distance_m = 1.5;
-        assert!((compute(&c, &cor(), &x).collision + 6.0).abs() < EPS);
+        assert!((r_c(&c, &x) + 6.0).abs() < EPS);
         // Moving away, or nothing near before: proximity only.
         x.prev_obstacle_distance_m = 0.4;
-        assert!((compute(&c, &cor(), &x).collision + 1.5).abs() < EPS);
+        assert!((r_c(&c, &x) + 1.5).abs() < EPS);
         x.prev_obstacle_distance_m = f64::INFINITY;
-        assert!((compute(&c, &cor(), &x).collision + 1.5).abs() < EPS);
+        assert!((r_c(&c, &x) + 1.5).abs() < EPS);
         // Beyond d_min^b nothing, however fast the approach.
         x.obstacle_distance_m = 2.5;
         x.prev_obstacle_distance_m = 2.56;
-        assert_eq!(compute(&c, &cor(), &x).collision, 0.0);
+        assert_eq!(r_c(&c, &x), 0.0);
         // Off by default: the closing case above costs what it did before.
         x.obstacle_distance_m = 0.5;
         x.prev_obstacle_distance_m = 0.53;
-        assert!((compute(&cfg(), &cor(), &x).collision + 1.5).abs() < EPS);
+        assert!((r_c(&cfg(), &x) + 1.5).abs() < EPS);
     }
 
     #[test]

@@ -70,7 +70,8 @@ pub(crate) fn resolve_scenarios(a: &TrainArgs) -> anyhow::Result<Resolved> {
 
 /// The scenarios a resumed run trains on: those it started with (stored in its train
 /// state), or with `--new-stage` those of `--scenario`/`--agents-range` now, which must
-/// keep the checkpoint's v_max (the action bounds); the metadata then names them.
+/// keep the checkpoint's v_max (the action bounds); the metadata then names them. Also
+/// appends the commit the run resumes with to the metadata's `resumed_git_commits`.
 pub(crate) fn resumed_scenarios(
     a: &TrainArgs,
     files: &mut Vec<String>,
