@@ -299,6 +299,40 @@ impl Env {
         });
     }
 
+    /// One control tick of a world without dynamics: the drones' states come from
+    /// outside (vehicles flown by real autopilots, observed through their telemetry)
+    /// instead of the model's physics. `observed[i]` is drone i's state at the new
+    /// tick; `None` keeps its previous state (no fresh telemetry). Everything after the
+    /// physics is exactly what [`Env::step`] does: the tick advances, collisions (with
+    /// the scenario's virtual obstacles, other drones, the ground and the ceiling),
+    /// losses of separation, corridor exits, arrivals and timeouts are detected on these
+    /// positions, and observations, scans and rewards are built. Path lengths add the
+    /// observed displacements.
+    ///
+    /// # Panics
+    /// If `observed.len()` differs from the number of drones.
+    pub fn step_observed(&mut self, observed: &[Option<QuadState>]) {
+        assert_eq!(observed.len(), self.states.len(), "one state per drone");
+        if self.done() {
+            return;
+        }
+        for (i, o) in observed.iter().enumerate() {
+            if self.status[i] != Status::Flying {
+                continue;
+            }
+            if let Some(s) = o {
+                let before = self.states[i].position_enu;
+                self.states[i] = *s;
+                self.stats.agents[i].path_length_m += (s.position_enu - before).norm();
+                self.positions[i] = s.position_enu;
+            }
+        }
+        self.tick += 1;
+        self.push_history();
+        let ground = vec![false; self.states.len()];
+        self.detect_and_sense(&ground);
+    }
+
     /// One control tick: every flying drone flies the setpoint `setpoint_of` gives it,
     /// then time advances and the world is sensed. A drone on an attitude setpoint
     /// takes its actual heading as its heading reference.

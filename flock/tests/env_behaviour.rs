@@ -398,3 +398,56 @@ fn observation_vector_has_the_documented_layout() {
     assert!(v[10 + 6] > 0.0);
     assert!(v[10 + 8 * 5..10 + 8 * 6].iter().all(|x| *x == 0.0));
 }
+
+/// A world without dynamics ([`Env::step_observed`]) fed the states a physics episode
+/// flew reproduces that episode's events, observations and metrics exactly: the
+/// external-vehicle world server detects what the model detects.
+#[test]
+fn observed_states_reproduce_the_physics_episode() {
+    let s = load("obstacles-5");
+    let mut flown = Env::new(&s, 7);
+    let mut observer = Env::new(&s, 7);
+    let mut c = controllers::by_name("reynolds", &s).expect("controller");
+    let mut a = vec![Action::default(); s.config.agents];
+    while !flown.done() {
+        c.act(flown.observations(), &mut a);
+        flown.step(&a);
+        let seen: Vec<_> = flown.states().iter().map(|x| Some(*x)).collect();
+        observer.step_observed(&seen);
+        assert_eq!(observer.tick(), flown.tick());
+        assert_eq!(observer.status(), flown.status(), "tick {}", flown.tick());
+        for (o, f) in observer.observations().iter().zip(flown.observations()) {
+            assert_eq!(o.rays_m, f.rays_m);
+        }
+    }
+    assert!(observer.done());
+    assert_eq!(observer.events(), flown.events());
+    let (m, f) = (observer.metrics(), flown.metrics());
+    assert_eq!(format!("{m:?}"), format!("{f:?}"));
+    assert!(f.success_rate > 0.0, "the episode flew somewhere: {f:?}");
+}
+
+/// A drone whose telemetry goes silent keeps its last observed state; one observed
+/// inside a virtual obstacle has collided with it.
+#[test]
+fn observed_states_detect_a_virtual_obstacle_hit() {
+    let s = load("obstacles-5");
+    let mut env = Env::new(&s, 3);
+    let o = env.world().obstacles[0].clone();
+    let (lo, hi) = o.aabb();
+    let centre = (lo + hi) / 2.0;
+    let mut seen: Vec<_> = env.states().iter().map(|x| Some(*x)).collect();
+    let mut inside = env.states()[0];
+    inside.position_enu = Vector3::new(centre.x, centre.y, inside.position_enu.z);
+    seen[0] = Some(inside);
+    seen[1] = None;
+    let before = env.states()[1];
+    env.step_observed(&seen);
+    assert_eq!(env.status()[0], Status::Crashed(1));
+    assert!(env
+        .events()
+        .iter()
+        .any(|e| e.agent == 0 && e.kind == EventKind::CollisionObstacle));
+    assert_eq!(env.states()[1], before);
+    assert_eq!(env.status()[1], Status::Flying);
+}
