@@ -4,8 +4,12 @@
 //! - **receiver thread** — opens the MAVLink connection (again after an I/O error on TCP or
 //!   serial), blocks in `recv`; learns the autopilot from its HEARTBEAT (component 1, autopilot
 //!   ≠ INVALID) and then takes only that system's component-1 frames; publishes the drone's
-//!   state on every LOCAL_POSITION_NED (from this thread, so the latency is one decode plus one
-//!   put); feeds COMMAND_ACKs to the [`Handshake`]; publishes Armed / Disarmed / ModeChanged.
+//!   state on every ODOMETRY (from this thread, so the latency is one decode plus one put), or,
+//!   for an autopilot without ODOMETRY (ArduPilot), on every LOCAL_POSITION_NED with the latest
+//!   ATTITUDE_QUATERNION while no usable ODOMETRY came for [`ODOMETRY_FRESH_S`]; stamps each
+//!   state with the message's autopilot time mapped to UNIX time ([`convert::ClockOffset`],
+//!   one estimate per message, reset on link-up); feeds COMMAND_ACKs to the [`Handshake`];
+//!   publishes Armed / Disarmed / ModeChanged.
 //! - **stream thread** — a fixed-rate timer (`rate_hz`, deadline-based, no drift): link-loss
 //!   watchdog, [`Handshake::step`], the setpoint stream, the 1 Hz HEARTBEAT.
 //! - **callbacks** — setpoints (validated, then handed to the handshake), operator commands
@@ -30,16 +34,16 @@ use mav::mavlink::MavConnection;
 use mav::px4::flags;
 use nalgebra::UnitQuaternion;
 use wire::{
-    cells, ClockMsg, ClockPhase, CommandMsg, EventKindMsg, EventMsg, Keys, MissionMsg, Role,
-    StateBatchMsg, WireMsg,
+    cells, ClockMsg, ClockPhase, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg, Keys,
+    MissionMsg, Role, StateBatchMsg, WireMsg,
 };
 use zenoh::pubsub::Subscriber;
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 use crate::config::{load_signing_key, BridgeConfig};
-use crate::convert::{self, AttitudeNed, Refusal, Target};
-use crate::handshake::{Action, CommandSpec, Handshake, Timing, VehicleView};
+use crate::convert::{self, AttitudeNed, ClockOffset, Refusal, Target};
+use crate::handshake::{Action, CommandSpec, Handshake, Stream, Timing, VehicleView};
 use crate::link::{self, Conn};
 use crate::stats::Stats;
 
@@ -84,12 +88,28 @@ struct Core {
     prev_heartbeat: Option<(bool, u32)>,
     attitude: Option<AttitudeNed>,
     have_quaternion: bool,
+    /// When the last ODOMETRY that gave a state arrived.
+    last_odometry: Option<Instant>,
+    /// ODOMETRY messages refused for their frames.
+    odometry_frames_refused: u64,
+    /// ODOMETRY.time_usec → UNIX time.
+    odometry_clock: ClockOffset,
+    /// LOCAL_POSITION_NED.time_boot_ms → UNIX time.
+    lpn_clock: ClockOffset,
     landed_state: Option<MavLandedState>,
     clock: Option<ClockMsg>,
     cell_side_m: Option<f64>,
     position_enu_m: [f64; 3],
     local_tick: u64,
+    /// When the shutdown clock came.
+    shutdown_at: Option<Instant>,
+    /// Exit once the vehicle has disarmed (it was airborne at the shutdown clock).
+    exit_when_landed: bool,
 }
+
+/// After the shutdown clock, how long a bridge waits for its vehicle to land and disarm
+/// before it exits anyway.
+pub const SHUTDOWN_LAND_LIMIT: Duration = Duration::from_secs(40);
 
 struct Shared {
     cfg: BridgeConfig,
@@ -106,11 +126,17 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The message-interval requests made after each link-up: LOCAL_POSITION_NED and
-/// ATTITUDE_QUATERNION at 50 Hz (the states' rate), EXTENDED_SYS_STATE at 10 Hz (the landed
-/// state changes slowly; PX4's default is 5 Hz).
+/// While an ODOMETRY gave a state within this, LOCAL_POSITION_NED publishes nothing, s.
+pub const ODOMETRY_FRESH_S: f64 = 0.5;
+
+/// The message-interval requests made after each link-up, in order: ODOMETRY at 50 Hz (the
+/// states' rate; PX4 streams it at 30 Hz on its offboard link), then LOCAL_POSITION_NED and
+/// ATTITUDE_QUATERNION at 50 Hz (the fallback for autopilots without ODOMETRY, e.g.
+/// ArduPilot), EXTENDED_SYS_STATE at 10 Hz (the landed state changes slowly; PX4's default is
+/// 5 Hz). A refused request is a warning, not an error.
 pub fn interval_requests() -> Vec<CommandSpec> {
     vec![
+        CommandSpec::message_interval(331, 50.0),
         CommandSpec::message_interval(32, 50.0),
         CommandSpec::message_interval(31, 50.0),
         CommandSpec::message_interval(245, 10.0),
@@ -187,6 +213,7 @@ impl Shared {
                     ));
                 }
                 Action::Event(kind) => self.event(kind, episode_tick, pos),
+                Action::Ready(episode) => self.event(EventKindMsg::Ready, (episode, 0), pos),
                 Action::Log(line) => self.log(&line),
             }
         }
@@ -221,6 +248,30 @@ impl Core {
             None => (0, self.local_tick),
         }
     }
+
+    /// Airborne and under control: armed and in the air (EXTENDED_SYS_STATE's landed state, or
+    /// more than 0.5 m above the autopilot's local origin before one came).
+    fn flying(&self, z_ned_m: f32) -> bool {
+        let in_air = match self.landed_state {
+            Some(s) => s == MavLandedState::MAV_LANDED_STATE_IN_AIR,
+            None => -z_ned_m > 0.5,
+        };
+        self.view.armed && in_air
+    }
+
+    /// The latest position and velocity, world ENU, for the handshake and the events.
+    fn note_position(&mut self, position_enu_m: [f64; 3], velocity_enu_m_s: [f64; 3]) {
+        self.view.altitude_m = Some(position_enu_m[2]);
+        self.view.position_enu_m = Some(position_enu_m);
+        self.view.velocity_enu_m_s = Some(velocity_enu_m_s);
+        self.position_enu_m = position_enu_m;
+    }
+
+    /// Whether an ODOMETRY gave a state within [`ODOMETRY_FRESH_S`] before `at`.
+    fn odometry_fresh(&self, at: Instant) -> bool {
+        self.last_odometry
+            .is_some_and(|t| at.saturating_duration_since(t).as_secs_f64() < ODOMETRY_FRESH_S)
+    }
 }
 
 impl Bridge {
@@ -252,11 +303,17 @@ impl Bridge {
             prev_heartbeat: None,
             attitude: None,
             have_quaternion: false,
+            last_odometry: None,
+            odometry_frames_refused: 0,
+            odometry_clock: ClockOffset::new(),
+            lpn_clock: ClockOffset::new(),
             landed_state: None,
             clock: None,
             cell_side_m: cfg.cell_side_m,
             position_enu_m: cfg.origin_enu_m,
             local_tick: 0,
+            shutdown_at: None,
+            exit_when_landed: false,
         };
         let uav = cfg.uav;
         let shared = Arc::new(Shared {
@@ -295,16 +352,15 @@ impl Bridge {
                 .wait()
                 .map_err(|e| anyhow!("subscribing to {}: {e}", keys.clock()))?,
         );
-        if shared.cfg.cell_side_m.is_none() {
-            let sh = Arc::clone(&shared);
-            subs.push(
-                session
-                    .declare_subscriber(keys.mission())
-                    .callback(move |s| on_mission(&sh, &s.payload().to_bytes()))
-                    .wait()
-                    .map_err(|e| anyhow!("subscribing to {}: {e}", keys.mission()))?,
-            );
-        }
+        // Missions: the cell side (unless `--cell-side`) and this drone's start pose.
+        let sh = Arc::clone(&shared);
+        subs.push(
+            session
+                .declare_subscriber(keys.mission())
+                .callback(move |s| on_mission(&sh, &s.payload().to_bytes()))
+                .wait()
+                .map_err(|e| anyhow!("subscribing to {}: {e}", keys.mission()))?,
+        );
         let token = session
             .liveliness()
             .declare_token(keys.alive(Role::Bridge, uav))
@@ -312,15 +368,13 @@ impl Bridge {
             .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
 
         let mut threads = Vec::new();
-        if shared.cfg.cell_side_m.is_none() {
-            let sh = Arc::clone(&shared);
-            threads.push(
-                std::thread::Builder::new()
-                    .name(format!("mission-{uav}"))
-                    .spawn(move || query_mission(&sh))
-                    .context("starting the mission query thread")?,
-            );
-        }
+        let sh = Arc::clone(&shared);
+        threads.push(
+            std::thread::Builder::new()
+                .name(format!("mission-{uav}"))
+                .spawn(move || query_mission(&sh))
+                .context("starting the mission query thread")?,
+        );
         let sh = Arc::clone(&shared);
         threads.push(
             std::thread::Builder::new()
@@ -408,16 +462,36 @@ fn on_command(sh: &Shared, bytes: &[u8]) {
 }
 
 fn on_clock(sh: &Shared, bytes: &[u8]) {
-    match ClockMsg::decode(bytes) {
-        Ok(m) => {
-            let shutdown = m.phase == ClockPhase::Shutdown;
-            lock(&sh.core).clock = Some(m);
-            if shutdown {
-                sh.log("shutdown clock");
-                sh.stop.set();
-            }
+    let m = match ClockMsg::decode(bytes) {
+        Ok(m) => m,
+        Err(e) => return sh.log(&format!("undecodable clock: {e}")),
+    };
+    let now = sh.now();
+    let mut c = lock(&sh.core);
+    let first_shutdown = m.phase == ClockPhase::Shutdown && c.shutdown_at.is_none();
+    c.clock = Some(m.clone());
+    let mut actions = c.hs.on_clock(now, m.episode, m.phase);
+    if first_shutdown {
+        c.shutdown_at = Some(Instant::now());
+        // An airborne vehicle lands before the bridge exits; one on the ground (or without a
+        // link) lets it exit at once.
+        let airborne = c.target.is_some() && c.view.armed;
+        if airborne {
+            actions.push(Action::Log(
+                "shutdown clock: landing, then exiting".into(),
+            ));
+            actions.extend(c.hs.command(now, wire::CommandKindMsg::Land));
+        } else {
+            actions.push(Action::Log("shutdown clock".into()));
         }
-        Err(e) => sh.log(&format!("undecodable clock: {e}")),
+        c.exit_when_landed = airborne;
+    }
+    let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+    let stop_now = first_shutdown && !c.exit_when_landed;
+    drop(c);
+    sh.execute(actions, t, et, p);
+    if stop_now {
+        sh.stop.set();
     }
 }
 
@@ -437,21 +511,51 @@ pub fn mission_cell_side(m: &MissionMsg) -> Result<f64, String> {
     }
 }
 
+/// This drone's start pose in a mission's episode (world ENU, m): the scenario's start
+/// lattice of that episode's world, exactly as the world server and the agent build it.
+pub fn mission_start_pose(m: &MissionMsg, uav: u32) -> Result<[f64; 3], String> {
+    let scenario = flock::scenario::Scenario::parse_with_airframe(
+        &m.scenario_toml,
+        &m.airframe_toml,
+        std::path::Path::new("<mission>"),
+    )
+    .map_err(|e| format!("mission scenario: {e}"))?;
+    let starts = flock::env::Env::world_of(&scenario, m.episode_seed).starts;
+    let p = starts.get(uav as usize).ok_or_else(|| {
+        format!(
+            "uav {uav} is not in the mission (a swarm of {} drones)",
+            starts.len()
+        )
+    })?;
+    Ok([p.x, p.y, p.z])
+}
+
 fn on_mission(sh: &Shared, bytes: &[u8]) {
-    let side = MissionMsg::decode(bytes)
-        .map_err(|e| e.to_string())
-        .and_then(|m| mission_cell_side(&m));
-    match side {
+    let m = match MissionMsg::decode(bytes) {
+        Ok(m) => m,
+        Err(e) => return sh.log(&format!("ignoring mission: {e}")),
+    };
+    match mission_cell_side(&m) {
         Ok(side) => {
             let mut c = lock(&sh.core);
-            if c.cell_side_m != Some(side) {
+            if c.cell_side_m != Some(side) && sh.cfg.cell_side_m.is_none() {
                 c.cell_side_m = Some(side);
                 drop(c);
                 sh.log(&format!("cell side {side} m (mission d_com_m)"));
             }
         }
-        Err(e) => sh.log(&format!("ignoring mission: {e}")),
+        Err(e) => return sh.log(&format!("ignoring mission: {e}")),
     }
+    let start = match mission_start_pose(&m, sh.cfg.uav) {
+        Ok(p) => p,
+        Err(e) => return sh.log(&format!("ignoring mission: {e}")),
+    };
+    let now = sh.now();
+    let mut c = lock(&sh.core);
+    let actions = c.hs.on_mission(now, m.episode, start);
+    let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+    drop(c);
+    sh.execute(actions, t, et, p);
 }
 
 fn query_mission(sh: &Shared) {
@@ -536,6 +640,9 @@ fn handle(sh: &Shared, system: u32, component: u8, msg: MavMessage, received: In
         if c.target.is_none() {
             c.target = Some((system, component));
             c.prev_heartbeat = None;
+            c.last_odometry = None;
+            c.odometry_clock.reset();
+            c.lpn_clock.reset();
             sh.log(&format!(
                 "autopilot found: system {system}, component {component}, {:?}",
                 hb.autopilot
@@ -609,47 +716,102 @@ fn handle(sh: &Shared, system: u32, component: u8, msg: MavMessage, received: In
                 AttitudeNed::from_quaternion([w, i, j, k], [a.rollspeed, a.pitchspeed, a.yawspeed]);
         }
         MavMessage::EXTENDED_SYS_STATE(e) => c.landed_state = Some(e.landed_state),
-        MavMessage::LOCAL_POSITION_NED(lpn) => {
-            let origin = sh.cfg.origin_enu_m;
-            c.view.altitude_m = Some(origin[2] - f64::from(lpn.z));
-            c.local_tick += 1;
-            let in_air = match c.landed_state {
-                Some(s) => s == MavLandedState::MAV_LANDED_STATE_IN_AIR,
-                None => -lpn.z > 0.5,
-            };
-            let flying = c.view.armed && in_air;
-            let (Some(att), Some(side)) = (c.attitude, c.cell_side_m) else {
+        MavMessage::ODOMETRY(odo) => {
+            let received_unix_s = wire::unix_now_s() - received.elapsed().as_secs_f64();
+            let stamp_s = c
+                .odometry_clock
+                .stamp(odo.time_usec as f64 * 1e-6, received_unix_s);
+            if !convert::odometry_frames_supported(&odo) {
+                c.odometry_frames_refused += 1;
+                if c.odometry_frames_refused == 1 {
+                    drop(c);
+                    sh.log(&format!(
+                        "ignoring ODOMETRY in frames {:?} / {:?} (reading MAV_FRAME_LOCAL_NED / \
+                         MAV_FRAME_BODY_FRD or MAV_FRAME_LOCAL_NED; LOCAL_POSITION_NED stays \
+                         the source)",
+                        odo.frame_id, odo.child_frame_id
+                    ));
+                }
                 return;
-            };
-            let Some(state) = convert::drone_state(sh.cfg.uav, origin, &lpn, &att, flying) else {
-                return;
-            };
-            c.position_enu_m = state.position_enu_m;
-            let cell = cells::cell_of(state.position_enu_m[0], state.position_enu_m[1], side);
-            let (episode, tick, time_s) = match &c.clock {
-                Some(k) => (k.episode, k.tick, k.time_s),
-                None => (0, c.local_tick, now),
-            };
-            drop(c);
-            let batch = StateBatchMsg {
-                episode,
-                tick,
-                time_s,
-                cell,
-                states: vec![state],
-            };
-            let r = sh
-                .session
-                .put(sh.keys.cell_state(cell.0, cell.1), batch.to_bytes())
-                .encoding(wire::encoding())
-                .congestion_control(CongestionControl::Drop)
-                .wait();
-            match r {
-                Ok(()) => lock(&sh.stats).published(received.elapsed().as_secs_f64()),
-                Err(e) => sh.log(&format!("publishing the state: {e}")),
             }
+            let flying = c.flying(odo.z);
+            let origin = sh.cfg.origin_enu_m;
+            let uav = sh.cfg.uav;
+            let Some(state) =
+                convert::drone_state_from_odometry(uav, origin, &odo, flying, stamp_s)
+            else {
+                return;
+            };
+            c.last_odometry = Some(received);
+            // The yaw of FollowVelocity setpoints, also without ATTITUDE_QUATERNION.
+            c.attitude =
+                AttitudeNed::from_quaternion(odo.q, [odo.rollspeed, odo.pitchspeed, odo.yawspeed]);
+            publish_state(sh, c, state, received, now);
+        }
+        MavMessage::LOCAL_POSITION_NED(lpn) => {
+            let received_unix_s = wire::unix_now_s() - received.elapsed().as_secs_f64();
+            let stamp_s = c
+                .lpn_clock
+                .stamp(f64::from(lpn.time_boot_ms) * 1e-3, received_unix_s);
+            if c.odometry_fresh(received) {
+                return; // ODOMETRY is the source
+            }
+            let origin = sh.cfg.origin_enu_m;
+            let Some((p, v)) = convert::lpn_position_velocity_enu(origin, &lpn) else {
+                return;
+            };
+            c.note_position(p, v);
+            let flying = c.flying(lpn.z);
+            let Some(att) = c.attitude else {
+                return;
+            };
+            let uav = sh.cfg.uav;
+            let Some(state) = convert::drone_state(uav, origin, &lpn, &att, flying, stamp_s) else {
+                return;
+            };
+            publish_state(sh, c, state, received, now);
         }
         _ => {}
+    }
+}
+
+/// Publishes the vehicle's state as a batch of one on the key of its cell (once the cell side
+/// is known), tagged with the clock's episode and tick (or a local count and the bridge's time
+/// before a clock came), and notes its position for the handshake and the events.
+fn publish_state(
+    sh: &Shared,
+    mut c: MutexGuard<'_, Core>,
+    state: DroneStateMsg,
+    received: Instant,
+    now: f64,
+) {
+    c.note_position(state.position_enu_m, state.velocity_enu_m_s);
+    c.local_tick += 1;
+    let Some(side) = c.cell_side_m else {
+        return;
+    };
+    let cell = cells::cell_of(state.position_enu_m[0], state.position_enu_m[1], side);
+    let (episode, tick, time_s) = match &c.clock {
+        Some(k) => (k.episode, k.tick, k.time_s),
+        None => (0, c.local_tick, now),
+    };
+    drop(c);
+    let batch = StateBatchMsg {
+        episode,
+        tick,
+        time_s,
+        cell,
+        states: vec![state],
+    };
+    let r = sh
+        .session
+        .put(sh.keys.cell_state(cell.0, cell.1), batch.to_bytes())
+        .encoding(wire::encoding())
+        .congestion_control(CongestionControl::Drop)
+        .wait();
+    match r {
+        Ok(()) => lock(&sh.stats).published(received.elapsed().as_secs_f64()),
+        Err(e) => sh.log(&format!("publishing the state: {e}")),
     }
 }
 
@@ -683,20 +845,41 @@ fn stream_loop(sh: &Shared) {
                 actions = Vec::new();
             }
         }
+        let yaw = c.attitude.map(|a| a.yaw_enu());
+        c.view.yaw_enu_rad = yaw;
         let view = c.view;
         actions.extend(c.hs.step(now, &view));
-        let sp = c.hs.stream();
-        let yaw = c.attitude.map(|a| a.yaw_enu());
+        let sp = c.hs.stream(&view);
         let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+        let landed_after_shutdown = c.exit_when_landed
+            && (!c.view.armed
+                || c.target.is_none()
+                || c.shutdown_at.is_some_and(|at| at.elapsed() > SHUTDOWN_LAND_LIMIT));
         drop(c);
         sh.execute(actions, t, et, p);
+        if landed_after_shutdown {
+            sh.log("landed (or gave up waiting) after the shutdown clock: exiting");
+            sh.stop.set();
+        }
         if let (Some(sp), Some((system, component))) = (sp, t) {
             let to = Target {
                 system,
                 component,
                 time_boot_ms: (now * 1000.0) as u32,
             };
-            if sh.send(&convert::setpoint_message(&sp, yaw, to)) {
+            let msg = match sp {
+                Stream::Setpoint(sp) => convert::setpoint_message(&sp, yaw, to),
+                Stream::Position {
+                    position_enu_m,
+                    yaw_enu_rad,
+                } => convert::position_message(
+                    position_enu_m,
+                    yaw_enu_rad,
+                    sh.cfg.origin_enu_m,
+                    to,
+                ),
+            };
+            if sh.send(&msg) {
                 lock(&sh.stats).sent(sh.now(), period.as_secs_f64());
             }
         }

@@ -1,9 +1,14 @@
 //! MAVLink messages ↔ wire messages, with the frame conversions of [`mav::frames`].
 //!
-//! - Vehicle → Zenoh: LOCAL_POSITION_NED (+ the latest ATTITUDE_QUATERNION) →
-//!   [`DroneStateMsg`]: `position_enu = origin_enu + ned_to_enu(x, y, z)`,
-//!   `velocity_enu = ned_to_enu(vx, vy, vz)`, the attitude from (body FRD → world NED) to
-//!   (body FLU → world ENU), body rates FRD → FLU.
+//! - Vehicle → Zenoh: ODOMETRY ([`drone_state_from_odometry`]; pose in MAV_FRAME_LOCAL_NED,
+//!   velocity in MAV_FRAME_BODY_FRD or MAV_FRAME_LOCAL_NED), or LOCAL_POSITION_NED + the latest
+//!   ATTITUDE_QUATERNION ([`drone_state`], the fallback) → [`DroneStateMsg`]:
+//!   `position_enu = origin_enu + ned_to_enu(x, y, z)`, `velocity_enu = ned_to_enu(v_ned)`
+//!   (`v_ned = q_ned_frd · v_frd` for a body-frame ODOMETRY velocity), the attitude from (body
+//!   FRD → world NED) to (body FLU → world ENU), body rates FRD → FLU. Both give the same state
+//!   for the same physical state.
+//! - Time: [`ClockOffset`] maps the autopilot's boot clock (ODOMETRY.time_usec,
+//!   LOCAL_POSITION_NED.time_boot_ms) to UNIX time for [`DroneStateMsg::stamp_s`].
 //! - Zenoh → vehicle: a [`SetpointKindMsg`] → SET_POSITION_TARGET_LOCAL_NED (frame
 //!   MAV_FRAME_LOCAL_NED, velocity ENU → NED) or SET_ATTITUDE_TARGET (attitude ENU/FLU →
 //!   NED/FRD, thrust, body rates ignored).
@@ -22,7 +27,7 @@ use mav::frames;
 use mav::masks;
 use mav::mavlink::dialects::common::{
     AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask, LOCAL_POSITION_NED_DATA,
-    SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use wire::{DecodeError, DroneStateMsg, SetpointKindMsg, SetpointMsg, WireMsg, YawMsg, READY_TICK};
@@ -67,23 +72,26 @@ impl AttitudeNed {
     }
 }
 
-/// LOCAL_POSITION_NED + attitude → one drone's state in ENU/FLU; `None` if a field is not
-/// finite.
-pub fn drone_state(
+fn vec3(x: f32, y: f32, z: f32) -> Vector3<f64> {
+    Vector3::new(f64::from(x), f64::from(y), f64::from(z))
+}
+
+/// The state from its NED/FRD parts; `None` if a number is not finite.
+fn state_from_ned(
     id: u32,
     origin_enu_m: [f64; 3],
-    lpn: &LOCAL_POSITION_NED_DATA,
+    p_ned: Vector3<f64>,
+    v_ned: Vector3<f64>,
     att: &AttitudeNed,
     flying: bool,
+    stamp_s: f64,
 ) -> Option<DroneStateMsg> {
-    let p_ned = Vector3::new(f64::from(lpn.x), f64::from(lpn.y), f64::from(lpn.z));
-    let v_ned = Vector3::new(f64::from(lpn.vx), f64::from(lpn.vy), f64::from(lpn.vz));
     let p = Vector3::from(origin_enu_m) + frames::ned_to_enu(p_ned);
     let v = frames::ned_to_enu(v_ned);
     let q = frames::attitude_ned_frd_to_enu_flu(&att.q_ned_frd);
     let w = frames::frd_to_flu(att.rates_frd_rad_s);
     let all = p.iter().chain(v.iter()).chain(w.iter());
-    if !all.into_iter().all(|x| x.is_finite()) {
+    if !all.into_iter().all(|x| x.is_finite()) || !stamp_s.is_finite() {
         return None;
     }
     Some(DroneStateMsg {
@@ -93,7 +101,127 @@ pub fn drone_state(
         velocity_enu_m_s: [v.x, v.y, v.z],
         attitude_wxyz: [q.w, q.i, q.j, q.k],
         angular_velocity_flu_rad_s: [w.x, w.y, w.z],
+        stamp_s,
     })
+}
+
+/// LOCAL_POSITION_NED + attitude → one drone's state in ENU/FLU, measured at `stamp_s` (UNIX
+/// time, s); `None` if a field is not finite.
+pub fn drone_state(
+    id: u32,
+    origin_enu_m: [f64; 3],
+    lpn: &LOCAL_POSITION_NED_DATA,
+    att: &AttitudeNed,
+    flying: bool,
+    stamp_s: f64,
+) -> Option<DroneStateMsg> {
+    let p_ned = vec3(lpn.x, lpn.y, lpn.z);
+    let v_ned = vec3(lpn.vx, lpn.vy, lpn.vz);
+    state_from_ned(id, origin_enu_m, p_ned, v_ned, att, flying, stamp_s)
+}
+
+/// LOCAL_POSITION_NED → (position, velocity) in the world ENU frame (`origin_enu_m` applied),
+/// without the attitude; `None` if a number is not finite.
+pub fn lpn_position_velocity_enu(
+    origin_enu_m: [f64; 3],
+    lpn: &LOCAL_POSITION_NED_DATA,
+) -> Option<([f64; 3], [f64; 3])> {
+    let p = Vector3::from(origin_enu_m) + frames::ned_to_enu(vec3(lpn.x, lpn.y, lpn.z));
+    let v = frames::ned_to_enu(vec3(lpn.vx, lpn.vy, lpn.vz));
+    p.iter()
+        .chain(v.iter())
+        .all(|x| x.is_finite())
+        .then_some(([p.x, p.y, p.z], [v.x, v.y, v.z]))
+}
+
+/// Whether the bridge reads an ODOMETRY with these frames: the pose (`frame_id`) in
+/// MAV_FRAME_LOCAL_NED, the velocity (`child_frame_id`) in MAV_FRAME_BODY_FRD (what PX4 sends)
+/// or MAV_FRAME_LOCAL_NED.
+pub fn odometry_frames_supported(odo: &ODOMETRY_DATA) -> bool {
+    odo.frame_id == MavFrame::MAV_FRAME_LOCAL_NED
+        && matches!(
+            odo.child_frame_id,
+            MavFrame::MAV_FRAME_BODY_FRD | MavFrame::MAV_FRAME_LOCAL_NED
+        )
+}
+
+/// ODOMETRY → one drone's state in ENU/FLU, measured at `stamp_s` (UNIX time, s); `None` for
+/// frames that [`odometry_frames_supported`] refuses, a quaternion that is not a finite unit
+/// quaternion, or a number that is not finite.
+///
+/// Position x, y, z in the local NED frame; `q` = `[w, x, y, z]`, body FRD → local NED; the
+/// velocity in the body FRD frame (rotated into NED by `q`) or, with `child_frame_id`
+/// MAV_FRAME_LOCAL_NED, already in NED; the body rates (roll, pitch, yaw speed) in body FRD
+/// in either case. The same physical state gives the same message as [`drone_state`].
+pub fn drone_state_from_odometry(
+    id: u32,
+    origin_enu_m: [f64; 3],
+    odo: &ODOMETRY_DATA,
+    flying: bool,
+    stamp_s: f64,
+) -> Option<DroneStateMsg> {
+    if !odometry_frames_supported(odo) {
+        return None;
+    }
+    let att = AttitudeNed::from_quaternion(odo.q, [odo.rollspeed, odo.pitchspeed, odo.yawspeed])?;
+    let v = vec3(odo.vx, odo.vy, odo.vz);
+    let v_ned = if odo.child_frame_id == MavFrame::MAV_FRAME_BODY_FRD {
+        att.q_ned_frd * v
+    } else {
+        v
+    };
+    let p_ned = vec3(odo.x, odo.y, odo.z);
+    state_from_ned(id, origin_enu_m, p_ned, v_ned, &att, flying, stamp_s)
+}
+
+/// Maps an autopilot's clock (its boot time, s) onto UNIX time with a passive offset estimate.
+///
+/// Every sample is (autopilot time of a message, UNIX time it was received); the offset is the
+/// smallest `received − autopilot` seen since the last reset: transport and scheduling delays
+/// only ever add, so the smallest offset is the least delayed sample's. A message's stamp is
+/// its autopilot time plus that offset. Reset on link-up ([`ClockOffset::reset`]) and whenever
+/// the autopilot time goes back by more than [`ClockOffset::REBOOT_STEP_S`] (a reboot). The
+/// estimate does not follow a drift between the two clocks (tens of ppm: a few ms per minute
+/// on a long link); a relink resets it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ClockOffset {
+    offset_s: Option<f64>,
+    last_autopilot_s: Option<f64>,
+}
+
+impl ClockOffset {
+    /// A step back of the autopilot time beyond this is a reboot, s.
+    pub const REBOOT_STEP_S: f64 = 1.0;
+
+    /// No estimate yet.
+    pub fn new() -> ClockOffset {
+        ClockOffset::default()
+    }
+
+    /// Forgets the estimate (link-up).
+    pub fn reset(&mut self) {
+        *self = ClockOffset::default();
+    }
+
+    /// The current offset (UNIX time − autopilot time), s, once a sample was taken.
+    pub fn offset_s(&self) -> Option<f64> {
+        self.offset_s
+    }
+
+    /// Takes one sample and returns its stamp: `autopilot_s` as UNIX time, s.
+    pub fn stamp(&mut self, autopilot_s: f64, received_unix_s: f64) -> f64 {
+        if self
+            .last_autopilot_s
+            .is_some_and(|last| autopilot_s < last - Self::REBOOT_STEP_S)
+        {
+            self.offset_s = None;
+        }
+        self.last_autopilot_s = Some(autopilot_s);
+        let sample = received_unix_s - autopilot_s;
+        let offset = self.offset_s.map_or(sample, |o| o.min(sample));
+        self.offset_s = Some(offset);
+        autopilot_s + offset
+    }
 }
 
 /// Where to send and when.
@@ -178,6 +306,34 @@ pub enum Refusal {
     Ready,
     /// Rejected: counted and logged, never sent.
     Rejected(String),
+}
+
+/// A position hold → SET_POSITION_TARGET_LOCAL_NED, position only, in the vehicle's local NED
+/// frame (`position_enu_m − origin_enu_m`, NED), with the heading `yaw_enu` held when known
+/// (type_mask [`masks::POSITION_YAW`]) or left to the autopilot ([`masks::POSITION`]).
+pub fn position_message(
+    position_enu_m: [f64; 3],
+    yaw_enu: Option<f64>,
+    origin_enu_m: [f64; 3],
+    to: Target,
+) -> MavMessage {
+    let p = frames::enu_to_ned(Vector3::from(position_enu_m) - Vector3::from(origin_enu_m));
+    let (mask, yaw) = match yaw_enu.filter(|y| y.is_finite()) {
+        Some(y) => (masks::POSITION_YAW, frames::yaw_enu_to_ned(y)),
+        None => (masks::POSITION, 0.0),
+    };
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: to.time_boot_ms,
+        x: p.x as f32,
+        y: p.y as f32,
+        z: p.z as f32,
+        yaw: yaw as f32,
+        type_mask: PositionTargetTypemask::from_bits_retain(mask),
+        target_system: to.system,
+        target_component: to.component,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..SET_POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
+    })
 }
 
 /// Checks one setpoint sample for drone `me` received on a key whose id is `key_id`.
@@ -267,8 +423,9 @@ mod tests {
             vy: 0.0,
             vz: -1.0,
         };
-        let s = drone_state(7, [10.0, 20.0, 30.0], &lpn, &level_north(), true).unwrap();
+        let s = drone_state(7, [10.0, 20.0, 30.0], &lpn, &level_north(), true, 5.5).unwrap();
         assert_eq!(s.id, 7);
+        assert_eq!(s.stamp_s, 5.5);
         assert!(s.flying);
         assert_eq!(s.position_enu_m, [12.0, 21.0, 27.0]);
         assert_eq!(s.velocity_enu_m_s, [0.0, 0.5, 1.0]);
@@ -284,8 +441,198 @@ mod tests {
         );
         assert!((level_north().yaw_enu() - FRAC_PI_2).abs() < 1e-7);
         let bad = LOCAL_POSITION_NED_DATA { x: f32::NAN, ..lpn };
-        assert!(drone_state(7, [0.0; 3], &bad, &level_north(), true).is_none());
+        assert!(drone_state(7, [0.0; 3], &bad, &level_north(), true, 0.0).is_none());
+        assert!(drone_state(7, [0.0; 3], &lpn, &level_north(), true, f64::NAN).is_none());
         assert!(AttitudeNed::from_quaternion([0.5, 0.0, 0.0, 0.0], [0.0; 3]).is_none());
+    }
+
+    /// Level, nose east: yaw +90° about NED down, q = (cos 45°, 0, 0, sin 45°) body FRD → NED.
+    const Q_NOSE_EAST: [f32; 4] = [
+        std::f32::consts::FRAC_1_SQRT_2,
+        0.0,
+        0.0,
+        std::f32::consts::FRAC_1_SQRT_2,
+    ];
+
+    /// ODOMETRY as PX4 sends it: 1 m north, 2 m east, 3 m up (NED (1, 2, −3)), nose east,
+    /// body FRD velocity `v_frd`, body rates FRD (0.1, 0.2, 0.3).
+    fn odometry(v_frd: [f32; 3]) -> ODOMETRY_DATA {
+        ODOMETRY_DATA {
+            time_usec: 12_345_678,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            x: 1.0,
+            y: 2.0,
+            z: -3.0,
+            q: Q_NOSE_EAST,
+            vx: v_frd[0],
+            vy: v_frd[1],
+            vz: v_frd[2],
+            rollspeed: 0.1,
+            pitchspeed: 0.2,
+            yawspeed: 0.3,
+            ..ODOMETRY_DATA::DEFAULT
+        }
+    }
+
+    fn assert_close(got: &[f64], want: &[f64], what: &str) {
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-6, "{what}: {got:?} != {want:?}");
+        }
+    }
+
+    fn assert_same_state(a: &DroneStateMsg, b: &DroneStateMsg) {
+        assert_eq!((a.id, a.flying), (b.id, b.flying));
+        assert_close(&a.position_enu_m, &b.position_enu_m, "position");
+        assert_close(&a.velocity_enu_m_s, &b.velocity_enu_m_s, "velocity");
+        assert_close(&a.attitude_wxyz, &b.attitude_wxyz, "attitude");
+        assert_close(
+            &a.angular_velocity_flu_rad_s,
+            &b.angular_velocity_flu_rad_s,
+            "rates",
+        );
+        assert_close(&[a.stamp_s], &[b.stamp_s], "stamp");
+    }
+
+    #[test]
+    fn odometry_by_hand() {
+        let origin = [10.0, 20.0, 30.0];
+        let stamp = 1_700_000_000.25;
+        let s =
+            drone_state_from_odometry(4, origin, &odometry([1.0, 0.0, 0.0]), true, stamp).unwrap();
+        assert_eq!((s.id, s.flying, s.stamp_s), (4, true, stamp));
+        // NED (1, 2, −3) = 2 m east, 1 m north, 3 m up; plus the origin (10, 20, 30).
+        assert_close(&s.position_enu_m, &[12.0, 21.0, 33.0], "position");
+        // Nose east, 1 m/s forward = 1 m/s east: ENU (1, 0, 0).
+        assert_close(&s.velocity_enu_m_s, &[1.0, 0.0, 0.0], "velocity");
+        // Level, nose east = ENU yaw 0: the identity.
+        assert_close(&s.attitude_wxyz, &[1.0, 0.0, 0.0, 0.0], "attitude");
+        // FRD (0.1, 0.2, 0.3) = FLU (0.1, −0.2, −0.3).
+        assert_close(&s.angular_velocity_flu_rad_s, &[0.1, -0.2, -0.3], "rates");
+
+        // Every body axis: forward 1 = east, right 0.5 = south (nose east), down 0.25 = down:
+        // NED (−0.5, 1, 0.25) = ENU (1, −0.5, −0.25).
+        let s =
+            drone_state_from_odometry(4, origin, &odometry([1.0, 0.5, 0.25]), true, stamp).unwrap();
+        assert_close(&s.velocity_enu_m_s, &[1.0, -0.5, -0.25], "velocity");
+    }
+
+    #[test]
+    fn odometry_and_the_fallback_agree() {
+        let origin = [10.0, 20.0, 30.0];
+        let stamp = 1_700_000_000.25;
+        for v_frd in [[1.0, 0.0, 0.0], [1.0, 0.5, 0.25]] {
+            let odo = odometry(v_frd);
+            let from_odo = drone_state_from_odometry(4, origin, &odo, false, stamp).unwrap();
+            // The same physical state as LOCAL_POSITION_NED (velocity in NED, from the hand
+            // computation above) + ATTITUDE_QUATERNION.
+            let v_ned = [-v_frd[1], v_frd[0], v_frd[2]];
+            let lpn = LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 12_345,
+                x: 1.0,
+                y: 2.0,
+                z: -3.0,
+                vx: v_ned[0],
+                vy: v_ned[1],
+                vz: v_ned[2],
+            };
+            let att = AttitudeNed::from_quaternion(Q_NOSE_EAST, [0.1, 0.2, 0.3]).unwrap();
+            let from_lpn = drone_state(4, origin, &lpn, &att, false, stamp).unwrap();
+            assert_same_state(&from_odo, &from_lpn);
+            // A velocity already in NED (child_frame_id MAV_FRAME_LOCAL_NED).
+            let ned = ODOMETRY_DATA {
+                child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                vx: v_ned[0],
+                vy: v_ned[1],
+                vz: v_ned[2],
+                ..odo
+            };
+            let from_ned = drone_state_from_odometry(4, origin, &ned, false, stamp).unwrap();
+            assert_same_state(&from_ned, &from_lpn);
+            let (p, v) = lpn_position_velocity_enu(origin, &lpn).unwrap();
+            assert_close(&p, &from_lpn.position_enu_m, "position");
+            assert_close(&v, &from_lpn.velocity_enu_m_s, "velocity");
+        }
+    }
+
+    #[test]
+    fn odometry_rejects_other_frames_and_non_finite_numbers() {
+        let ok = odometry([1.0, 0.0, 0.0]);
+        assert!(odometry_frames_supported(&ok));
+        let state =
+            |o: &ODOMETRY_DATA, stamp: f64| drone_state_from_odometry(0, [0.0; 3], o, true, stamp);
+        assert!(state(&ok, 0.0).is_some());
+        let bad = [
+            ODOMETRY_DATA {
+                frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+                ..ok
+            },
+            ODOMETRY_DATA {
+                frame_id: MavFrame::MAV_FRAME_LOCAL_ENU,
+                ..ok
+            },
+            ODOMETRY_DATA {
+                child_frame_id: MavFrame::MAV_FRAME_LOCAL_FLU,
+                ..ok
+            },
+        ];
+        for o in &bad {
+            assert!(!odometry_frames_supported(o), "{o:?}");
+            assert!(state(o, 0.0).is_none(), "{o:?}");
+        }
+        for o in [
+            ODOMETRY_DATA { x: f32::NAN, ..ok },
+            ODOMETRY_DATA {
+                vy: f32::INFINITY,
+                ..ok
+            },
+            ODOMETRY_DATA {
+                yawspeed: f32::NAN,
+                ..ok
+            },
+            ODOMETRY_DATA {
+                q: [0.5, 0.0, 0.0, 0.0],
+                ..ok
+            },
+            ODOMETRY_DATA {
+                q: [f32::NAN, 0.0, 0.0, 0.0],
+                ..ok
+            },
+        ] {
+            assert!(odometry_frames_supported(&o));
+            assert!(state(&o, 0.0).is_none(), "{o:?}");
+        }
+        assert!(state(&ok, f64::INFINITY).is_none());
+    }
+
+    #[test]
+    fn clock_offset_by_hand() {
+        // The autopilot booted at UNIX 1_700_000_000 s; three messages at boot times 10.00,
+        // 10.02, 10.04 s arrive 5, 2 and 9 ms late.
+        let boot = 1_700_000_000.0;
+        let close = |a: f64, b: f64| assert!((a - b).abs() < 1e-6, "{a} != {b}");
+        let mut c = ClockOffset::new();
+        assert_eq!(c.offset_s(), None);
+        // First sample: the only estimate, offset = boot + 5 ms.
+        close(c.stamp(10.00, boot + 10.005), boot + 10.005);
+        close(c.offset_s().unwrap(), boot + 0.005);
+        // Less delayed: offset = boot + 2 ms, the stamp is this sample's receive time.
+        close(c.stamp(10.02, boot + 10.022), boot + 10.022);
+        close(c.offset_s().unwrap(), boot + 0.002);
+        // More delayed: the offset stays at the 2 ms sample, the stamp is 10.04 + boot + 2 ms.
+        close(c.stamp(10.04, boot + 10.049), boot + 10.042);
+        close(c.offset_s().unwrap(), boot + 0.002);
+        // A step back of less than 1 s is not a reboot: the offset stays.
+        close(c.stamp(9.5, boot + 10.06), boot + 9.502);
+        close(c.offset_s().unwrap(), boot + 0.002);
+        // A reboot at UNIX boot + 10.5 s: boot time 0.5 s, 3 ms late; the estimate restarts.
+        close(c.stamp(0.5, boot + 11.003), boot + 11.003);
+        close(c.offset_s().unwrap(), boot + 10.503);
+        // A link-up forgets it.
+        c.reset();
+        assert_eq!(c, ClockOffset::new());
+        close(c.stamp(20.0, boot + 30.5), boot + 30.5);
     }
 
     fn sptln(m: MavMessage) -> SET_POSITION_TARGET_LOCAL_NED_DATA {

@@ -299,6 +299,29 @@ impl Env {
         });
     }
 
+    /// Before the first tick of a world without dynamics: the drones stand where they were
+    /// observed (within a tolerance of their start lattice, where their autopilots put
+    /// them), not exactly on it. `observed[i] = None` keeps drone i's start state. The tick-0
+    /// observations, scans and rewards are rebuilt from these states.
+    ///
+    /// # Panics
+    /// If `observed.len()` differs from the number of drones, or after the first tick.
+    pub fn reset_observed(&mut self, observed: &[Option<QuadState>]) {
+        assert_eq!(observed.len(), self.states.len(), "one state per drone");
+        assert_eq!(self.tick, 0, "reset_observed before the first tick only");
+        for (i, o) in observed.iter().enumerate() {
+            if let Some(s) = o {
+                self.states[i] = *s;
+                self.positions[i] = s.position_enu;
+                self.goal_distance[i] = (self.world.goal - s.position_enu).norm();
+            }
+        }
+        self.history.clear();
+        self.push_history();
+        let n = self.states.len();
+        self.sense(&vec![false; n], &vec![false; n]);
+    }
+
     /// One control tick of a world without dynamics: the drones' states come from
     /// outside (vehicles flown by real autopilots, observed through their telemetry)
     /// instead of the model's physics. `observed[i]` is drone i's state at the new

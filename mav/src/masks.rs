@@ -11,6 +11,13 @@ pub const VELOCITY_YAW_RATE: u16 = 0x05C7;
 /// Velocity + absolute yaw: ignore position, acceleration and yaw rate (0x800) = 0x09C7.
 pub const VELOCITY_YAW: u16 = 0x09C7;
 
+/// Position + absolute yaw: ignore velocity (0x038), acceleration (0x1C0) and yaw rate
+/// (0x800) = 0x09F8, the position hold PX4 and ArduPilot fly in OFFBOARD / GUIDED.
+pub const POSITION_YAW: u16 = 0x09F8;
+
+/// Position only, yaw and yaw rate ignored too (0x400 + 0x800) = 0x0DF8.
+pub const POSITION: u16 = 0x0DF8;
+
 /// Attitude + thrust, body rates ignored (bits 0–2) = 0x07.
 pub const ATTITUDE_THRUST: u8 = 0x07;
 
@@ -32,5 +39,9 @@ mod tests {
         assert!(is_velocity_only(VELOCITY_YAW_RATE));
         assert!(is_velocity_only(VELOCITY_YAW));
         assert!(!is_velocity_only(0x0FF8)); // position only
+        // 8 + 16 + 32 (velocity) + 64 + 128 + 256 (acceleration) + 2048 (yaw rate) = 2552.
+        assert_eq!(POSITION_YAW, 2552);
+        assert_eq!(POSITION, 2552 + 1024);
+        assert!(!is_velocity_only(POSITION_YAW));
     }
 }

@@ -29,11 +29,20 @@
 //!   `--mode client` (with the default peer mode, gossip off, they only reach this
 //!   process, not each other; checked with zenoh 1.10).
 //!
+//! - `--vehicles external`: the world without dynamics, for vehicles flown by real
+//!   autopilots (PX4 / ArduPilot SITL, real drones) through `bridge-mavlink`: drone states
+//!   come from the bridges, the server serves the mission, clock and scans, measures the
+//!   flight and writes the same outputs (see the `external` module).
+//! - `--vehicles sitl --mavlink-base-port P --spawn-enu X,Y,Z ...`: only simulated
+//!   PX4-style vehicles standing on the ground, no world and no Zenoh — the stand-in for
+//!   PX4 SITL instances in tests (see `vehicle::sitl`).
+//!
 //! With `--spawn-agents --controller NAME` it starts one `agent` process per drone
 //! (the `agent` binary beside its own executable) and stops them at the end; the
 //! metrics table / JSON and `--out` files are those of `trainer eval`.
 
 mod agents;
+mod external;
 mod sim;
 mod vehicle;
 
@@ -41,6 +50,19 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
+
+/// Where the drones' dynamics come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Vehicles {
+    /// Starling's model flies them (in-process physics; with `--mavlink-base-port` as
+    /// PX4-style MAVLink vehicles).
+    Model,
+    /// Real autopilots fly them through `bridge-mavlink`: the world without dynamics.
+    External,
+    /// Only simulated PX4-style vehicles on the ground (the PX4 SITL stand-in): no world,
+    /// no Zenoh.
+    Sitl,
+}
 
 /// Starling simulation server.
 #[derive(Debug, Parser, Clone)]
@@ -134,6 +156,24 @@ pub struct Args {
     /// MAVLink mode: disarm a vehicle armed but not flying for this long (s); 0 = never.
     #[arg(long, default_value_t = 10.0)]
     pub auto_disarm_s: f64,
+    /// Where the drones' dynamics come from: `model` (default), `external` (real
+    /// autopilots through bridges) or `sitl` (the PX4 SITL stand-in).
+    #[arg(long, value_enum, default_value = "model")]
+    pub vehicles: Vehicles,
+    /// `--vehicles external`: how long to wait for every vehicle to be at its start pose
+    /// before each episode (s); the others then sit the episode out.
+    #[arg(long, default_value_t = 240.0)]
+    pub ready_timeout_s: f64,
+    /// `--vehicles sitl`: vehicle i's spawn point on the ground, swarm ENU frame, m
+    /// (its local NED origin, as PX4's home); one per vehicle, in order.
+    #[arg(long, value_name = "X,Y,Z")]
+    pub spawn_enu: Vec<String>,
+    /// `--vehicles sitl`: write the vehicles' true states (swarm frame) to this CSV.
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
+    /// `--vehicles sitl`: stop after this long (s); default: run until stopped.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -174,10 +214,78 @@ fn main() -> anyhow::Result<()> {
             anyhow::bail!("--wait-agents-s must be ≥ 0, got {}", args.wait_agents_s);
         }
     }
+    match args.vehicles {
+        Vehicles::Model => {}
+        Vehicles::External => {
+            if args.mavlink_base_port.is_some() || args.spawn_agents || args.lockstep {
+                anyhow::bail!(
+                    "--vehicles external flies real autopilots in real time: no --mavlink-base-port, \
+                     --spawn-agents or --lockstep"
+                );
+            }
+            if !(args.ready_timeout_s.is_finite() && args.ready_timeout_s >= 0.0) {
+                anyhow::bail!("--ready-timeout-s must be ≥ 0, got {}", args.ready_timeout_s);
+            }
+        }
+        Vehicles::Sitl => {
+            if args.mavlink_base_port.is_none() {
+                anyhow::bail!("--vehicles sitl needs --mavlink-base-port P");
+            }
+            if let Some(d) = args.duration_s {
+                if !(d.is_finite() && d > 0.0) {
+                    anyhow::bail!("--duration-s must be a positive number, got {d}");
+                }
+            }
+            return run_sitl(&args);
+        }
+    }
+    if args.vehicles != Vehicles::Sitl
+        && (!args.spawn_enu.is_empty() || args.truth.is_some() || args.duration_s.is_some())
+    {
+        anyhow::bail!("--spawn-enu, --truth and --duration-s belong to --vehicles sitl");
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
     rt.block_on(sim::run(args))
+}
+
+/// `--vehicles sitl`: the vehicles until Ctrl-C, SIGTERM or `--duration-s`.
+fn run_sitl(args: &Args) -> anyhow::Result<()> {
+    let mut scenario =
+        flock::scenario::Scenario::load(&args.scenario).map_err(anyhow::Error::new)?;
+    if let Some(n) = args.agents {
+        scenario = scenario
+            .with_agents(n)
+            .map_err(|e| anyhow::anyhow!("--agents {n}: {e}"))?;
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    let s2 = std::sync::Arc::clone(&stop);
+    rt.spawn(async move {
+        let term = async {
+            #[cfg(unix)]
+            {
+                if let Ok(mut t) =
+                    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                {
+                    t.recv().await;
+                }
+            }
+            #[cfg(not(unix))]
+            std::future::pending::<()>().await;
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {},
+            _ = term => {},
+        }
+        s2.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    vehicle::sitl::run(args, &scenario, stop)
 }

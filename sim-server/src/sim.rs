@@ -245,7 +245,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let a2 = args.clone();
     let sh = Arc::clone(&shared);
     let outcome = tokio::task::spawn_blocking(move || {
-        if a2.mavlink_base_port.is_some() {
+        if a2.vehicles == crate::Vehicles::External {
+            crate::external::serve(&sess, &keys, &sc, &a2, &sh)
+        } else if a2.mavlink_base_port.is_some() {
             crate::vehicle::serve::serve(&sess, &keys, &sc, &a2, &sh)
         } else {
             serve(&sess, &keys, &sc, &a2, &sh)
@@ -319,6 +321,7 @@ pub(crate) fn publish_tick(
                     s.angular_velocity_flu.y,
                     s.angular_velocity_flu.z,
                 ],
+                stamp_s: wire::unix_now_s(),
             });
     }
     for (cell, states) in by_cell {
@@ -669,7 +672,9 @@ fn report(args: &Args, scenario: &Scenario, o: &RunOutcome, rejected: u64) -> an
     lat.sort_by(f64::total_cmp);
     let ms = |v: Option<f64>| v.map(|x| x * 1e3);
     let runtime = serde_json::json!({
-        "mode": if args.mavlink_base_port.is_some() {
+        "mode": if args.vehicles == crate::Vehicles::External {
+            "external"
+        } else if args.mavlink_base_port.is_some() {
             "mavlink"
         } else if args.realtime {
             "realtime"

@@ -5,12 +5,13 @@ An independent peer for tests/tests/zenoh_interop.rs: it uses the eclipse-zenoh 
 package (1.x) and decodes StateBatchMsg payloads from the byte layout documented in
 wire/src/codec.rs (written from that documentation, not from the Rust code):
 
-    header      "<2sBB"          magic b"ST", version 1, kind (1 = StateBatchMsg)
+    header      "<2sBB"          magic b"ST", version 2, kind (1 = StateBatchMsg)
     batch       "<2sBBIQdiiI"    header, episode u32, tick u64, time_s f64,
                                  cell cx i32, cell cy i32, n u32      (36 bytes)
-    n x drone   "<IB3d3d4d3d"    id u32, flying u8, position_enu_m 3 f64,
+    n x drone   "<IB3d3d4d3dd"   id u32, flying u8, position_enu_m 3 f64,
                                  velocity_enu_m_s 3 f64, attitude_wxyz 4 f64,
-                                 angular_velocity_flu_rad_s 3 f64     (109 bytes)
+                                 angular_velocity_flu_rad_s 3 f64,
+                                 stamp_s f64 (UNIX time, s)            (117 bytes)
 
 It connects as a peer to exactly one endpoint (multicast scouting and gossip off, listening
 on nothing), waits until the sim-server's liveliness token is visible (so its own
@@ -20,7 +21,7 @@ first batch of a later tick and prints one JSON object on stdout:
 
     {"encodings": [...], "batches": [{"key", "episode", "tick", "time_s", "cell",
       "states": [{"id", "flying", "position_enu_m", "velocity_enu_m_s",
-                  "attitude_wxyz", "angular_velocity_flu_rad_s"}]}]}
+                  "attitude_wxyz", "angular_velocity_flu_rad_s", "stamp_s"}]}]}
 
 Exit status 0 on success, 2 on a timeout, 3 on a payload that does not decode.
 """
@@ -35,9 +36,9 @@ import time
 import zenoh
 
 BATCH = struct.Struct("<2sBBIQdiiI")
-DRONE = struct.Struct("<IB3d3d4d3d")
+DRONE = struct.Struct("<IB3d3d4d3dd")
 MAGIC = b"ST"
-VERSION = 1
+VERSION = 2
 KIND_STATE_BATCH = 1
 
 
@@ -67,6 +68,7 @@ def decode_batch(buf: bytes) -> dict:
                 "velocity_enu_m_s": list(d[5:8]),
                 "attitude_wxyz": list(d[8:12]),
                 "angular_velocity_flu_rad_s": list(d[12:15]),
+                "stamp_s": d[15],
             }
         )
     return {

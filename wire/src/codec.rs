@@ -4,7 +4,7 @@
 //!
 //! Every payload is little-endian, with no padding and no alignment:
 //!
-//! - a 4-byte header: magic `b"ST"`, the version byte [`WIRE_VERSION`] (= 1), the kind byte of
+//! - a 4-byte header: magic `b"ST"`, the version byte [`WIRE_VERSION`] (= 2), the kind byte of
 //!   the message type ([`WireMsg::KIND`]);
 //! - then the fields in declaration order: `u32`/`u64`/`i32` little-endian, `f64` little-endian
 //!   IEEE-754 (always finite), `bool` as one byte 0/1, `Option<u32>` as a flag byte (0 = `None`,
@@ -20,10 +20,10 @@
 //! | offset | size | type | field |
 //! |---|---|---|---|
 //! | 0 | 2 | bytes | magic `b"ST"` (0x53 0x54) |
-//! | 2 | 1 | u8 | version = 1 |
+//! | 2 | 1 | u8 | version = 2 |
 //! | 3 | 1 | u8 | kind: 1 `StateBatchMsg`, 2 `ScanMsg`, 3 `SetpointMsg`, 4 `EventMsg`, 5 `MissionMsg`, 6 `ClockMsg`, 7 `CommandMsg` |
 //!
-//! ## `StateBatchMsg` (kind 1) — `"<2sBBIQdiiI"` (36 bytes) then n × `"<IB3d3d4d3d"` (109 bytes)
+//! ## `StateBatchMsg` (kind 1) — `"<2sBBIQdiiI"` (36 bytes) then n × `"<IB3d3d4d3dd"` (117 bytes)
 //!
 //! | offset | size | type | field |
 //! |---|---|---|---|
@@ -33,9 +33,9 @@
 //! | 24 | 4 | i32 | `cell.0` (cx) |
 //! | 28 | 4 | i32 | `cell.1` (cy) |
 //! | 32 | 4 | u32 | n = number of states |
-//! | 36 + 109·i | 109 | drone | `states[i]`, below |
+//! | 36 + 117·i | 117 | drone | `states[i]`, below |
 //!
-//! One drone (`DroneStateMsg`), offsets inside its 109 bytes:
+//! One drone (`DroneStateMsg`), offsets inside its 117 bytes:
 //!
 //! | offset | size | type | field |
 //! |---|---|---|---|
@@ -45,8 +45,9 @@
 //! | 29 | 24 | 3 × f64 | `velocity_enu_m_s` |
 //! | 53 | 32 | 4 × f64 | `attitude_wxyz` (w, x, y, z; body FLU → world ENU; unit norm) |
 //! | 85 | 24 | 3 × f64 | `angular_velocity_flu_rad_s` |
+//! | 109 | 8 | f64 | `stamp_s` (UNIX time of the measurement, s) |
 //!
-//! Total `36 + 109·n` bytes.
+//! Total `36 + 117·n` bytes.
 //!
 //! ## `ScanMsg` (kind 2) — `"<2sBBIQII"` (24 bytes) then `f"<{n}d"`
 //!
@@ -91,7 +92,7 @@
 //! | 4 | 4 | u32 | `episode` |
 //! | 8 | 8 | u64 | `tick` |
 //! | 16 | 4 | u32 | `id` |
-//! | 20 | 1 | u8 | `kind`, code of [`EventKindMsg`] (0 `Arrival` … 13 `ModeChanged`) |
+//! | 20 | 1 | u8 | `kind`, code of [`EventKindMsg`] (0 `Arrival` … 14 `Ready`) |
 //! | 21 | 1 | u8 | `other` flag (0 = none, 1 = some) |
 //! | 22 | 4 | u32 | `other` drone id (0 when none) |
 //! | 26 | 24 | 3 × f64 | `position_enu_m` |
@@ -132,12 +133,13 @@
 //! ```python
 //! import struct
 //! HDR = struct.Struct("<2sBBIQdiiI")      # StateBatchMsg fixed part, 36 bytes
-//! DRONE = struct.Struct("<IB3d3d4d3d")    # one drone, 109 bytes
+//! DRONE = struct.Struct("<IB3d3d4d3dd")   # one drone, 117 bytes
 //! magic, version, kind, episode, tick, time_s, cx, cy, n = HDR.unpack_from(buf, 0)
-//! assert (magic, version, kind) == (b"ST", 1, 1)
+//! assert (magic, version, kind) == (b"ST", 2, 1)
 //! for i in range(n):
 //!     d = DRONE.unpack_from(buf, HDR.size + i * DRONE.size)
 //!     drone_id, flying, pos, vel, att_wxyz, rates = d[0], d[1], d[2:5], d[5:8], d[8:12], d[12:15]
+//!     stamp_s = d[15]
 //! ```
 //!
 //! # Validation
@@ -155,15 +157,15 @@
 //! # Zenoh encoding
 //!
 //! Every put carries [`encoding()`]: zenoh's predefined `application/octet-stream` with the
-//! schema `starling-v1`, written [`ENCODING`] as a string. The predefined id keeps the header
+//! schema `starling-v2`, written [`ENCODING`] as a string. The predefined id keeps the header
 //! small on the wire; Python builds the same value with
-//! `zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("starling-v1")`.
+//! `zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("starling-v2")`.
 //!
 //! ```
 //! use wire::{ClockMsg, ClockPhase, WireMsg};
 //! let clock = ClockMsg { episode: 3, tick: 120, time_s: 2.4, phase: ClockPhase::Running };
 //! let bytes = clock.to_bytes();
-//! assert_eq!(&bytes[..4], b"ST\x01\x06");
+//! assert_eq!(&bytes[..4], b"ST\x02\x06");
 //! assert_eq!(bytes.len(), 25);
 //! assert_eq!(ClockMsg::decode(&bytes).unwrap(), clock);
 //! ```
@@ -177,7 +179,7 @@ use crate::msg::{
 use crate::DecodeError;
 
 /// Version byte of this layout.
-pub const WIRE_VERSION: u8 = 1;
+pub const WIRE_VERSION: u8 = 2;
 
 /// The two magic bytes that start every payload.
 pub const MAGIC: [u8; 2] = *b"ST";
@@ -189,13 +191,13 @@ pub const HEADER_LEN: usize = 4;
 pub const QUATERNION_NORM_TOLERANCE: f64 = 1e-6;
 
 /// Size of one encoded [`DroneStateMsg`] inside a [`StateBatchMsg`].
-pub const DRONE_STATE_LEN: usize = 4 + 1 + 3 * 8 + 3 * 8 + 4 * 8 + 3 * 8;
+pub const DRONE_STATE_LEN: usize = 4 + 1 + 3 * 8 + 3 * 8 + 4 * 8 + 3 * 8 + 8;
 
 /// Schema part of [`encoding()`].
-pub const ENCODING_SCHEMA: &str = "starling-v1";
+pub const ENCODING_SCHEMA: &str = "starling-v2";
 
 /// [`encoding()`] as a string (`zenoh::bytes::Encoding::from(ENCODING) == encoding()`).
-pub const ENCODING: &str = "application/octet-stream;starling-v1";
+pub const ENCODING: &str = "application/octet-stream;starling-v2";
 
 /// The zenoh encoding set on every put of a wire message.
 pub fn encoding() -> Encoding {
@@ -526,6 +528,7 @@ fn put_drone(out: &mut Vec<u8>, d: &DroneStateMsg) {
     put_f64s(out, &d.velocity_enu_m_s);
     put_f64s(out, &d.attitude_wxyz);
     put_f64s(out, &d.angular_velocity_flu_rad_s);
+    put_f64(out, d.stamp_s);
 }
 
 fn read_drone(r: &mut Reader<'_>) -> Result<DroneStateMsg, DecodeError> {
@@ -536,6 +539,7 @@ fn read_drone(r: &mut Reader<'_>) -> Result<DroneStateMsg, DecodeError> {
         velocity_enu_m_s: r.f64s("states.velocity_enu_m_s")?,
         attitude_wxyz: r.unit_quaternion("states.attitude_wxyz")?,
         angular_velocity_flu_rad_s: r.f64s("states.angular_velocity_flu_rad_s")?,
+        stamp_s: r.f64("states.stamp_s")?,
     })
 }
 

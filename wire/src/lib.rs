@@ -22,13 +22,14 @@
 //!     velocity_enu_m_s: [1.0, 0.0, 0.0],
 //!     attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
 //!     angular_velocity_flu_rad_s: [0.0; 3],
+//!     stamp_s: wire::unix_now_s(),
 //! };
 //! let cell = cells::cell_of(drone.position_enu_m[0], drone.position_enu_m[1], 20.0);
 //! let batch = StateBatchMsg { episode: 0, tick: 1, time_s: 0.02, cell, states: vec![drone] };
 //! let key = keys.cell_state(cell.0, cell.1);
 //! assert_eq!(key, "starling/demo/cell/0/-1/state");
 //! let bytes = batch.to_bytes(); // put with `.encoding(wire::encoding())`
-//! assert_eq!(bytes.len(), 36 + 109);
+//! assert_eq!(bytes.len(), 36 + 117);
 //! assert_eq!(StateBatchMsg::decode(&bytes).unwrap(), batch);
 //! ```
 
@@ -50,3 +51,11 @@ pub use msg::{
     MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, YawMsg, READY_TICK,
 };
 pub use session::{free_tcp_port, free_udp_ports, parse_endpoint, Mode, SessionOptions};
+
+/// The wall clock now, UNIX time in seconds (for [`DroneStateMsg::stamp_s`]); 0 if the system
+/// clock is before 1970.
+pub fn unix_now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}

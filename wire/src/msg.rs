@@ -23,6 +23,11 @@ pub struct DroneStateMsg {
     pub attitude_wxyz: [f64; 4],
     /// Body angular velocity in the body FLU frame, rad/s.
     pub angular_velocity_flu_rad_s: [f64; 3],
+    /// When the state was measured, UNIX time in seconds: the publisher's best estimate of the
+    /// measurement time (the sim-server's wall clock when it publishes a simulated state; for a
+    /// bridge, the autopilot's own timestamp of the message mapped to UNIX time). Consumers
+    /// judge staleness as `now − stamp_s`. Finite (checked on decode).
+    pub stamp_s: f64,
 }
 
 /// The states of the drones inside one spatial cell at one tick
@@ -184,6 +189,8 @@ coded_enum! {
         Disarmed = 12,
         /// (13) Flight mode changed (bridge).
         ModeChanged = 13,
+        /// (14) At its start pose for the coming episode, holding, ready (bridge).
+        Ready = 14,
     }
 }
 

@@ -42,14 +42,16 @@ fn drone() -> impl Strategy<Value = DroneStateMsg> {
         vec3(),
         unit_quaternion(),
         vec3(),
+        finite(),
     )
-        .prop_map(|(id, flying, p, v, q, w)| DroneStateMsg {
+        .prop_map(|(id, flying, p, v, q, w, t)| DroneStateMsg {
             id,
             flying,
             position_enu_m: p,
             velocity_enu_m_s: v,
             attitude_wxyz: q,
             angular_velocity_flu_rad_s: w,
+            stamp_s: t,
         })
 }
 
@@ -290,7 +292,7 @@ proptest! {
     #[test]
     fn state_batch_codec(msg in batch()) {
         check_codec(&msg)?;
-        prop_assert_eq!(msg.to_bytes().len(), 36 + 109 * msg.states.len());
+        prop_assert_eq!(msg.to_bytes().len(), 36 + 117 * msg.states.len());
     }
 
     #[test]
@@ -382,6 +384,7 @@ fn sample_drone(id: u32) -> DroneStateMsg {
         velocity_enu_m_s: [0.5, 0.0, -0.125],
         attitude_wxyz: [h, 0.0, 0.0, h],
         angular_velocity_flu_rad_s: [0.01, -0.02, 0.03],
+        stamp_s: 1_767_225_600.125 + f64::from(id),
     }
 }
 
@@ -399,7 +402,7 @@ fn sample_batch() -> StateBatchMsg {
 #[test]
 fn state_batch_layout_by_hand() {
     let msg = sample_batch();
-    let mut want: Vec<u8> = vec![0x53, 0x54, 0x01, 0x01];
+    let mut want: Vec<u8> = vec![0x53, 0x54, 0x02, 0x01];
     want.extend_from_slice(&7u32.to_le_bytes());
     want.extend_from_slice(&[8, 7, 6, 5, 4, 3, 2, 1]);
     want.extend_from_slice(&12.34f64.to_le_bytes());
@@ -417,21 +420,27 @@ fn state_batch_layout_by_hand() {
             .chain(&d.velocity_enu_m_s)
             .chain(&d.attitude_wxyz)
             .chain(&d.angular_velocity_flu_rad_s)
+            .chain(std::iter::once(&d.stamp_s))
         {
             want.extend_from_slice(&v.to_le_bytes());
         }
-        assert_eq!(want.len() - start, 109);
+        assert_eq!(want.len() - start, 117);
     }
     let got = msg.to_bytes();
     assert_eq!(got, want);
-    // Spot-check documented offsets: second drone's id at 36 + 109, its flying byte after it,
-    // and its attitude w at 36 + 109 + 53.
-    assert_eq!(&got[145..149], &9u32.to_le_bytes());
-    assert_eq!(got[149], 0);
+    // Spot-check documented offsets: second drone's id at 36 + 117, its flying byte after it,
+    // its attitude w at 36 + 117 + 53 and its stamp at 36 + 117 + 109.
+    assert_eq!(&got[153..157], &9u32.to_le_bytes());
+    assert_eq!(got[157], 0);
     assert_eq!(
-        &got[145 + 53..145 + 61],
+        &got[153 + 53..153 + 61],
         &std::f64::consts::FRAC_1_SQRT_2.to_le_bytes()
     );
+    assert_eq!(
+        &got[153 + 109..153 + 117],
+        &1_767_225_609.125f64.to_le_bytes()
+    );
+    assert_eq!(got.len(), 36 + 2 * 117);
     assert_eq!(StateBatchMsg::decode(&want).unwrap(), msg);
 }
 
@@ -444,13 +453,13 @@ fn small_messages_layout_by_hand() {
     };
     assert_eq!(
         cmd.to_bytes(),
-        [0x53, 0x54, 1, 7, 1, 0x0D, 0x0C, 0x0B, 0x0A, 4]
+        [0x53, 0x54, 2, 7, 1, 0x0D, 0x0C, 0x0B, 0x0A, 4]
     );
     let all = CommandMsg {
         target: None,
         command: CommandKindMsg::Arm,
     };
-    assert_eq!(all.to_bytes(), [0x53, 0x54, 1, 7, 0, 0, 0, 0, 0, 0]);
+    assert_eq!(all.to_bytes(), [0x53, 0x54, 2, 7, 0, 0, 0, 0, 0, 0]);
 
     // ClockMsg: "<2sBBIQdB".
     let clock = ClockMsg {
@@ -459,7 +468,7 @@ fn small_messages_layout_by_hand() {
         time_s: 0.5,
         phase: ClockPhase::Shutdown,
     };
-    let mut want = vec![0x53, 0x54, 1, 6, 1, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0];
+    let mut want = vec![0x53, 0x54, 2, 6, 1, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0];
     want.extend_from_slice(&0.5f64.to_le_bytes());
     want.push(2);
     assert_eq!(clock.to_bytes(), want);
@@ -475,7 +484,7 @@ fn small_messages_layout_by_hand() {
         },
     };
     let mut want = vec![
-        0x53, 0x54, 1, 3, 3, 0, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 5, 0, 0, 0, 0,
+        0x53, 0x54, 2, 3, 3, 0, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 5, 0, 0, 0, 0,
     ];
     for v in [1.0f64, 2.0, 3.0] {
         want.extend_from_slice(&v.to_le_bytes());
@@ -494,7 +503,7 @@ fn small_messages_layout_by_hand() {
         position_enu_m: [0.0, 0.0, 1.0],
     };
     let mut want = vec![
-        0x53, 0x54, 1, 4, 0, 0, 0, 0, 9, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0,
+        0x53, 0x54, 2, 4, 0, 0, 0, 0, 9, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0,
     ];
     want.extend_from_slice(&[2, 1, 2, 0, 0, 0]);
     for v in [0.0f64, 0.0, 1.0] {
@@ -512,7 +521,7 @@ fn small_messages_layout_by_hand() {
         scenario_toml: "a=1".into(),
         airframe_toml: "é".into(),
     };
-    let mut want = vec![0x53, 0x54, 1, 5, 1, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0];
+    let mut want = vec![0x53, 0x54, 2, 5, 1, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0];
     want.extend_from_slice(&[3, 0, 0, 0, 50, 0, 0, 0, 1]);
     want.extend_from_slice(&[3, 0, 0, 0, b'a', b'=', b'1']);
     want.extend_from_slice(&[2, 0, 0, 0, 0xC3, 0xA9]);
@@ -525,7 +534,7 @@ fn small_messages_layout_by_hand() {
         id: 2,
         rays_m: vec![4.0, 8.5],
     };
-    let mut want = vec![0x53, 0x54, 1, 2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0];
+    let mut want = vec![0x53, 0x54, 2, 2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0];
     want.extend_from_slice(&[2, 0, 0, 0, 2, 0, 0, 0]);
     want.extend_from_slice(&4.0f64.to_le_bytes());
     want.extend_from_slice(&8.5f64.to_le_bytes());
@@ -540,7 +549,7 @@ fn put_f64_at(bytes: &mut [u8], offset: usize, v: f64) {
 fn non_finite_is_rejected_naming_the_field() {
     let batch = sample_batch().to_bytes();
     let mut cases: Vec<(usize, &str)> = vec![(16, "time_s")];
-    for base in [36, 36 + 109] {
+    for base in [36, 36 + 117] {
         for k in 0..3 {
             cases.push((base + 5 + 8 * k, "states.position_enu_m"));
             cases.push((base + 29 + 8 * k, "states.velocity_enu_m_s"));
@@ -549,8 +558,9 @@ fn non_finite_is_rejected_naming_the_field() {
         for k in 0..4 {
             cases.push((base + 53 + 8 * k, "states.attitude_wxyz"));
         }
+        cases.push((base + 109, "states.stamp_s"));
     }
-    assert_eq!(cases.len(), 1 + 2 * 13);
+    assert_eq!(cases.len(), 1 + 2 * 14);
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
         for &(offset, field) in &cases {
             let mut b = batch.clone();
@@ -694,7 +704,7 @@ fn huge_counts_are_rejected_before_allocating() {
         Err(DecodeError::Truncated {
             message: "StateBatchMsg",
             field: "states",
-            needed: u32::MAX as usize * 109,
+            needed: u32::MAX as usize * 117,
             available: 0,
         })
     );
@@ -706,8 +716,8 @@ fn huge_counts_are_rejected_before_allocating() {
         Err(DecodeError::Truncated {
             message: "StateBatchMsg",
             field: "states",
-            needed: 327,
-            available: 218,
+            needed: 351,
+            available: 234,
         })
     );
 
@@ -773,13 +783,13 @@ fn invalid_bools_tags_and_utf8() {
     .to_bytes();
     assert_eq!(ev[20], 13);
     let mut b = ev.clone();
-    b[20] = 14;
+    b[20] = 15;
     assert_eq!(
         EventMsg::decode(&b),
         Err(DecodeError::UnknownTag {
             message: "EventMsg",
             field: "kind",
-            tag: 14
+            tag: 15
         })
     );
     let mut b = ev.clone();
@@ -946,9 +956,19 @@ fn wrong_message_type_and_peek() {
         })
     ));
     assert!(matches!(
-        peek_kind(b"ST\x02\x01"),
-        Err(DecodeError::WrongVersion { got: 2, .. })
+        peek_kind(b"ST\x03\x01"),
+        Err(DecodeError::WrongVersion { got: 3, .. })
     ));
+    // A version-1 payload (before `stamp_s`) is refused, not misread.
+    assert!(matches!(
+        peek_kind(b"ST\x01\x01"),
+        Err(DecodeError::WrongVersion {
+            got: 1,
+            expected: 2,
+            ..
+        })
+    ));
+    assert_eq!(peek_kind(b"ST\x02\x01"), Ok(1));
     let kinds = [
         StateBatchMsg::KIND,
         ScanMsg::KIND,
@@ -982,7 +1002,7 @@ fn error_messages_name_message_and_field() {
     b[2] = 9;
     let msg = StateBatchMsg::decode(&b).unwrap_err().to_string();
     assert!(
-        msg.contains("version 9") && msg.contains("version 1"),
+        msg.contains("version 9") && msg.contains("version 2"),
         "{msg}"
     );
 }
@@ -990,12 +1010,13 @@ fn error_messages_name_message_and_field() {
 #[test]
 fn event_and_enum_codes_are_stable() {
     let codes: Vec<u8> = EventKindMsg::ALL.iter().map(|k| k.code()).collect();
-    assert_eq!(codes, (0..14).collect::<Vec<u8>>());
+    assert_eq!(codes, (0..15).collect::<Vec<u8>>());
     assert_eq!(
         EventKindMsg::from_code(2),
         Some(EventKindMsg::CollisionDrone)
     );
-    assert_eq!(EventKindMsg::from_code(14), None);
+    assert_eq!(EventKindMsg::from_code(14), Some(EventKindMsg::Ready));
+    assert_eq!(EventKindMsg::from_code(15), None);
     assert_eq!(ClockPhase::Shutdown.code(), 2);
     assert_eq!(CommandKindMsg::Land.code(), 4);
     assert_eq!(CommandKindMsg::ALL.len(), 5);
@@ -1011,6 +1032,6 @@ fn zenoh_encoding() {
         &zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM
     ));
     assert!(!wire::is_wire_encoding(
-        &zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema("starling-v2")
+        &zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema("starling-v1")
     ));
 }

@@ -36,6 +36,7 @@ fn batch() -> StateBatchMsg {
                 velocity_enu_m_s: [1.0, -0.5, 0.25],
                 attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
                 angular_velocity_flu_rad_s: [0.0, 0.1, -0.1],
+                stamp_s: 1_767_225_600.5,
             })
             .collect(),
     }

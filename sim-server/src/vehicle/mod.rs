@@ -20,4 +20,5 @@
 pub mod link;
 pub mod px4;
 pub mod serve;
+pub mod sitl;
 pub mod telemetry;

@@ -75,7 +75,7 @@ pub fn vehicle_config(args: &Args, scenario: &Scenario) -> anyhow::Result<Vehicl
 }
 
 /// The vehicles of a run and their receive threads (stopped on drop).
-struct Fleet {
+pub(crate) struct Fleet {
     links: Vec<Arc<Link>>,
     vehicles: Vec<Arc<Mutex<Px4Vehicle>>>,
     stop: Arc<AtomicBool>,
@@ -83,8 +83,66 @@ struct Fleet {
 }
 
 impl Fleet {
-    fn vehicle(&self, i: usize) -> MutexGuard<'_, Px4Vehicle> {
+    /// Drone i as MAVLink system i + 1 sending to udp 127.0.0.1:(base + i), each with its
+    /// receive thread (time in seconds since `epoch`).
+    pub(crate) fn open(
+        n: usize,
+        base: u16,
+        key: Option<[u8; 32]>,
+        cfg: &VehicleConfig,
+        epoch: Instant,
+    ) -> anyhow::Result<Fleet> {
+        if n > 254 {
+            anyhow::bail!("MAVLink mode: at most 254 drones (system ids 1..=254), got {n}");
+        }
+        let mut fleet = Fleet {
+            links: Vec::with_capacity(n),
+            vehicles: Vec::with_capacity(n),
+            stop: Arc::new(AtomicBool::new(false)),
+            threads: Vec::with_capacity(n),
+        };
+        for i in 0..n {
+            let sysid = (i + 1) as u8;
+            let port = u16::try_from(usize::from(base) + i)
+                .map_err(|_| anyhow!("--mavlink-base-port {base} + drone {i} exceeds 65535"))?;
+            let target = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
+            let l = Arc::new(
+                Link::bind(sysid, target, key)
+                    .with_context(|| format!("binding the UDP socket of vehicle {i}"))?,
+            );
+            let v = Arc::new(Mutex::new(Px4Vehicle::new(sysid, cfg.clone(), 0.0)));
+            let t = link::spawn_receiver(
+                Arc::clone(&l),
+                Arc::clone(&v),
+                epoch,
+                Arc::clone(&fleet.stop),
+            )
+            .context("starting a MAVLink receive thread")?;
+            eprintln!(
+                "sim-server: drone {i} is MAVLink system {sysid} on udp {} -> {target}",
+                l.local_addr().context("socket address")?
+            );
+            fleet.links.push(l);
+            fleet.vehicles.push(v);
+            fleet.threads.push(t);
+        }
+        Ok(fleet)
+    }
+
+    pub(crate) fn vehicle(&self, i: usize) -> MutexGuard<'_, Px4Vehicle> {
         self.vehicles[i].lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub(crate) fn send(&self, i: usize, msgs: &[mav::mavlink::dialects::common::MavMessage]) {
+        self.links[i].send(msgs);
+    }
+
+    /// Frames dropped by the links (undecodable, unsigned or wrongly signed).
+    pub(crate) fn dropped_frames(&self) -> u64 {
+        self.links
+            .iter()
+            .map(|l| l.dropped.load(Ordering::Relaxed))
+            .sum()
     }
 }
 
@@ -109,7 +167,7 @@ fn view_of(env: &Env, i: usize) -> DroneView {
 
 /// Sleeps until `next` (then advances it by `period`); counts a missed deadline when the
 /// loop is already late.
-fn pace(next: &mut Instant, period: Duration, missed: &mut u64) {
+pub(crate) fn pace(next: &mut Instant, period: Duration, missed: &mut u64) {
     *next += period;
     let now = Instant::now();
     if *next > now {
@@ -138,41 +196,8 @@ pub fn serve(
         .map(link::read_signing_key)
         .transpose()?;
     let cfg = vehicle_config(args, scenario)?;
-    if n > 254 {
-        anyhow::bail!("MAVLink mode: at most 254 drones (system ids 1..=254), got {n}");
-    }
     let epoch = Instant::now();
-    let mut fleet = Fleet {
-        links: Vec::with_capacity(n),
-        vehicles: Vec::with_capacity(n),
-        stop: Arc::new(AtomicBool::new(false)),
-        threads: Vec::with_capacity(n),
-    };
-    for i in 0..n {
-        let sysid = (i + 1) as u8;
-        let port = u16::try_from(usize::from(base) + i)
-            .map_err(|_| anyhow!("--mavlink-base-port {base} + drone {i} exceeds 65535"))?;
-        let target = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
-        let l = Arc::new(
-            Link::bind(sysid, target, key)
-                .with_context(|| format!("binding the UDP socket of vehicle {i}"))?,
-        );
-        let v = Arc::new(Mutex::new(Px4Vehicle::new(sysid, cfg.clone(), 0.0)));
-        let t = link::spawn_receiver(
-            Arc::clone(&l),
-            Arc::clone(&v),
-            epoch,
-            Arc::clone(&fleet.stop),
-        )
-        .context("starting a MAVLink receive thread")?;
-        eprintln!(
-            "sim-server: drone {i} is MAVLink system {sysid} on udp {} -> {target}",
-            l.local_addr().context("socket address")?
-        );
-        fleet.links.push(l);
-        fleet.vehicles.push(v);
-        fleet.threads.push(t);
-    }
+    let fleet = Fleet::open(n, base, key, &cfg, epoch)?;
 
     let (scenario_toml, airframe_toml) = scenario.to_toml();
     let period = Duration::from_secs_f64(scenario.control_dt_s());
@@ -348,11 +373,7 @@ pub fn serve(
     publish_shutdown(session, keys, args.episodes)?;
     let mut extra = BTreeMap::new();
     let ignored: u64 = (0..n).map(|i| fleet.vehicle(i).ignored_setpoints()).sum();
-    let dropped: u64 = fleet
-        .links
-        .iter()
-        .map(|l| l.dropped.load(Ordering::Relaxed))
-        .sum();
+    let dropped = fleet.dropped_frames();
     extra.insert("mavlink_base_port".to_string(), serde_json::json!(base));
     extra.insert(
         "mavlink_ignored_setpoints".to_string(),

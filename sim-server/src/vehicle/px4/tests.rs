@@ -3,8 +3,11 @@
 //! = 1.0 s, COM_DISARM_PRFLT = 10 s, > 2 Hz for > 1 s before OFFBOARD).
 
 use super::*;
+use mav::masks;
 use mav::mavlink::dialects::common::{
-    MavAutopilot, MavType, PositionTargetTypemask, COMMAND_LONG_DATA,
+    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavResult, MavType,
+    PositionTargetTypemask, COMMAND_ACK_DATA, COMMAND_LONG_DATA, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 
 const GCS: u8 = 255;

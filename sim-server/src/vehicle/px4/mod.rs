@@ -60,17 +60,11 @@
 
 use std::collections::BTreeMap;
 
-use mav::frames::{
-    attitude_enu_flu_to_ned_frd, attitude_ned_frd_to_enu_flu, ned_to_enu, quaternion_from_wxyz,
-};
-use mav::masks;
+use mav::frames::{attitude_enu_flu_to_ned_frd, attitude_ned_frd_to_enu_flu, ned_to_enu};
 use mav::mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavCmd, MavFrame, MavLandedState, MavMessage, MavModeFlag,
-    MavParamType, MavResult, MavSeverity, MavState, COMMAND_ACK_DATA, MESSAGE_INTERVAL_DATA,
-    PARAM_VALUE_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
-    STATUSTEXT_DATA,
+    MavLandedState, MavMessage, MavModeFlag, MavSeverity, MavState, STATUSTEXT_DATA,
 };
-use mav::px4::{flags, Px4Mode};
+use mav::px4::Px4Mode;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::telemetry::{self, Snapshot};
@@ -129,6 +123,13 @@ pub const STREAM_MIN_DURATION_S: f64 = 1.0;
 pub const POSITION_GAIN_PER_S: f64 = 1.0;
 /// Speed limit (m/s) of the position hold (LOITER, failsafe).
 pub const HOLD_MAX_SPEED_M_S: f64 = 1.0;
+/// Ground start: a position setpoint this high (m above the vehicle's origin) lifts it off.
+pub const LIFT_OFF_HEIGHT_M: f64 = 0.5;
+/// AUTO.TAKEOFF climbs at this speed (m/s) to [`TAKEOFF_ALT_M`] above the origin
+/// (PX4's MPC_TKO_SPEED 1.5, MIS_TAKEOFF_ALT 2.5), then holds in AUTO.LOITER.
+pub const TAKEOFF_SPEED_M_S: f64 = 1.5;
+/// See [`TAKEOFF_SPEED_M_S`].
+pub const TAKEOFF_ALT_M: f64 = 2.5;
 
 /// Settings of a vehicle (CLI options of MAVLink mode).
 #[derive(Debug, Clone, PartialEq)]
@@ -329,6 +330,10 @@ impl Px4Vehicle {
         self.mode
     }
     /// Current phase.
+    /// Whether the motors are armed.
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
     pub fn phase(&self) -> Phase {
         self.phase
     }
@@ -344,17 +349,6 @@ impl Px4Vehicle {
     /// addressed to this vehicle's component).
     pub fn ignored_setpoints(&self) -> u64 {
         self.ignored_setpoints
-    }
-
-    /// The setpoint stream is good enough for OFFBOARD at `now_s`: setpoints for more than
-    /// 1 s, never 0.5 s apart, the last one less than 0.5 s ago.
-    pub fn stream_ok(&self, now_s: f64) -> bool {
-        match (self.stream_start_s, self.last_setpoint_s) {
-            (Some(start), Some(last)) => {
-                now_s - last < STREAM_MAX_GAP_S && now_s - start > STREAM_MIN_DURATION_S
-            }
-            _ => false,
-        }
     }
 
     /// A new episode: disarmed, AUTO.LOITER, on the ground, no failsafe. The setpoint
@@ -407,6 +401,62 @@ impl Px4Vehicle {
         self.failsafe_since_s = None;
         self.idle_since_s = None;
     }
+
+    /// Ground start (`sim-server --vehicles sitl`, where the vehicle really stands on the
+    /// ground): whether an armed vehicle on the ground is being told to leave it, i.e. it
+    /// is in OFFBOARD with a climbing velocity (> 0.1 m/s up), a position above
+    /// [`LIFT_OFF_HEIGHT_M`] or an attitude setpoint with more than half the thrust, or in
+    /// AUTO.TAKEOFF.
+    pub fn wants_lift_off(&self) -> bool {
+        if self.phase != Phase::Ground || !self.armed {
+            return false;
+        }
+        match self.mode {
+            Px4Mode::TAKEOFF => true,
+            Px4Mode::OFFBOARD => match self.setpoint {
+                Some(Offboard::VelocityNed(v)) | Some(Offboard::VelocityBody(v)) => v.z < -0.1,
+                Some(Offboard::PositionNed { position, .. }) => -position.z > LIFT_OFF_HEIGHT_M,
+                Some(Offboard::Attitude { thrust, .. }) => thrust > 0.5,
+                None => false,
+            },
+            _ => false,
+        }
+    }
+
+    /// The vehicle left the ground (ground start): the model flies it from now on.
+    pub fn lift_off(&mut self) {
+        if self.phase == Phase::Ground {
+            self.phase = Phase::Air;
+            self.idle_since_s = None;
+        }
+    }
+
+    /// The vehicle touched down (ground start): landed and disarmed, on the ground again,
+    /// ready to be armed for another flight (unlike [`Px4Vehicle::leave`], which takes a
+    /// vehicle out of the episode for good).
+    pub fn touch_down(&mut self) {
+        if self.phase != Phase::Air {
+            return;
+        }
+        self.pending.push(status_text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            "Landing detected",
+        ));
+        if self.armed {
+            self.pending.push(status_text(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Disarmed by landing",
+            ));
+        }
+        self.phase = Phase::Ground;
+        self.armed = false;
+        self.mode = Px4Mode::LOITER;
+        self.failsafe_since_s = None;
+        self.idle_since_s = None;
+        self.hold_enu = None;
+        self.setpoint = None;
+    }
+
 
     fn enter_failsafe(&mut self, now_s: f64) {
         self.mode = Px4Mode::LOITER;
@@ -472,50 +522,6 @@ impl Px4Vehicle {
     pub fn heartbeat(&self) -> MavMessage {
         telemetry::heartbeat(self.mode, self.armed, self.system_status())
     }
-
-    fn params(&self) -> Vec<(&'static str, Param)> {
-        vec![
-            (
-                "COM_DISARM_PRFLT",
-                Param::Real(self.cfg.auto_disarm_s as f32),
-            ),
-            (
-                "COM_OF_LOSS_T",
-                Param::Real(self.cfg.offboard_loss_s as f32),
-            ),
-            ("MAV_SYS_ID", Param::Int(i32::from(self.sysid))),
-            ("MAV_TYPE", Param::Int(2)),
-            (
-                "MPC_LAND_SPEED",
-                Param::Real(self.cfg.land_speed_m_s as f32),
-            ),
-            ("SYS_AUTOSTART", Param::Int(10040)),
-        ]
-    }
-
-    fn param_value(&self, index: usize) -> Option<MavMessage> {
-        let params = self.params();
-        let (name, p) = params.get(index)?;
-        let (param_value, param_type) = match *p {
-            // int32 parameters travel byte-encoded in the float field (PX4).
-            Param::Int(i) => (f32::from_bits(i as u32), MavParamType::MAV_PARAM_TYPE_INT32),
-            Param::Real(x) => (x, MavParamType::MAV_PARAM_TYPE_REAL32),
-        };
-        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value,
-            param_count: params.len() as u16,
-            param_index: index as u16,
-            param_id: param_id(name),
-            param_type,
-        }))
-    }
-
-    fn param_index(&self, name: &[u8]) -> Option<usize> {
-        let end = name.iter().position(|&b| b == 0).unwrap_or(name.len());
-        let name = &name[..end];
-        self.params().iter().position(|(n, _)| n.as_bytes() == name)
-    }
-
     /// Handles one received message from system `src_sys`, component `src_comp`; returns
     /// the replies to send at once (ACKs, requested messages).
     pub fn handle(
@@ -582,190 +588,6 @@ impl Px4Vehicle {
             _ => Vec::new(),
         }
     }
-
-    fn accept_setpoint(&mut self, sp: Offboard, now_s: f64) {
-        if self
-            .last_setpoint_s
-            .is_none_or(|t| now_s - t >= STREAM_MAX_GAP_S)
-        {
-            self.stream_start_s = Some(now_s);
-        }
-        self.last_setpoint_s = Some(now_s);
-        self.setpoint = Some(sp);
-    }
-
-    fn command(
-        &mut self,
-        cmd: MavCmd,
-        p: [f32; 7],
-        src_sys: u8,
-        src_comp: u8,
-        now_s: f64,
-    ) -> Vec<MavMessage> {
-        let mut out = Vec::new();
-        let result = self.run_command(cmd, p, now_s, &mut out);
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: cmd,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: src_sys,
-            target_component: src_comp,
-        });
-        out.insert(0, ack);
-        out
-    }
-
-    #[allow(deprecated)] // GET_MESSAGE_INTERVAL, REQUEST_AUTOPILOT_CAPABILITIES: MAVSDK still sends them
-    fn run_command(
-        &mut self,
-        cmd: MavCmd,
-        p: [f32; 7],
-        now_s: f64,
-        out: &mut Vec<MavMessage>,
-    ) -> MavResult {
-        use MavResult::*;
-        match cmd {
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                let forced = p[1] == FORCE_MAGIC;
-                match p[0].round() as i32 {
-                    1 => {
-                        if self.phase == Phase::Out {
-                            out.push(status_text(
-                                MavSeverity::MAV_SEVERITY_CRITICAL,
-                                "Arming denied: vehicle out of the episode",
-                            ));
-                            return MAV_RESULT_TEMPORARILY_REJECTED;
-                        }
-                        self.arm(now_s);
-                        MAV_RESULT_ACCEPTED
-                    }
-                    0 => {
-                        if self.phase == Phase::Air && self.armed && !forced {
-                            out.push(status_text(
-                                MavSeverity::MAV_SEVERITY_CRITICAL,
-                                "Disarming denied: not landed",
-                            ));
-                            return MAV_RESULT_TEMPORARILY_REJECTED;
-                        }
-                        self.armed = false;
-                        self.idle_since_s = None;
-                        MAV_RESULT_ACCEPTED
-                    }
-                    _ => MAV_RESULT_DENIED,
-                }
-            }
-            MavCmd::MAV_CMD_DO_SET_MODE => {
-                let base = p[0].round() as i64;
-                if base & i64::from(flags::CUSTOM_MODE_ENABLED) == 0 {
-                    return MAV_RESULT_DENIED;
-                }
-                let mode = Px4Mode {
-                    main: p[1].round().clamp(0.0, 255.0) as u8,
-                    sub: p[2].round().clamp(0.0, 255.0) as u8,
-                };
-                self.request_mode(mode, now_s, out)
-            }
-            MavCmd::MAV_CMD_NAV_LAND => self.request_mode(Px4Mode::LAND, now_s, out),
-            MavCmd::MAV_CMD_NAV_TAKEOFF => self.request_mode(Px4Mode::TAKEOFF, now_s, out),
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                let id = p[0].round() as i64;
-                let Some(s) = u32::try_from(id)
-                    .ok()
-                    .and_then(|id| self.streams.get_mut(&id))
-                else {
-                    return MAV_RESULT_DENIED;
-                };
-                let us = p[1];
-                s.interval_s = if us < 0.0 {
-                    None
-                } else if us == 0.0 {
-                    let hz = self.cfg.rates_hz.get(&(id as u32)).copied().unwrap_or(0.0);
-                    (hz > 0.0).then(|| 1.0 / hz)
-                } else {
-                    Some(f64::from(us) * 1e-6)
-                };
-                s.next_due_s = now_s;
-                MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
-                let id = p[0].round() as i64;
-                let Some(s) = u32::try_from(id).ok().and_then(|id| self.streams.get(&id)) else {
-                    return MAV_RESULT_DENIED;
-                };
-                out.push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
-                    interval_us: s.interval_s.map_or(-1, |x| (x * 1e6).round() as i32),
-                    message_id: id as u16,
-                }));
-                MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
-                let id = p[0].round() as i64;
-                match u32::try_from(id)
-                    .ok()
-                    .and_then(|id| self.one_message(id, now_s))
-                {
-                    Some(m) => {
-                        out.push(m);
-                        MAV_RESULT_ACCEPTED
-                    }
-                    None => MAV_RESULT_DENIED,
-                }
-            }
-            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
-                out.push(telemetry::autopilot_version(self.sysid));
-                MAV_RESULT_ACCEPTED
-            }
-            _ => MAV_RESULT_UNSUPPORTED,
-        }
-    }
-
-    fn request_mode(&mut self, mode: Px4Mode, now_s: f64, out: &mut Vec<MavMessage>) -> MavResult {
-        use MavResult::*;
-        if self.phase == Phase::Out {
-            return MAV_RESULT_TEMPORARILY_REJECTED;
-        }
-        match mode {
-            Px4Mode::OFFBOARD => {
-                if self.stream_ok(now_s) && self.setpoint.is_some() {
-                    self.set_mode(mode);
-                    MAV_RESULT_ACCEPTED
-                } else {
-                    out.push(status_text(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Switching to Offboard is currently not available",
-                    ));
-                    MAV_RESULT_TEMPORARILY_REJECTED
-                }
-            }
-            Px4Mode::LOITER | Px4Mode::LAND | Px4Mode::POSCTL => {
-                self.set_mode(mode);
-                MAV_RESULT_ACCEPTED
-            }
-            Px4Mode::TAKEOFF => {
-                // In the air the drone is already above any take-off altitude.
-                self.set_mode(if self.phase == Phase::Air {
-                    Px4Mode::LOITER
-                } else {
-                    Px4Mode::TAKEOFF
-                });
-                MAV_RESULT_ACCEPTED
-            }
-            _ => MAV_RESULT_TEMPORARILY_REJECTED,
-        }
-    }
-
-    fn one_message(&self, id: u32, now_s: f64) -> Option<MavMessage> {
-        if id == ids::AUTOPILOT_VERSION {
-            return Some(telemetry::autopilot_version(self.sysid));
-        }
-        let view = self.last_view?;
-        self.streams
-            .contains_key(&id)
-            .then(|| telemetry::message(id, &self.snapshot(now_s, &view)))
-            .flatten()
-    }
-
     /// One control tick at `now_s` with the drone's current state: runs the timers
     /// (offboard loss, failsafe landing, auto-disarm), returns the messages due now
     /// (heartbeat, telemetry, status texts) and what the model should fly.
@@ -897,81 +719,26 @@ impl Px4Vehicle {
                 let vz = -self.cfg.land_speed_m_s;
                 Control::Velocity(self.hold(view, HOLD_MAX_SPEED_M_S, Some(vz)))
             }
+            Px4Mode::TAKEOFF if view.position_enu.z < TAKEOFF_ALT_M => {
+                Control::Velocity(self.hold(view, HOLD_MAX_SPEED_M_S, Some(TAKEOFF_SPEED_M_S)))
+            }
+            Px4Mode::TAKEOFF => {
+                self.mode = Px4Mode::LOITER;
+                self.hold_enu = None;
+                Control::Velocity(self.hold(view, HOLD_MAX_SPEED_M_S, None))
+            }
             _ => Control::Velocity(self.hold(view, HOLD_MAX_SPEED_M_S, None)),
         }
     }
 }
-
-fn finite3(x: f32, y: f32, z: f32) -> Option<Vector3<f64>> {
-    let v = Vector3::new(f64::from(x), f64::from(y), f64::from(z));
-    v.iter().all(|c| c.is_finite()).then_some(v)
-}
-
-/// The setpoint a SET_POSITION_TARGET_LOCAL_NED commands, if it is one the vehicle flies.
-/// (MAV_FRAME_BODY_NED is deprecated in the dialect but still what PX4 and MAVSDK use for
-/// body velocities.)
-#[allow(deprecated)]
-fn decode_position_target(s: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Option<Offboard> {
-    let mask = s.type_mask.bits();
-    let local = matches!(
-        s.coordinate_frame,
-        MavFrame::MAV_FRAME_LOCAL_NED | MavFrame::MAV_FRAME_LOCAL_OFFSET_NED
-    );
-    let body = matches!(
-        s.coordinate_frame,
-        MavFrame::MAV_FRAME_BODY_NED | MavFrame::MAV_FRAME_BODY_OFFSET_NED
-    );
-    let vel = finite3(s.vx, s.vy, s.vz);
-    if masks::is_velocity_only(mask) {
-        return match (local, body) {
-            (true, _) => vel.map(Offboard::VelocityNed),
-            (_, true) => vel.map(Offboard::VelocityBody),
-            _ => None,
-        };
-    }
-    if !local || s.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
-        return None;
-    }
-    let pos = finite3(s.x, s.y, s.z)?;
-    match mask & 0x1FF {
-        // position only (velocity and acceleration ignored)
-        0x1F8 => Some(Offboard::PositionNed {
-            position: pos,
-            velocity_ff: Vector3::zeros(),
-        }),
-        // position + velocity
-        0x1C0 => Some(Offboard::PositionNed {
-            position: pos,
-            velocity_ff: vel?,
-        }),
-        _ => None,
-    }
-}
-
-/// The setpoint a SET_ATTITUDE_TARGET commands, if it is one the vehicle flies (attitude
-/// and thrust used, a unit quaternion, thrust in 0..1).
-fn decode_attitude_target(s: &SET_ATTITUDE_TARGET_DATA) -> Option<Offboard> {
-    let m = s.type_mask;
-    if m.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-        || m.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
-    {
-        return None;
-    }
-    let q = quaternion_from_wxyz(s.q)?;
-    let thrust = f64::from(s.thrust);
-    if !(0.0..=1.0).contains(&thrust) {
-        return None;
-    }
-    Some(Offboard::Attitude {
-        q_ned_frd: q,
-        thrust,
-    })
-}
-
 /// A HEARTBEAT's `base_mode` as the dialect's flags.
 pub fn base_mode_flags(mode: Px4Mode, armed: bool) -> MavModeFlag {
     MavModeFlag::from_bits_truncate(mode.base_mode(armed))
 }
 
+mod commands;
+mod setpoints;
 #[cfg(test)]
 mod tests;
+
+use setpoints::{decode_attitude_target, decode_position_target};
