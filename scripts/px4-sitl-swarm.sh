@@ -134,7 +134,7 @@ case "$autopilot" in
     ;;
   sim)
     spawn_args=()
-    for s in "${spawns[@]}"; do spawn_args+=(--spawn-enu "$s"); done
+    for s in "${spawns[@]}"; do spawn_args+=("--spawn-enu=$s"); done
     "$bin/sim-server" --vehicles sitl --scenario "$scenario" --agents "$agents" \
       --mavlink-base-port 14540 "${spawn_args[@]}" --truth "$out/truth.csv" \
       >"$logs/vehicles.log" 2>&1 &
@@ -155,7 +155,7 @@ for ((i = 0; i < agents; i++)); do
     px4|sim) link=(--mavlink "udpin:127.0.0.1:$((14540 + i))") ;;
     ardupilot) link=(--autopilot ardupilot --mavlink "tcpout:127.0.0.1:$((5760 + 10 * i))") ;;
   esac
-  "$bin/bridge-mavlink" --uav "$i" "${link[@]}" --origin-enu "${spawns[$i]}" --arm --takeoff-alt 5 \
+  "$bin/bridge-mavlink" --uav "$i" "${link[@]}" "--origin-enu=${spawns[$i]}" --arm --takeoff-alt 5 \
     --mode client --connect "$ep" --swarm swarm >"$logs/bridge-$i.stdout" 2>"$logs/bridge-$i.log" &
   pids+=($!)
   "$bin/agent" --id "$i" --controller "$controller" --mode client --connect "$ep" --swarm swarm \
