@@ -27,11 +27,11 @@ use mav::mavlink::dialects::common::{
 };
 use mav::mavlink::{MavConnection, MavHeader};
 use mav::px4::Px4Mode;
+use starling_util::percentile;
 use wire::{Keys, SessionOptions, StateBatchMsg, WireMsg};
 use zenoh::Wait;
 
 use crate::link;
-use crate::stats::percentile;
 
 /// Options of `bridge-mavlink bench`.
 #[derive(Debug, Clone, clap::Args)]

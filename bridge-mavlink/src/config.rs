@@ -101,7 +101,7 @@ pub struct BridgeConfig {
     pub origin_enu_m: [f64; 3],
     /// Side of the state cells, m (default: the mission's d_com_m).
     pub cell_side_m: Option<f64>,
-    /// Agent silence before the zero-velocity hold, s.
+    /// Agent silence before the position hold, s.
     pub agent_hold_s: f64,
     /// Agent silence before landing, s.
     pub agent_land_s: f64,

@@ -117,7 +117,7 @@ struct RunArgs {
     /// Side of the state cells, m (default: the mission's d_com_m).
     #[arg(long)]
     cell_side: Option<f64>,
-    /// Agent silence before a zero-velocity hold, s.
+    /// Agent silence before a position hold (where the silence began), s.
     #[arg(long, default_value_t = 0.5)]
     agent_hold_s: f64,
     /// Agent silence before landing, s.

@@ -1,5 +1,7 @@
 //! Counters of one bridge and its one-line exit summary.
 
+use starling_util::percentile;
+
 /// Most latency samples kept (16 MB); later ones are counted but not stored.
 const MAX_SAMPLES: usize = 2_000_000;
 
@@ -20,15 +22,6 @@ pub struct Stats {
     pub setpoints_rejected: u64,
     /// MAVLink receive → zenoh put done, s.
     latencies_s: Vec<f64>,
-}
-
-/// Percentile `q` of sorted samples (nearest rank).
-pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted.get(i).copied()
 }
 
 impl Stats {

@@ -6,7 +6,6 @@
 //! output directory `episodes.csv`, `events.csv`, `final_positions.csv`,
 //! `summary.json`, `trajectories.png` and `events.png`.
 
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::Context;
@@ -184,19 +183,8 @@ pub fn write_outputs(
     Ok(())
 }
 
-/// Writes a file atomically (temporary file in the same directory, then rename).
+/// Writes a file atomically (temporary file `<path>.tmp` in the same directory, fsync, then
+/// rename): [`starling_util::write_atomic`]; the error names the step and the file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    {
-        let mut f =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        f.write_all(bytes)
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        f.sync_all().ok();
-    }
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    Ok(starling_util::write_atomic(path, bytes)?)
 }

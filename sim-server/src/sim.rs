@@ -651,14 +651,6 @@ fn serve(
     })
 }
 
-fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let idx = ((sorted.len() - 1) as f64 * q).round() as usize;
-    Some(sorted[idx])
-}
-
 fn report(args: &Args, scenario: &Scenario, o: &RunOutcome, rejected: u64) -> anyhow::Result<()> {
     let summary = Summary::of(&o.results.iter().map(|r| r.metrics).collect::<Vec<_>>());
     let info = report::RunInfo {
@@ -684,8 +676,8 @@ fn report(args: &Args, scenario: &Scenario, o: &RunOutcome, rejected: u64) -> an
         "ticks": o.ticks,
         "wall_s": o.wall_s,
         "ticks_per_s": o.ticks as f64 / o.wall_s.max(1e-9),
-        "latency_p50_ms": ms(percentile(&lat, 0.5)),
-        "latency_p99_ms": ms(percentile(&lat, 0.99)),
+        "latency_p50_ms": ms(starling_util::percentile(&lat, 0.5)),
+        "latency_p99_ms": ms(starling_util::percentile(&lat, 0.99)),
         "latency_samples": lat.len(),
         "missed_deadlines": o.missed_deadlines,
         "failsafe_events": o.failsafes,

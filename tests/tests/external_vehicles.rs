@@ -121,8 +121,10 @@ fn fly(name: &str, controller: &str, episodes: usize, seed: u64, cut: Option<(us
     let json: serde_json::Value = serde_json::from_str(stdout.trim())
         .unwrap_or_else(|e| panic!("world JSON ({e}): {stdout}\n{logs}"));
     // The bridges land their vehicles on the shutdown clock and exit.
-    for b in bridges.iter_mut().filter(|b| b.running()) {
-        b.wait(Duration::from_secs(60));
+    for b in bridges.iter_mut() {
+        if b.running() {
+            b.wait(Duration::from_secs(60));
+        }
     }
     vehicles.kill();
     Flight {

@@ -7,8 +7,9 @@
 //! `PreStream` (zero-velocity setpoints for [`Timing::pre_stream_s`] > 1 s) → `Arm`
 //! (`MAV_CMD_COMPONENT_ARM_DISARM(1)`) → `Mode` (`MAV_CMD_DO_SET_MODE(1, 6, 0)`) → `Climb`
 //! (velocity [`Timing::climb_speed_m_s`] up until the ENU altitude ≥ takeoff altitude −
-//! [`Timing::altitude_tolerance_m`]) → `Hover` (zero velocity) or `Mission` (the agent's
-//! setpoints). Setpoints stream in every one of these phases, so PX4 sees > 2 Hz for > 1 s
+//! [`Timing::altitude_tolerance_m`]) → `Hover` (position hold) or, with goal `Mission`, the
+//! episode sequence below (or, when no world server announces episodes, `Mission` at once).
+//! Setpoints stream in every one of these phases, so PX4 sees > 2 Hz for > 1 s
 //! before the OFFBOARD request and never loses the stream once in OFFBOARD.
 //!
 //! # ArduPilot (GUIDED)
@@ -30,16 +31,36 @@
 //! leaves the machine in `Failed` with an error naming the command and the last result; any
 //! operator command restarts the sequence from the vehicle's state.
 //!
+//! # Episodes (a world server announcing missions)
+//! Each mission gives this drone's start pose (world ENU, the scenario's start lattice of
+//! that episode's world). Airborne with goal `Mission`, the vehicle flies there (`Goto`:
+//! velocity [`Timing::transit_gain_per_s`] · (start − position), capped at
+//! [`Timing::transit_speed_m_s`]), holds it (`AtStart`: a position setpoint) once within
+//! [`Timing::start_tolerance_m`] and slower than [`Timing::start_max_speed_m_s`], and
+//! reports [`Action::Ready`]. The episode's first running clock hands it to the agent
+//! (`Mission`); a vehicle not at its start pose by then holds and sits that episode out. The
+//! episode's end (its clock) holds a vehicle still flying; the next mission sends every
+//! holding or flying vehicle to its new start pose.
+//!
+//! # Holds
+//! Every hold — hover at the take-off altitude, operator `hold`, the start pose, the end of
+//! an episode, a silent agent — is a position setpoint ([`Stream::Position`]) at the point
+//! where the hold began, not a zero velocity (on PX4 a zero-velocity OFFBOARD "hold" drifts:
+//! 2.1 m up and 1.8 m sideways in 30 s, ECOSYSTEM.md). Only while no position has been
+//! received yet is it a zero velocity.
+//!
 //! # Goals
 //! How far the sequence goes is the [`Goal`]: operator `arm` → [`Goal::Armed`], `takeoff` →
-//! [`Goal::Airborne`], `start` (or `--arm`) → [`Goal::Mission`]; `hold` → zero velocity in
-//! OFFBOARD until the next `start`; `land` → the land command at once, whatever the phase.
+//! [`Goal::Airborne`], `start` (or `--arm`) → [`Goal::Mission`]; `hold` → a position hold in
+//! OFFBOARD until the next `start` or the next mission (a world server holds arrived and
+//! crashed drones this way); `land` → the land command at once, whatever the phase.
 //!
 //! # Agent silence, disarm, mode changes, link loss
-//! In `Mission`, no agent setpoint for [`Timing::agent_hold_s`] → zero velocity
-//! ([`EventKindMsg::Failsafe`]); for [`Timing::agent_land_s`] → land (another `Failsafe`). A
-//! fresh setpoint during the hold resumes forwarding ([`EventKindMsg::AgentRejoined`]).
-//! Before the first setpoint of a mission the drone hovers and no timer runs.
+//! In `Mission`, no agent setpoint for [`Timing::agent_hold_s`] → a position hold where the
+//! silence began ([`EventKindMsg::Failsafe`]); for [`Timing::agent_land_s`] → land (another
+//! `Failsafe`). A fresh setpoint during the hold resumes forwarding
+//! ([`EventKindMsg::AgentRejoined`]). The timers run from the start of `Mission` until the
+//! agent's first setpoint, so a bridge that never hears its agent holds, then lands, too.
 //! A disarm seen in the heartbeat (armed → disarmed) ends the flight: with `auto` (the
 //! `--arm` flag) the sequence runs again from the start unless the bridge itself commanded the
 //! landing (so multi-episode simulations re-arm), otherwise the goal drops to idle. A change
@@ -92,7 +113,7 @@ pub struct Timing {
     pub takeoff_alt_m: f64,
     /// The climb ends at `takeoff_alt_m − altitude_tolerance_m`.
     pub altitude_tolerance_m: f64,
-    /// Agent silence before the zero-velocity hold, s.
+    /// Agent silence before the position hold, s.
     pub agent_hold_s: f64,
     /// Agent silence before the landing, s.
     pub agent_land_s: f64,
