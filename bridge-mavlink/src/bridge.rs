@@ -470,7 +470,8 @@ fn on_clock(sh: &Shared, bytes: &[u8]) {
     let mut c = lock(&sh.core);
     let first_shutdown = m.phase == ClockPhase::Shutdown && c.shutdown_at.is_none();
     c.clock = Some(m.clone());
-    let mut actions = c.hs.on_clock(now, m.episode, m.phase);
+    let view = c.view;
+    let mut actions = c.hs.on_clock(now, m.episode, m.phase, &view);
     if first_shutdown {
         c.shutdown_at = Some(Instant::now());
         // An airborne vehicle lands before the bridge exits; one on the ground (or without a

@@ -13,7 +13,8 @@ Independent of the Rust code: written from PX4's documented and observed behavio
   SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET at > 2 Hz, else TEMPORARILY_REJECTED;
   NAV_LAND accepted (AUTO.LAND: descends at 1 m/s and disarms on the ground);
   SET_MESSAGE_INTERVAL accepted; anything else UNSUPPORTED.
-- In OFFBOARD and armed it flies velocity setpoints (position += v dt, NED).
+- In OFFBOARD and armed it flies velocity setpoints (position += v dt, NED), and position
+  setpoints (velocity ignored, position used) as v = (p_sp − p) · 1 s⁻¹, at most 1 m/s.
 - Records every frame it receives as one JSON line (flushed) in --out: time (`t`, Unix
   seconds), message type (`msg`), source system/component, whether it was signed, the fields; for a
   COMMAND_LONG also the result it answered. Frames failing signature checks are recorded as
@@ -173,6 +174,10 @@ def main():
                     del sp_times[:250]
                 if kind == "SET_POSITION_TARGET_LOCAL_NED" and (m.type_mask & 0x38) == 0:
                     last_velocity = [m.vx, m.vy, m.vz]
+                elif kind == "SET_POSITION_TARGET_LOCAL_NED" and (m.type_mask & 0x07) == 0:
+                    err = [m.x - pos[0], m.y - pos[1], m.z - pos[2]]
+                    n = max(1.0, sum(c * c for c in err) ** 0.5)
+                    last_velocity = [c / n for c in err]
             if kind == "COMMAND_LONG":
                 c = m.command
                 if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:

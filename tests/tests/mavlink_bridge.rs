@@ -316,9 +316,16 @@ fn px4_offboard_sequence_setpoints_and_states() {
             Some(1),
             "MAV_FRAME_LOCAL_NED"
         );
-        assert_eq!(s["type_mask"].as_u64(), Some(0x05C7));
-        let v = (f(s, "vx").powi(2) + f(s, "vy").powi(2) + f(s, "vz").powi(2)).sqrt();
-        assert!(v <= 15.0, "a rejected setpoint was sent: {s}");
+        // Velocity + yaw rate (the agent's setpoints, the pre-stream and the climb), or a
+        // position hold (position + yaw: before the agent's first setpoint).
+        match s["type_mask"].as_u64() {
+            Some(0x05C7) => {
+                let v = (f(s, "vx").powi(2) + f(s, "vy").powi(2) + f(s, "vz").powi(2)).sqrt();
+                assert!(v <= 15.0, "a rejected setpoint was sent: {s}");
+            }
+            Some(0x09F8) => assert!(f(s, "z") < -0.5, "a hold in the air: {s}"),
+            m => panic!("type_mask {m:?}: {s}"),
+        }
     }
     // Order: ARM rejected, retried with confirmation 1 and accepted, then OFFBOARD once the
     // stream has run for more than 1 s.
@@ -404,13 +411,24 @@ fn px4_offboard_sequence_setpoints_and_states() {
             "{s}"
         );
     }
-    // Agent silence: zero velocity after the hold timeout, then NAV_LAND.
+    // Agent silence: a position hold (position + yaw) after the hold timeout, one point
+    // for the whole hold, then NAV_LAND.
     let t_last_agent = f(agent[agent.len() - 1], "t");
     let after: Vec<&&Value> = sps.iter().filter(|s| f(s, "t") > t_last_agent).collect();
     assert!(!after.is_empty());
+    let held: Vec<&&&Value> = after
+        .iter()
+        .filter(|s| s["type_mask"].as_u64() == Some(0x09F8))
+        .collect();
+    assert!(!held.is_empty(), "a position hold after the agent went silent");
+    let p0 = (f(held[0], "x"), f(held[0], "y"), f(held[0], "z"));
+    assert!(held
+        .iter()
+        .all(|s| (f(s, "x"), f(s, "y"), f(s, "z")) == p0));
     assert!(after
         .iter()
-        .all(|s| f(s, "vx") == 0.0 && f(s, "vy") == 0.0 && f(s, "vz") == 0.0));
+        .all(|s| s["type_mask"].as_u64() == Some(0x09F8)
+            || (f(s, "vx") == 0.0 && f(s, "vy") == 0.0 && f(s, "vz") == 0.0)));
     let silent = t_land - t_agent_end;
     assert!(
         (1.5..3.5).contains(&silent),
@@ -516,8 +534,8 @@ fn land_command_reaches_every_bridge_of_the_swarm() {
     );
     wait_for(&mut br, "both missions", |p| {
         let e = p.stderr();
-        e.contains("uav 0: at take-off altitude: started")
-            && e.contains("uav 1: at take-off altitude: started")
+        e.contains("uav 0: started: forwarding")
+            && e.contains("uav 1: started: forwarding")
     });
     let t0 = unix_now();
     let mut cmd = Command::new(bin("bridge-mavlink", "bridge-mavlink"));
@@ -643,7 +661,7 @@ fn signing_right_key_flies_wrong_key_is_ignored() {
         ],
     );
     wait_for(&mut br, "the signed mission", |p| {
-        p.stderr().contains("uav 0: at take-off altitude: started")
+        p.stderr().contains("uav 0: started: forwarding")
     });
     std::thread::sleep(Duration::from_secs(2));
     terminate(&mut br);

@@ -59,8 +59,10 @@
 //! In `Mission`, no agent setpoint for [`Timing::agent_hold_s`] → a position hold where the
 //! silence began ([`EventKindMsg::Failsafe`]); for [`Timing::agent_land_s`] → land (another
 //! `Failsafe`). A fresh setpoint during the hold resumes forwarding
-//! ([`EventKindMsg::AgentRejoined`]). The timers run from the start of `Mission` until the
-//! agent's first setpoint, so a bridge that never hears its agent holds, then lands, too.
+//! ([`EventKindMsg::AgentRejoined`]). Before the agent's first setpoint the vehicle holds
+//! position where the mission began, and the land timer runs from the start of `Mission`, so
+//! a bridge that never hears its agent lands after [`Timing::agent_land_s`] too (with a
+//! `Failsafe` event).
 //! A disarm seen in the heartbeat (armed → disarmed) ends the flight: with `auto` (the
 //! `--arm` flag) the sequence runs again from the start unless the bridge itself commanded the
 //! landing (so multi-episode simulations re-arm), otherwise the goal drops to idle. A change
@@ -703,7 +705,13 @@ impl Handshake {
     /// The world server's clock. The first running clock of the announced episode hands a
     /// vehicle waiting at its start pose to the agent (one not there yet sits the episode
     /// out, holding); the episode's end holds a vehicle still flying the agent's setpoints.
-    pub fn on_clock(&mut self, now: f64, episode: u32, phase: ClockPhase) -> Vec<Action> {
+    pub fn on_clock(
+        &mut self,
+        now: f64,
+        episode: u32,
+        phase: ClockPhase,
+        v: &VehicleView,
+    ) -> Vec<Action> {
         let mut out = Vec::new();
         let Some(m) = self.mission.as_mut().filter(|m| m.episode == episode) else {
             return out;
@@ -711,7 +719,21 @@ impl Handshake {
         match phase {
             ClockPhase::Running if !m.started => {
                 m.started = true;
+                // At its start pose: holding it already, or arriving there now, or a vehicle
+                // that starts on its start pose and is still finishing its sequence.
+                let start = m.start_enu_m;
+                let there = matches!(
+                    self.phase,
+                    Phase::Mode | Phase::Climb | Phase::Hover | Phase::Goto { .. }
+                ) && self.at_start(v, &start);
                 match self.phase {
+                    _ if there => {
+                        self.agent = None;
+                        self.enter_mission(now);
+                        out.push(Action::Log(format!(
+                            "episode {episode} started: forwarding the agent's setpoints"
+                        )));
+                    }
                     Phase::AtStart { .. } => {
                         self.agent = None;
                         self.enter_mission(now);
@@ -892,7 +914,10 @@ impl Handshake {
                 let why = format!("{heard} for {age:.1} s");
                 self.land(now, &why, &mut out);
                 self.agent = None;
-            } else if age > self.timing.agent_hold_s && self.silence == Silence::Fresh {
+            } else if age > self.timing.agent_hold_s
+                && self.silence == Silence::Fresh
+                && self.agent.is_some()
+            {
                 self.silence = Silence::Holding;
                 self.hold_at = None;
                 self.capture_hold(v);

@@ -40,7 +40,7 @@ fn run(
     let mut t = t0;
     while t < t1 - 1e-9 {
         let a = h.step(t, v);
-        log.push((t, sends(&a), h.stream(&v)));
+        log.push((t, sends(&a), h.stream(v)));
         t += DT;
     }
     log
@@ -304,15 +304,16 @@ fn a_bridge_that_never_hears_its_agent_holds_position_then_lands() {
     v.position_enu_m = Some([1.4, 2.1, 6.3]);
     assert!(h.step(1.75, &v).is_empty());
     assert_eq!(h.stream(&v), hold_at([1.0, 2.0, 6.0], 0.5));
-    // 0.5 s after the mission began with no agent heard: a failsafe event, still holding.
+    // Past the hold timeout with no agent ever heard: still the same hold, no event yet.
     let a = h.step(1.85, &v);
-    assert!(a.contains(&Action::Event(EventKindMsg::Failsafe)), "{a:?}");
-    assert_eq!(h.stream(&v), hold_at([1.4, 2.1, 6.3], 0.5));
-    // 5 s after: land.
+    assert!(a.is_empty(), "{a:?}");
+    assert_eq!(h.stream(&v), hold_at([1.0, 2.0, 6.0], 0.5));
+    // 5 s after the mission began: a failsafe event and the landing.
     let log = run(&mut h, 1.9, 6.3, &v);
     assert!(log.iter().all(|(_, s, _)| s.is_empty()));
     let a = h.step(6.35, &v);
     assert_eq!(sends(&a), vec![CommandSpec::px4_land()]);
+    assert!(a.contains(&Action::Event(EventKindMsg::Failsafe)), "{a:?}");
     assert_eq!(*h.phase(), Phase::Land);
 }
 
@@ -391,7 +392,7 @@ fn episodes_fly_to_the_start_pose_hold_there_and_start_on_the_clock() {
         s => panic!("{s:?}"),
     }
     // Running clocks of another episode change nothing; the same mission again neither.
-    assert!(h.on_clock(2.1, 7, ClockPhase::Running).is_empty());
+    assert!(h.on_clock(2.1, 7, ClockPhase::Running, &v).is_empty());
     assert!(h.on_mission(2.1, 0, [0.0, 0.0, 6.0]).is_empty());
     // Near but still moving: not there yet.
     v.position_enu_m = Some([0.1, 0.1, 6.1]);
@@ -403,7 +404,7 @@ fn episodes_fly_to_the_start_pose_hold_there_and_start_on_the_clock() {
     assert!(a.contains(&Action::Ready(0)), "{a:?}");
     assert_eq!(h.stream(&v), hold_at([0.0, 0.0, 6.0], 0.0));
     // The episode's first running clock hands over to the agent.
-    h.on_clock(25.0, 0, ClockPhase::Running);
+    h.on_clock(25.0, 0, ClockPhase::Running, &v);
     assert_eq!(*h.phase(), Phase::Mission);
     let sp = SetpointKindMsg::Velocity {
         velocity_enu_m_s: [2.0, 0.0, 0.0],
@@ -417,7 +418,7 @@ fn episodes_fly_to_the_start_pose_hold_there_and_start_on_the_clock() {
     h.step(40.05, &v);
     assert_eq!(*h.phase(), Phase::Hold);
     assert_eq!(h.stream(&v), hold_at([78.0, 1.0, 6.0], 0.0));
-    h.on_clock(41.0, 0, ClockPhase::EpisodeEnd);
+    h.on_clock(41.0, 0, ClockPhase::EpisodeEnd, &v);
     assert_eq!(*h.phase(), Phase::Hold);
     // The next mission: back to its start pose.
     h.on_mission(42.0, 1, [2.5, 0.0, 6.0]);
@@ -428,7 +429,7 @@ fn episodes_fly_to_the_start_pose_hold_there_and_start_on_the_clock() {
         }
     );
     // An episode that starts before the vehicle got there: it holds, out of that episode.
-    h.on_clock(43.0, 1, ClockPhase::Running);
+    h.on_clock(43.0, 1, ClockPhase::Running, &v);
     assert_eq!(*h.phase(), Phase::Hold);
     h.step(43.05, &v);
     assert_eq!(h.stream(&v), hold_at([78.0, 1.0, 6.0], 0.0));
