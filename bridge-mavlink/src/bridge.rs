@@ -478,9 +478,7 @@ fn on_clock(sh: &Shared, bytes: &[u8]) {
         // link) lets it exit at once.
         let airborne = c.target.is_some() && c.view.armed;
         if airborne {
-            actions.push(Action::Log(
-                "shutdown clock: landing, then exiting".into(),
-            ));
+            actions.push(Action::Log("shutdown clock: landing, then exiting".into()));
             actions.extend(c.hs.command(now, wire::CommandKindMsg::Land));
         } else {
             actions.push(Action::Log("shutdown clock".into()));
@@ -855,7 +853,8 @@ fn stream_loop(sh: &Shared) {
         let landed_after_shutdown = c.exit_when_landed
             && (!c.view.armed
                 || c.target.is_none()
-                || c.shutdown_at.is_some_and(|at| at.elapsed() > SHUTDOWN_LAND_LIMIT));
+                || c.shutdown_at
+                    .is_some_and(|at| at.elapsed() > SHUTDOWN_LAND_LIMIT));
         drop(c);
         sh.execute(actions, t, et, p);
         if landed_after_shutdown {
@@ -873,12 +872,9 @@ fn stream_loop(sh: &Shared) {
                 Stream::Position {
                     position_enu_m,
                     yaw_enu_rad,
-                } => convert::position_message(
-                    position_enu_m,
-                    yaw_enu_rad,
-                    sh.cfg.origin_enu_m,
-                    to,
-                ),
+                } => {
+                    convert::position_message(position_enu_m, yaw_enu_rad, sh.cfg.origin_enu_m, to)
+                }
             };
             if sh.send(&msg) {
                 lock(&sh.stats).sent(sh.now(), period.as_secs_f64());

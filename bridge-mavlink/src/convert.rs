@@ -32,13 +32,10 @@ use mav::mavlink::dialects::common::{
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use wire::{DecodeError, DroneStateMsg, SetpointKindMsg, SetpointMsg, WireMsg, YawMsg, READY_TICK};
 
-/// Yaw-rate gain of [`YawMsg::FollowVelocity`], 1/s: a heading time constant of 1/3 s,
-/// close to the model's own (its heading follows the velocity through the attitude loop;
-/// the policy was trained with it). At 1 s⁻¹ the heading of a PX4 SITL vehicle lagged its
-/// velocity by about a second.
-pub const FOLLOW_GAIN_PER_S: f64 = 3.0;
+/// Yaw-rate gain of [`YawMsg::FollowVelocity`], 1/s.
+pub const FOLLOW_GAIN_PER_S: f64 = 1.0;
 /// Largest yaw rate of [`YawMsg::FollowVelocity`], rad/s.
-pub const FOLLOW_MAX_RATE_RAD_S: f64 = 2.0;
+pub const FOLLOW_MAX_RATE_RAD_S: f64 = 1.0;
 /// Below this horizontal speed [`YawMsg::FollowVelocity`] commands no turn, m/s.
 pub const FOLLOW_MIN_SPEED_M_S: f64 = 0.5;
 
@@ -686,21 +683,21 @@ mod tests {
         };
         let d = sptln(setpoint_message(&sp, Some(FRAC_PI_2), TO));
         assert_eq!(d.type_mask.bits(), 0x05C7);
-        assert_eq!(d.yaw_rate, 2.0);
-        // Small error: proportional. Nose at 45°, flying at 45° + 0.1 rad: 3 · 0.1 rad/s CCW.
+        assert_eq!(d.yaw_rate, 1.0);
+        // Small error: proportional. Nose at 45°, flying at 45° + 0.2 rad: 0.2 rad/s CCW.
         let r = follow_velocity_rate(
-            [(FRAC_PI_4 + 0.1).cos(), (FRAC_PI_4 + 0.1).sin(), 0.0],
+            [(FRAC_PI_4 + 0.2).cos(), (FRAC_PI_4 + 0.2).sin(), 0.0],
             Some(FRAC_PI_4),
         );
-        assert!((r - 0.3).abs() < 1e-12, "{r}");
+        assert!((r - 0.2).abs() < 1e-12, "{r}");
         // Slow or unknown yaw: no turn.
         assert_eq!(follow_velocity_rate([0.3, 0.0, 0.0], Some(0.0)), 0.0);
         assert_eq!(follow_velocity_rate([3.0, 0.0, 0.0], None), 0.0);
-        // Across ±π: nose at 175° (ENU), velocity at −175°: turn +10° the short way, 3 · 10°/s.
-        let a = 175f64.to_radians();
-        let b = (-175f64).to_radians();
+        // Across ±π: nose at 170° (ENU), velocity at −170°: turn +20° the short way.
+        let a = 170f64.to_radians();
+        let b = (-170f64).to_radians();
         let r = follow_velocity_rate([b.cos() * 2.0, b.sin() * 2.0, 0.0], Some(a));
-        assert!((r - 30f64.to_radians()).abs() < 1e-9, "{r}");
+        assert!((r - 20f64.to_radians()).abs() < 1e-9, "{r}");
     }
 
     #[test]

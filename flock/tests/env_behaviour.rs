@@ -433,7 +433,7 @@ fn observed_states_reproduce_the_physics_episode() {
 fn observed_states_detect_a_virtual_obstacle_hit() {
     let s = load("obstacles-5");
     let mut env = Env::new(&s, 3);
-    let o = env.world().obstacles[0].clone();
+    let o = env.world().obstacles[0];
     let (lo, hi) = o.aabb();
     let centre = (lo + hi) / 2.0;
     let mut seen: Vec<_> = env.states().iter().map(|x| Some(*x)).collect();

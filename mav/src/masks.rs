@@ -39,7 +39,7 @@ mod tests {
         assert!(is_velocity_only(VELOCITY_YAW_RATE));
         assert!(is_velocity_only(VELOCITY_YAW));
         assert!(!is_velocity_only(0x0FF8)); // position only
-        // 8 + 16 + 32 (velocity) + 64 + 128 + 256 (acceleration) + 2048 (yaw rate) = 2552.
+                                            // 8 + 16 + 32 (velocity) + 64 + 128 + 256 (acceleration) + 2048 (yaw rate) = 2552.
         assert_eq!(POSITION_YAW, 2552);
         assert_eq!(POSITION, 2552 + 1024);
         assert!(!is_velocity_only(POSITION_YAW));

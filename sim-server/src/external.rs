@@ -40,12 +40,14 @@ use flock::rng::episode_seed;
 use flock::scenario::Scenario;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use wire::{
-    ClockPhase, CommandKindMsg, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg, Keys,
-    MissionMsg, Role, StateBatchMsg, WireMsg,
+    ClockPhase, CommandKindMsg, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg, Keys, Role,
+    StateBatchMsg, WireMsg,
 };
 use zenoh::sample::{Locality, SampleKind};
 
-use crate::sim::{event_msg, publish_shutdown, publish_tick, put, RunOutcome, Shared};
+use crate::sim::{
+    publish_events, publish_mission, publish_shutdown, publish_tick, put, RunOutcome, Shared,
+};
 use crate::Args;
 
 /// A drone counts as at its start pose within this distance (m) of it.
@@ -221,7 +223,6 @@ pub fn serve(
         })
         .wait_sync()?;
 
-    let (scenario_toml, airframe_toml) = scenario.to_toml();
     let period = Duration::from_secs_f64(scenario.control_dt_s());
     let stale_s = args.agent_timeout_s;
     let mut results = Vec::with_capacity(args.episodes);
@@ -237,18 +238,7 @@ pub fn serve(
         let mut env = Env::new(scenario, seed);
         let starts = env.world().starts.clone();
         shared.lock().episode = episode;
-        let mission = MissionMsg {
-            episode,
-            episode_seed: seed,
-            agents: n as u32,
-            control_hz: scenario.config.control_hz,
-            lockstep: false,
-            scenario_toml: scenario_toml.clone(),
-            airframe_toml: airframe_toml.clone(),
-        }
-        .to_bytes();
-        *shared.mission.lock().unwrap_or_else(|e| e.into_inner()) = mission.clone();
-        put(session, keys.mission(), mission, false)?;
+        publish_mission(session, keys, shared, scenario, episode, seed, false)?;
         collected.lock().bridge_events.clear();
 
         // Wait until every drone is at its start pose, holding (or the timeout).
@@ -379,17 +369,15 @@ pub fn serve(
                     command(session, keys, i as u32, CommandKindMsg::Hold);
                 }
             }
-            let mut evs: Vec<&Event> = env.events()[published_events..].iter().collect();
+            publish_events(
+                session,
+                keys,
+                episode,
+                &env.events()[published_events..],
+                runtime_events.iter().filter(|e| e.tick == k),
+                true,
+            )?;
             published_events = env.events().len();
-            evs.extend(runtime_events.iter().filter(|e| e.tick == k));
-            for e in evs {
-                put(
-                    session,
-                    keys.event(e.agent as u32),
-                    event_msg(episode, e).to_bytes(),
-                    true,
-                )?;
-            }
         }
         publish_tick(
             session,
@@ -405,10 +393,7 @@ pub fn serve(
     }
     publish_shutdown(session, keys, args.episodes)?;
     let mut extra = BTreeMap::new();
-    extra.insert(
-        "vehicles".to_string(),
-        serde_json::json!("external"),
-    );
+    extra.insert("vehicles".to_string(), serde_json::json!("external"));
     extra.insert(
         "episode_windows_unix_s".to_string(),
         serde_json::json!(windows),

@@ -224,7 +224,10 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             if !(args.ready_timeout_s.is_finite() && args.ready_timeout_s >= 0.0) {
-                anyhow::bail!("--ready-timeout-s must be ≥ 0, got {}", args.ready_timeout_s);
+                anyhow::bail!(
+                    "--ready-timeout-s must be ≥ 0, got {}",
+                    args.ready_timeout_s
+                );
             }
         }
         Vehicles::Sitl => {

@@ -361,6 +361,52 @@ pub(crate) fn publish_tick(
     put(session, keys.clock(), c.to_bytes(), realtime)
 }
 
+/// Publishes episode `episode`'s mission: put on the mission key, and the answer of the
+/// mission queryable from now on.
+pub(crate) fn publish_mission(
+    session: &zenoh::Session,
+    keys: &Keys,
+    shared: &Shared,
+    scenario: &Scenario,
+    episode: u32,
+    seed: u64,
+    lockstep: bool,
+) -> anyhow::Result<()> {
+    let (scenario_toml, airframe_toml) = scenario.to_toml();
+    let mission = MissionMsg {
+        episode,
+        episode_seed: seed,
+        agents: scenario.config.agents as u32,
+        control_hz: scenario.config.control_hz,
+        lockstep,
+        scenario_toml,
+        airframe_toml,
+    }
+    .to_bytes();
+    *shared.mission.lock().unwrap_or_else(|e| e.into_inner()) = mission.clone();
+    put(session, keys.mission(), mission, false)
+}
+
+/// Publishes a tick's events: the model's new ones, then the runtime's.
+pub(crate) fn publish_events<'a>(
+    session: &zenoh::Session,
+    keys: &Keys,
+    episode: u32,
+    model: &'a [Event],
+    runtime: impl Iterator<Item = &'a Event>,
+    realtime: bool,
+) -> anyhow::Result<()> {
+    for e in model.iter().chain(runtime) {
+        put(
+            session,
+            keys.event(e.agent as u32),
+            event_msg(episode, e).to_bytes(),
+            realtime,
+        )?;
+    }
+    Ok(())
+}
+
 /// The shutdown clock, after the last of `episodes` episodes: agents and bridges exit.
 pub(crate) fn publish_shutdown(
     session: &zenoh::Session,
@@ -441,7 +487,6 @@ fn serve(
             );
         }
     }
-    let (scenario_toml, airframe_toml) = scenario.to_toml();
     let timeout = Duration::from_secs_f64(args.agent_timeout_s);
     let stale_ticks = (args.agent_timeout_s * f64::from(scenario.config.control_hz)).ceil() as u64;
     let period = Duration::from_secs_f64(scenario.control_dt_s() / args.speed);
@@ -463,18 +508,7 @@ fn serve(
             ib.latest.iter_mut().for_each(|x| *x = None);
             ib.ready.clear();
         }
-        let mission = MissionMsg {
-            episode,
-            episode_seed: seed,
-            agents: n as u32,
-            control_hz: scenario.config.control_hz,
-            lockstep: !realtime,
-            scenario_toml: scenario_toml.clone(),
-            airframe_toml: airframe_toml.clone(),
-        }
-        .to_bytes();
-        *shared.mission.lock().unwrap_or_else(|e| e.into_inner()) = mission.clone();
-        put(session, keys.mission(), mission, false)?;
+        publish_mission(session, keys, shared, scenario, episode, seed, !realtime)?;
         // Wait until every live agent has taken the mission (its subscriptions are
         // then in place, so it misses nothing of tick 0).
         {
@@ -615,17 +649,15 @@ fn serve(
             if let Some(t) = traj.as_mut() {
                 t.observe(&env);
             }
-            let mut evs: Vec<&Event> = env.events()[published_events..].iter().collect();
+            publish_events(
+                session,
+                keys,
+                episode,
+                &env.events()[published_events..],
+                runtime_events.iter().filter(|e| e.tick == k),
+                realtime,
+            )?;
             published_events = env.events().len();
-            evs.extend(runtime_events.iter().filter(|e| e.tick == k));
-            for e in evs {
-                put(
-                    session,
-                    keys.event(e.agent as u32),
-                    event_msg(episode, e).to_bytes(),
-                    realtime,
-                )?;
-            }
         }
         publish_tick(
             session,

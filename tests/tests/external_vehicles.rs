@@ -46,7 +46,13 @@ struct Flight {
 
 /// One run: vehicles, world, bridges, agents; `cut` = (drone, seconds after the first
 /// episode started) whose bridge is killed then (its vehicle's link drops).
-fn fly(name: &str, controller: &str, episodes: usize, seed: u64, cut: Option<(usize, f64)>) -> Flight {
+fn fly(
+    name: &str,
+    controller: &str,
+    episodes: usize,
+    seed: u64,
+    cut: Option<(usize, f64)>,
+) -> Flight {
     let dir = fresh_dir("external-vehicles", name);
     let (sim_bin, agent_bin, bridge_bin) = (
         bin("sim-server", "sim-server"),
@@ -72,10 +78,28 @@ fn fly(name: &str, controller: &str, episodes: usize, seed: u64, cut: Option<(us
 
     let mut world = Command::new(&sim_bin);
     world
-        .args(["--vehicles", "external", "--scenario", SCENARIO, "--swarm", &swarm])
+        .args([
+            "--vehicles",
+            "external",
+            "--scenario",
+            SCENARIO,
+            "--swarm",
+            &swarm,
+        ])
         .args(["--mode", "router", "--listen", &ep])
-        .args(["--episodes", &episodes.to_string(), "--seed", &seed.to_string()])
-        .args(["--controller", controller, "--json", "--ready-timeout-s", "120"])
+        .args([
+            "--episodes",
+            &episodes.to_string(),
+            "--seed",
+            &seed.to_string(),
+        ])
+        .args([
+            "--controller",
+            controller,
+            "--json",
+            "--ready-timeout-s",
+            "120",
+        ])
         .arg("--out")
         .arg(&out);
     let mut world = Proc::start(world, &dir, "world");
@@ -87,15 +111,29 @@ fn fly(name: &str, controller: &str, episodes: usize, seed: u64, cut: Option<(us
             c.args(["--uav", &i.to_string(), "--swarm", &swarm])
                 .args(["--mavlink", &format!("udpin:127.0.0.1:{}", base + i as u16)])
                 .arg(format!("--origin-enu={},{},{}", s[0], s[1], s[2]))
-                .args(["--arm", "--takeoff-alt", "5", "--mode", "client", "--connect", &ep]);
+                .args([
+                    "--arm",
+                    "--takeoff-alt",
+                    "5",
+                    "--mode",
+                    "client",
+                    "--connect",
+                    &ep,
+                ]);
             Proc::start(c, &dir, &format!("bridge-{i}"))
         })
         .collect();
     let _agents: Vec<Proc> = (0..N)
         .map(|i| {
             let mut c = Command::new(&agent_bin);
-            c.args(["--id", &i.to_string(), "--swarm", &swarm])
-                .args(["--controller", controller, "--mode", "client", "--connect", &ep]);
+            c.args(["--id", &i.to_string(), "--swarm", &swarm]).args([
+                "--controller",
+                controller,
+                "--mode",
+                "client",
+                "--connect",
+                &ep,
+            ]);
             Proc::start(c, &dir, &format!("agent-{i}"))
         })
         .collect();
@@ -105,7 +143,11 @@ fn fly(name: &str, controller: &str, episodes: usize, seed: u64, cut: Option<(us
         let t = std::time::Instant::now();
         while !world.stderr().contains("episode 0: starting") {
             assert!(world.running(), "world exited early: {}", world.stderr());
-            assert!(t.elapsed() < limit, "episode 0 never started: {}", world.stderr());
+            assert!(
+                t.elapsed() < limit,
+                "episode 0 never started: {}",
+                world.stderr()
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
         std::thread::sleep(Duration::from_secs_f64(after_s));
@@ -116,7 +158,11 @@ fn fly(name: &str, controller: &str, episodes: usize, seed: u64, cut: Option<(us
         .iter()
         .map(|b| format!("--- {}\n{}", b.name, b.stderr()))
         .collect();
-    assert!(st.success(), "world exited with {st}:\n{}\n{logs}", world.stderr());
+    assert!(
+        st.success(),
+        "world exited with {st}:\n{}\n{logs}",
+        world.stderr()
+    );
     let stdout = world.stdout();
     let json: serde_json::Value = serde_json::from_str(stdout.trim())
         .unwrap_or_else(|e| panic!("world JSON ({e}): {stdout}\n{logs}"));
@@ -154,7 +200,9 @@ fn truth(f: &Flight) -> (BTreeSet<(usize, usize)>, Vec<f64>) {
             (x(0), r[1].parse().expect("id"), [x(2), x(3), x(4)])
         })
         .collect();
-    let windows = f.json["episode_windows_unix_s"].as_array().expect("windows");
+    let windows = f.json["episode_windows_unix_s"]
+        .as_array()
+        .expect("windows");
     let mut arrivals = BTreeSet::new();
     let mut min_sep = Vec::new();
     for (e, w) in windows.iter().enumerate() {
@@ -168,8 +216,9 @@ fn truth(f: &Flight) -> (BTreeSet<(usize, usize)>, Vec<f64>) {
             if let Some(last) = ticks.last_mut() {
                 last.1[id] = Some(p);
             }
-            let d = ((p[0] - GOAL[0]).powi(2) + (p[1] - GOAL[1]).powi(2) + (p[2] - GOAL[2]).powi(2))
-                .sqrt();
+            let d =
+                ((p[0] - GOAL[0]).powi(2) + (p[1] - GOAL[1]).powi(2) + (p[2] - GOAL[2]).powi(2))
+                    .sqrt();
             if d <= GOAL_RADIUS_M && arrived_at[id].is_infinite() {
                 arrived_at[id] = t;
                 arrivals.insert((e, id));
@@ -183,8 +232,9 @@ fn truth(f: &Flight) -> (BTreeSet<(usize, usize)>, Vec<f64>) {
                         continue;
                     }
                     if let (Some(a), Some(b)) = (ps[i], ps[j]) {
-                        let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
-                            .sqrt();
+                        let d =
+                            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                                .sqrt();
                         if d <= D_COM_M {
                             m = m.min(d);
                         }
@@ -223,12 +273,20 @@ fn check_full_flight(f: &Flight, episodes: usize) {
         f.world_log
     );
     assert_eq!(num("collision_rate"), 0.0, "{j}");
-    assert_eq!(num("success_rate"), 1.0, "every readied drone arrives: {j}\n{}", f.world_log);
+    assert_eq!(
+        num("success_rate"),
+        1.0,
+        "every readied drone arrives: {j}\n{}",
+        f.world_log
+    );
     assert_eq!(num("failsafe_events"), 0.0, "{j}");
     let (true_arrivals, true_sep) = truth(f);
     let (arrivals, sep) = measured(f);
     assert_eq!(arrivals.len(), N * episodes);
-    assert_eq!(arrivals, true_arrivals, "arrivals: world vs the vehicles' ground truth");
+    assert_eq!(
+        arrivals, true_arrivals,
+        "arrivals: world vs the vehicles' ground truth"
+    );
     assert_eq!(sep.len(), episodes);
     for (e, (m, t)) in sep.iter().zip(&true_sep).enumerate() {
         assert!(
@@ -258,7 +316,12 @@ fn a_vehicle_whose_link_drops_is_a_failsafe_and_the_others_arrive() {
     let num = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {j}"));
     assert_eq!(num("failsafe_events"), 1.0, "{j}\n{}", f.world_log);
     assert_eq!(num("collision_rate"), 0.0, "{j}");
-    assert_eq!(num("success_rate"), 0.8, "the four others arrive: {j}\n{}", f.world_log);
+    assert_eq!(
+        num("success_rate"),
+        0.8,
+        "the four others arrive: {j}\n{}",
+        f.world_log
+    );
     let events = csv(&f.out.join("events.csv"));
     assert!(
         events.iter().any(|r| r[3] == "2" && r[4] == "failsafe"),

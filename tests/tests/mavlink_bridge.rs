@@ -420,15 +420,14 @@ fn px4_offboard_sequence_setpoints_and_states() {
         .iter()
         .filter(|s| s["type_mask"].as_u64() == Some(0x09F8))
         .collect();
-    assert!(!held.is_empty(), "a position hold after the agent went silent");
+    assert!(
+        !held.is_empty(),
+        "a position hold after the agent went silent"
+    );
     let p0 = (f(held[0], "x"), f(held[0], "y"), f(held[0], "z"));
-    assert!(held
-        .iter()
-        .all(|s| (f(s, "x"), f(s, "y"), f(s, "z")) == p0));
-    assert!(after
-        .iter()
-        .all(|s| s["type_mask"].as_u64() == Some(0x09F8)
-            || (f(s, "vx") == 0.0 && f(s, "vy") == 0.0 && f(s, "vz") == 0.0)));
+    assert!(held.iter().all(|s| (f(s, "x"), f(s, "y"), f(s, "z")) == p0));
+    assert!(after.iter().all(|s| s["type_mask"].as_u64() == Some(0x09F8)
+        || (f(s, "vx") == 0.0 && f(s, "vy") == 0.0 && f(s, "vz") == 0.0)));
     let silent = t_land - t_agent_end;
     assert!(
         (1.5..3.5).contains(&silent),
@@ -534,8 +533,7 @@ fn land_command_reaches_every_bridge_of_the_swarm() {
     );
     wait_for(&mut br, "both missions", |p| {
         let e = p.stderr();
-        e.contains("uav 0: started: forwarding")
-            && e.contains("uav 1: started: forwarding")
+        e.contains("uav 0: started: forwarding") && e.contains("uav 1: started: forwarding")
     });
     let t0 = unix_now();
     let mut cmd = Command::new(bin("bridge-mavlink", "bridge-mavlink"));

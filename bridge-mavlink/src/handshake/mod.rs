@@ -660,7 +660,9 @@ impl Handshake {
                 self.hold_at = None;
             }
             None => {
-                out.push(Action::Log("started: forwarding the agent's setpoints".into()));
+                out.push(Action::Log(
+                    "started: forwarding the agent's setpoints".into(),
+                ));
                 self.enter_mission(now);
             }
         }
@@ -999,4 +1001,3 @@ pub fn transit_velocity(position: [f64; 3], start: [f64; 3], t: &Timing) -> [f64
     }
     v
 }
-

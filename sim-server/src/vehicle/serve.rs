@@ -33,11 +33,13 @@ use flock::metrics::{Event, EventKind};
 use flock::rng::episode_seed;
 use flock::scenario::Scenario;
 use nalgebra::Vector3;
-use wire::{ClockPhase, Keys, MissionMsg, WireMsg};
+use wire::{ClockPhase, Keys};
 
 use super::link::{self, Link};
 use super::px4::{self, Control, DroneView, Phase, Px4Vehicle, VehicleConfig};
-use crate::sim::{event_msg, publish_shutdown, publish_tick, put, RunOutcome, Shared};
+use crate::sim::{
+    publish_events, publish_mission, publish_shutdown, publish_tick, RunOutcome, Shared,
+};
 use crate::Args;
 
 /// Height (m) above the model's ground-collision height (the collision radius) at which
@@ -199,7 +201,6 @@ pub fn serve(
     let epoch = Instant::now();
     let fleet = Fleet::open(n, base, key, &cfg, epoch)?;
 
-    let (scenario_toml, airframe_toml) = scenario.to_toml();
     let period = Duration::from_secs_f64(scenario.control_dt_s());
     let mut results = Vec::with_capacity(args.episodes);
     let mut total_ticks = 0u64;
@@ -211,18 +212,7 @@ pub fn serve(
         let seed = episode_seed(args.seed, ep as u64);
         let mut env = Env::new(scenario, seed);
         shared.lock().episode = episode;
-        let mission = MissionMsg {
-            episode,
-            episode_seed: seed,
-            agents: n as u32,
-            control_hz: scenario.config.control_hz,
-            lockstep: false,
-            scenario_toml: scenario_toml.clone(),
-            airframe_toml: airframe_toml.clone(),
-        }
-        .to_bytes();
-        *shared.mission.lock().unwrap_or_else(|e| e.into_inner()) = mission.clone();
-        put(session, keys.mission(), mission, false)?;
+        publish_mission(session, keys, shared, scenario, episode, seed, false)?;
         for i in 0..n {
             fleet.vehicle(i).reset();
         }
@@ -346,17 +336,15 @@ pub fn serve(
                     }
                 }
             }
-            let mut evs: Vec<&Event> = env.events()[published_events..].iter().collect();
+            publish_events(
+                session,
+                keys,
+                episode,
+                &env.events()[published_events..],
+                runtime_events.iter().filter(|e| e.tick == k),
+                true,
+            )?;
             published_events = env.events().len();
-            evs.extend(runtime_events.iter().filter(|e| e.tick == k));
-            for e in evs {
-                put(
-                    session,
-                    keys.event(e.agent as u32),
-                    event_msg(episode, e).to_bytes(),
-                    true,
-                )?;
-            }
             pace(&mut next, period, &mut missed);
         }
         publish_tick(

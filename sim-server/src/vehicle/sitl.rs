@@ -176,7 +176,10 @@ pub fn run(args: &Args, scenario: &Scenario, stop: Arc<AtomicBool>) -> anyhow::R
             let f = std::fs::File::create(p)
                 .with_context(|| format!("creating --truth {}", p.display()))?;
             let mut w = std::io::BufWriter::new(f);
-            writeln!(w, "unix_s,id,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,armed,airborne")?;
+            writeln!(
+                w,
+                "unix_s,id,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,armed,airborne"
+            )?;
             Some(w)
         }
         None => None,
@@ -184,9 +187,7 @@ pub fn run(args: &Args, scenario: &Scenario, stop: Arc<AtomicBool>) -> anyhow::R
     let af = &scenario.airframe;
     let mut bodies: Vec<Body> = (0..n).map(|_| Body::on_ground(0.0, af)).collect();
     let period = Duration::from_secs_f64(scenario.control_dt_s());
-    let end = args
-        .duration_s
-        .map(|d| epoch + Duration::from_secs_f64(d));
+    let end = args.duration_s.map(|d| epoch + Duration::from_secs_f64(d));
     let mut next = Instant::now();
     let mut missed = 0u64;
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| Instant::now() < e) {
@@ -255,7 +256,10 @@ mod tests {
     fn spawn_points_are_strict() {
         let ok = spawn_points(&["1,2,0".into(), " -3.5, 4 ,0.25".into()], 2).expect("ok");
         assert_eq!(ok[1], Vector3::new(-3.5, 4.0, 0.25));
-        assert!(spawn_points(&["1,2,0".into()], 2).is_err(), "one per vehicle");
+        assert!(
+            spawn_points(&["1,2,0".into()], 2).is_err(),
+            "one per vehicle"
+        );
         for bad in ["1,2", "1,2,3,4", "1,x,0", "1,NaN,0", "1,inf,0"] {
             assert!(spawn_points(&[bad.into()], 1).is_err(), "{bad}");
         }
@@ -321,9 +325,18 @@ mod tests {
         for _ in 0..50 {
             tick(&mut v, &mut b, &mut t, true);
         }
-        assert_eq!(b.state.position_enu, Vector3::zeros(), "disarmed: stays put");
         assert_eq!(
-            ack(v.handle(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0), 245, 191, t)),
+            b.state.position_enu,
+            Vector3::zeros(),
+            "disarmed: stays put"
+        );
+        assert_eq!(
+            ack(v.handle(
+                &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+                245,
+                191,
+                t
+            )),
             MavResult::MAV_RESULT_ACCEPTED
         );
         assert_eq!(
@@ -347,7 +360,12 @@ mod tests {
         assert!(!v.is_armed());
         assert_eq!(b.state.position_enu.z, 0.0);
         assert_eq!(
-            ack(v.handle(&command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0), 245, 191, t)),
+            ack(v.handle(
+                &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+                245,
+                191,
+                t
+            )),
             MavResult::MAV_RESULT_ACCEPTED,
             "armed again after the landing"
         );

@@ -12,7 +12,6 @@ use super::super::telemetry;
 use super::{ids, param_id, status_text, Param, Phase, Px4Vehicle, FORCE_MAGIC};
 
 impl Px4Vehicle {
-
     pub(super) fn params(&self) -> Vec<(&'static str, Param)> {
         vec![
             (
@@ -55,7 +54,6 @@ impl Px4Vehicle {
         let name = &name[..end];
         self.params().iter().position(|(n, _)| n.as_bytes() == name)
     }
-
 
     pub(super) fn command(
         &mut self,
@@ -228,5 +226,4 @@ impl Px4Vehicle {
             .then(|| telemetry::message(id, &self.snapshot(now_s, &view)))
             .flatten()
     }
-
 }

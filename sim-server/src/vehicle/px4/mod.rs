@@ -457,7 +457,6 @@ impl Px4Vehicle {
         self.setpoint = None;
     }
 
-
     fn enter_failsafe(&mut self, now_s: f64) {
         self.mode = Px4Mode::LOITER;
         self.hold_enu = None;

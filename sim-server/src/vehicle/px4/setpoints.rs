@@ -2,17 +2,16 @@
 //! SET_ATTITUDE_TARGET it accepts and how, and PX4's rule for entering OFFBOARD (setpoints
 //! faster than 2 Hz for more than 1 s).
 
+use mav::frames::quaternion_from_wxyz;
 use mav::masks;
 use mav::mavlink::dialects::common::{
     AttitudeTargetTypemask, MavFrame, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
-use mav::frames::quaternion_from_wxyz;
 use nalgebra::Vector3;
 
 use super::{Offboard, Px4Vehicle, STREAM_MAX_GAP_S, STREAM_MIN_DURATION_S};
 
 impl Px4Vehicle {
-
     /// The setpoint stream is good enough for OFFBOARD at `now_s`: setpoints for more than
     /// 1 s, never 0.5 s apart, the last one less than 0.5 s ago.
     pub fn stream_ok(&self, now_s: f64) -> bool {
@@ -35,7 +34,6 @@ impl Px4Vehicle {
         self.setpoint = Some(sp);
     }
 }
-
 
 fn finite3(x: f32, y: f32, z: f32) -> Option<Vector3<f64>> {
     let v = Vector3::new(f64::from(x), f64::from(y), f64::from(z));
