@@ -2,7 +2,7 @@
 #![allow(clippy::unwrap_used)]
 
 use super::*;
-use wire::ClockPhase;
+use wire::{ClockPhase, YawMsg};
 
 const DT: f64 = 0.05; // 20 Hz
 

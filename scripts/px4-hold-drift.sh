@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# How well a bridge hold holds, against one real PX4 SITL (SIH quadx) instance:
+# bridge-mavlink --arm with no agent and no world server climbs to 5 m, hears no agent and
+# holds position; pymavlink (the GCS link, udp 14550) records LOCAL_POSITION_NED (the EKF
+# estimate) and HIL_STATE_QUATERNION (SIH's ground truth) and prints the largest deviation
+# from the hold point over 30 s.
+#   PX4_DIR=/path/to/PX4-Autopilot scripts/px4-hold-drift.sh [--profile release|debug]
+# Needs a Python with pymavlink ($STARLING_PYTHON or .venv/bin/python, as the tests). Runs
+# itself in a loopback-only network namespace as root.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+profile=release
+[ "${1:-}" = --profile ] && profile=$2
+: "${PX4_DIR:?set PX4_DIR to a PX4-Autopilot tree built with make px4_sitl_default}"
+py=${STARLING_PYTHON:-$root/.venv/bin/python}
+"$py" -c 'import pymavlink' || { echo "$py cannot import pymavlink (see tests/python/requirements.txt)" >&2; exit 2; }
+if [ "$(id -u)" = 0 ] && [ -z "${STARLING_IN_NETNS:-}" ]; then
+  exec env STARLING_IN_NETNS=1 STARLING_PYTHON="$py" unshare --net --pid --fork --kill-child --mount-proc \
+    bash -c 'ip link set lo up && exec "$0" "$@"' "$0" --profile "$profile"
+fi
+if [ "$profile" = release ]; then cargo build --release -q -p bridge-mavlink >&2; else cargo build -q -p bridge-mavlink >&2; fi
+out=$(mktemp -d)
+trap 'kill $(jobs -p) 2>/dev/null || true' EXIT
+(cd "$PX4_DIR" && PX4_SYS_AUTOSTART=10040 PX4_SIMULATOR=sihsim PX4_SIM_MODEL=sihsim_quadx \
+  exec build/px4_sitl_default/bin/px4 -d -i 0 -w "$out/px4" "$PX4_DIR/build/px4_sitl_default/etc" >"$out/px4.log" 2>&1) &
+sleep 3
+port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+"$root/target/$profile/bridge-mavlink" --uav 0 --mavlink udpin:127.0.0.1:14540 --arm --takeoff-alt 5 \
+  --agent-land-s 60 --listen "tcp/127.0.0.1:$port" >"$out/bridge.stdout" 2>"$out/bridge.log" &
+MAVLINK20=1 "$py" - <<'PY'
+import math, time
+from pymavlink import mavutil
+m = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=250)
+m.wait_heartbeat(timeout=30)
+for _ in range(3):  # HIL_STATE_QUATERNION (115) at 50 Hz: PX4 fills it from SIH's ground truth
+    m.mav.command_long_send(1, 1, 511, 0, 115, 20000, 0, 0, 0, 0, 0)
+    time.sleep(0.2)
+t0 = time.time(); est = []; gt = []
+while time.time() - t0 < 75:
+    x = m.recv_match(type=["LOCAL_POSITION_NED", "HIL_STATE_QUATERNION"], blocking=True, timeout=1)
+    if x is None:
+        continue
+    if x.get_type() == "LOCAL_POSITION_NED":
+        est.append((time.time(), x.x, x.y, x.z))
+    else:
+        gt.append((time.time(), x.lat * 1e-7, x.lon * 1e-7, x.alt * 1e-3))
+up = [r for r in est if -r[3] >= 4.7]  # the climb ends at 5 m - 0.3 m: the hold begins
+if not up:
+    raise SystemExit("the vehicle never reached 4.7 m")
+th = up[0][0]
+def report(name, rows):
+    h = min(rows, key=lambda r: abs(r[0] - th))
+    w = [r for r in rows if th <= r[0] <= th + 30]
+    hor = max(math.hypot(r[1] - h[1], r[2] - h[2]) for r in w)
+    ver = max(abs(r[3] - h[3]) for r in w)
+    print(f"{name}: over 30 s from the hold's start ({len(w)} samples): max horizontal {hor:.3f} m, max vertical {ver:.3f} m")
+report("estimate (LOCAL_POSITION_NED)", est)
+if gt:
+    R, (lat0, lon0) = 6371000.0, gt[0][1:3]
+    report("ground truth (HIL_STATE_QUATERNION)", [(t, math.radians(a - lat0) * R,
+           math.radians(o - lon0) * R * math.cos(math.radians(lat0)), -z) for t, a, o, z in gt])
+PY
