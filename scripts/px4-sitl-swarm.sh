@@ -79,19 +79,22 @@ mkdir -p "$out/logs"
 out=$(cd "$out" && pwd)
 logs=$out/logs
 
-# Spawn points: scattered on the ground behind the start area (x in [-14, -4], y in
-# [-8, 8]), at least 3 m apart, seeded.
+# Spawn points: scattered on the ground behind the start area (x from -4 m back by 10 m per
+# 15 vehicles, y in [-8, 8]), at least 3 m apart, seeded.
 mapfile -t spawns < <(python3 - "$agents" "$spawn_seed" <<'PY'
 import random, sys
 n, seed = int(sys.argv[1]), int(sys.argv[2])
 rng = random.Random(seed)
+depth = 10.0 * ((n + 14) // 15)  # 10 m of depth per 15 vehicles
 pts = []
-while len(pts) < n:
-    x, y = rng.uniform(-14.0, -4.0 - 0.0), rng.uniform(-8.0, 8.0)
+for _ in range(100000):
+    if len(pts) == n:
+        break
+    x, y = rng.uniform(-4.0 - depth, -4.0), rng.uniform(-8.0, 8.0)
     if all((x - a) ** 2 + (y - b) ** 2 >= 9.0 for a, b in pts):
         pts.append((x, y))
-    if len(pts) < n and rng.random() < 1e-4:
-        raise SystemExit("cannot place the spawn points")
+if len(pts) < n:
+    raise SystemExit(f"cannot place {n} spawn points 3 m apart in the {depth:.0f} m x 16 m spawn area")
 for x, y in pts:
     print(f"{x:.2f},{y:.2f},0")
 PY
@@ -170,7 +173,6 @@ set -e
 # The bridges land their vehicles on the world server's shutdown clock; give them time.
 for ((t = 0; t < 45; t++)); do
   alive=0
-  for f in "$logs"/bridge-*.log; do :; done
   for p in "${pids[@]}"; do
     if [ "$(ps -o comm= -p "$p" 2>/dev/null)" = bridge-mavlink ]; then alive=1; fi
   done
