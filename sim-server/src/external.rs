@@ -46,7 +46,8 @@ use wire::{
 use zenoh::sample::{Locality, SampleKind};
 
 use crate::sim::{
-    publish_events, publish_mission, publish_shutdown, publish_tick, put, RunOutcome, Shared,
+    publish_events, publish_mission, publish_shutdown, publish_tick, put, runtime_event,
+    RunOutcome, Shared,
 };
 use crate::Args;
 
@@ -348,12 +349,7 @@ pub fn serve(
                     let p = env.states()[i].position_enu;
                     failsafes += 1;
                     eprintln!("sim-server: episode {ep}: drone {i} failsafe at tick {k}: {why}");
-                    runtime_events.push(Event {
-                        tick: k,
-                        agent: i,
-                        kind: EventKind::Failsafe,
-                        position_enu: [p.x, p.y, p.z],
-                    });
+                    runtime_events.push(runtime_event(k, i, EventKind::Failsafe, &p));
                 }
             }
             let observed: Vec<Option<QuadState>> =

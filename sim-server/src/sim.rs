@@ -422,6 +422,16 @@ pub(crate) fn publish_shutdown(
     put(session, keys.clock(), c.to_bytes(), false)
 }
 
+/// A runtime event (failsafe, rejoin) of drone `agent` at `tick`, where it was.
+pub(crate) fn runtime_event(tick: u64, agent: usize, kind: EventKind, p: &Vector3<f64>) -> Event {
+    Event {
+        tick,
+        agent,
+        kind,
+        position_enu: [p.x, p.y, p.z],
+    }
+}
+
 pub(crate) fn event_msg(episode: u32, e: &Event) -> EventMsg {
     let kind = match e.kind {
         EventKind::Arrival => EventKindMsg::Arrival,
@@ -614,12 +624,7 @@ fn serve(
                             missed += 1;
                         }
                         if hold[i].take().is_some() {
-                            runtime_events.push(Event {
-                                tick: k,
-                                agent: i,
-                                kind: EventKind::AgentRejoined,
-                                position_enu: [p.x, p.y, p.z],
-                            });
+                            runtime_events.push(runtime_event(k, i, EventKind::AgentRejoined, &p));
                         }
                         actions[i] = Action {
                             velocity_enu: Vector3::from(r.velocity_enu),
@@ -632,12 +637,7 @@ fn serve(
                         if hold[i].is_none() {
                             hold[i] = Some(p);
                             failsafes += 1;
-                            runtime_events.push(Event {
-                                tick: k,
-                                agent: i,
-                                kind: EventKind::Failsafe,
-                                position_enu: [p.x, p.y, p.z],
-                            });
+                            runtime_events.push(runtime_event(k, i, EventKind::Failsafe, &p));
                         }
                         actions[i] = hold_action(&hold[i].unwrap_or(p), &p);
                     }

@@ -38,7 +38,8 @@ use wire::{ClockPhase, Keys};
 use super::link::{self, Link};
 use super::px4::{self, Control, DroneView, Phase, Px4Vehicle, VehicleConfig};
 use crate::sim::{
-    publish_events, publish_mission, publish_shutdown, publish_tick, RunOutcome, Shared,
+    publish_events, publish_mission, publish_shutdown, publish_tick, runtime_event, RunOutcome,
+    Shared,
 };
 use crate::Args;
 
@@ -78,6 +79,8 @@ pub fn vehicle_config(args: &Args, scenario: &Scenario) -> anyhow::Result<Vehicl
 
 /// The vehicles of a run and their receive threads (stopped on drop).
 pub(crate) struct Fleet {
+    /// udp 127.0.0.1:(base + i) is where vehicle i sends.
+    pub(crate) base: u16,
     links: Vec<Arc<Link>>,
     vehicles: Vec<Arc<Mutex<Px4Vehicle>>>,
     stop: Arc<AtomicBool>,
@@ -87,6 +90,25 @@ pub(crate) struct Fleet {
 impl Fleet {
     /// Drone i as MAVLink system i + 1 sending to udp 127.0.0.1:(base + i), each with its
     /// receive thread (time in seconds since `epoch`).
+    /// The vehicles of `--mavlink-base-port`, `--mavlink-signing-key` and the vehicle
+    /// options, one per drone of `scenario`.
+    pub(crate) fn from_args(
+        args: &Args,
+        scenario: &Scenario,
+        epoch: Instant,
+    ) -> anyhow::Result<Fleet> {
+        let base = args
+            .mavlink_base_port
+            .context("MAVLink vehicles need --mavlink-base-port")?;
+        let key = args
+            .mavlink_signing_key
+            .as_deref()
+            .map(link::read_signing_key)
+            .transpose()?;
+        let cfg = vehicle_config(args, scenario)?;
+        Fleet::open(scenario.config.agents, base, key, &cfg, epoch)
+    }
+
     pub(crate) fn open(
         n: usize,
         base: u16,
@@ -98,6 +120,7 @@ impl Fleet {
             anyhow::bail!("MAVLink mode: at most 254 drones (system ids 1..=254), got {n}");
         }
         let mut fleet = Fleet {
+            base,
             links: Vec::with_capacity(n),
             vehicles: Vec::with_capacity(n),
             stop: Arc::new(AtomicBool::new(false)),
@@ -189,17 +212,9 @@ pub fn serve(
     shared: &Shared,
 ) -> anyhow::Result<RunOutcome> {
     let n = scenario.config.agents;
-    let base = args
-        .mavlink_base_port
-        .context("MAVLink mode needs --mavlink-base-port")?;
-    let key = args
-        .mavlink_signing_key
-        .as_deref()
-        .map(link::read_signing_key)
-        .transpose()?;
-    let cfg = vehicle_config(args, scenario)?;
     let epoch = Instant::now();
-    let fleet = Fleet::open(n, base, key, &cfg, epoch)?;
+    let fleet = Fleet::from_args(args, scenario, epoch)?;
+    let base = fleet.base;
 
     let period = Duration::from_secs_f64(scenario.control_dt_s());
     let mut results = Vec::with_capacity(args.episodes);
@@ -258,12 +273,7 @@ pub fn serve(
             if *seen > before {
                 let p = env.states()[i].position_enu;
                 failsafes += 1;
-                runtime_events.push(Event {
-                    tick: 0,
-                    agent: i,
-                    kind: EventKind::Failsafe,
-                    position_enu: [p.x, p.y, p.z],
-                });
+                runtime_events.push(runtime_event(0, i, EventKind::Failsafe, &p));
             }
         }
 
@@ -296,12 +306,7 @@ pub fn serve(
                         seen_failsafes[i] = v.failsafes();
                         failsafes += 1;
                         let p = view.position_enu;
-                        runtime_events.push(Event {
-                            tick: k,
-                            agent: i,
-                            kind: EventKind::Failsafe,
-                            position_enu: [p.x, p.y, p.z],
-                        });
+                        runtime_events.push(runtime_event(k, i, EventKind::Failsafe, &p));
                     }
                     if control == Control::Touchdown && env.land(i) {
                         v.leave(true);

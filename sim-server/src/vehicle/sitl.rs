@@ -34,9 +34,8 @@ use flock::dynamics::{self, QuadState};
 use flock::scenario::Scenario;
 use nalgebra::Vector3;
 
-use super::link;
 use super::px4::{Control, DroneView, Phase};
-use super::serve::{pace, vehicle_config, Fleet};
+use super::serve::{pace, Fleet};
 use crate::Args;
 
 /// Above this downward speed (m/s) a touchdown is reported as a crash on stderr.
@@ -159,18 +158,9 @@ pub fn spawn_points(specs: &[String], n: usize) -> anyhow::Result<Vec<Vector3<f6
 /// Runs the vehicles until `stop` is set or `--duration-s` has passed.
 pub fn run(args: &Args, scenario: &Scenario, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let n = scenario.config.agents;
-    let base = args
-        .mavlink_base_port
-        .context("--vehicles sitl needs --mavlink-base-port")?;
     let spawns = spawn_points(&args.spawn_enu, n)?;
-    let key = args
-        .mavlink_signing_key
-        .as_deref()
-        .map(link::read_signing_key)
-        .transpose()?;
-    let cfg = vehicle_config(args, scenario)?;
     let epoch = Instant::now();
-    let fleet = Fleet::open(n, base, key, &cfg, epoch)?;
+    let fleet = Fleet::from_args(args, scenario, epoch)?;
     let mut truth = match &args.truth {
         Some(p) => {
             let f = std::fs::File::create(p)
