@@ -2,7 +2,9 @@
 //! the clipped surrogate, a Huber value loss on normalised returns (ValueNorm),
 //! an entropy bonus, global-norm gradient clipping per network and Adam, over
 //! epochs of minibatches. Minibatches are made of whole swarm-steps (groups), so
-//! the critic's pooling sees every drone of a group.
+//! the critic's pooling sees every drone of a group; each minibatch runs as parts of
+//! at most [`PART_ROWS`] samples whose gradients are summed in a fixed order, which
+//! makes the update's bits independent of the CPU it runs on.
 
 use std::collections::BTreeMap;
 
@@ -245,6 +247,35 @@ impl PartCtx<'_> {
     }
 }
 
+/// Most samples in one part of a minibatch: every matrix product of a part's forward
+/// and backward pass then sums over at most this many terms. gemm (candle's CPU
+/// matmul) splits a longer reduction into blocks whose length it derives from the
+/// CPU's cache sizes (never below 512), and a different split rounds differently, so
+/// with longer parts the update's bits depended on the machine. Parts of at most
+/// 512 rows are summed whole on every x86-64 CPU, and the parts' gradients are
+/// added in part order, so the update is the same bits everywhere (given FMA, which
+/// every x86-64-v3 CPU has; see the README's reproducibility note).
+pub const PART_ROWS: usize = 512;
+
+/// Splits a minibatch (`idx`, made of whole groups of the given sizes, in order) into
+/// parts of whole groups of at most [`PART_ROWS`] samples (a larger group is a part
+/// of its own).
+fn parts_of(group_sizes: impl Iterator<Item = usize>, idx: &[usize]) -> Vec<&[usize]> {
+    let mut parts = Vec::new();
+    let (mut start, mut end) = (0, 0);
+    for len in group_sizes {
+        if end > start && end - start + len > PART_ROWS {
+            parts.push(&idx[start..end]);
+            start = end;
+        }
+        end += len;
+    }
+    if end > start {
+        parts.push(&idx[start..end]);
+    }
+    parts
+}
+
 fn to_candle(e: policy::PolicyError) -> candle_core::Error {
     candle_core::Error::Msg(e.to_string())
 }
@@ -329,23 +360,10 @@ pub fn update(
                 continue;
             }
             let b = idx.len();
-            // Two halves of whole groups, forward and backward on two threads; their
-            // losses are weighted by their share of samples, so the summed gradient is
-            // the gradient of the whole minibatch's mean loss. Always two parts (any
-            // thread count gives the same numbers).
-            let mut cut = 0;
-            let mut acc = 0;
-            for g in order.iter().skip(m).step_by(mbs) {
-                if acc * 2 >= b {
-                    break;
-                }
-                acc += groups[*g].len();
-                cut = acc;
-            }
-            let parts: Vec<&[usize]> = [&idx[..cut], &idx[cut..]]
-                .into_iter()
-                .filter(|p| !p.is_empty())
-                .collect();
+            let parts = parts_of(
+                order.iter().skip(m).step_by(mbs).map(|g| groups[*g].len()),
+                &idx,
+            );
             let ctx = PartCtx {
                 net,
                 batch,
@@ -355,40 +373,39 @@ pub fn update(
                 h,
                 total: b,
             };
-            let outs: Vec<candle_core::Result<PartOut>> = pool.install(|| {
-                parts
-                    .par_iter()
-                    .enumerate()
-                    .map(|(k, p)| ctx.run(p, k == 0))
-                    .collect()
-            });
-            let mut grads: Option<candle_core::backprop::GradStore> = None;
+            // Parts run on the pool's threads a wave at a time; their parameter
+            // gradients are added in part order (the same sums for any thread count),
+            // and each wave's graphs are dropped before the next.
+            let wave = pool.current_num_threads().max(1);
+            let mut grads = candle_core::backprop::GradStore::default();
             let (mut pl, mut vl, mut ent) = (0.0f64, 0.0f64, 0.0f64);
             let mut r: Vec<f32> = Vec::with_capacity(b);
-            for o in outs {
-                let o = o?;
-                pl += o.policy_loss;
-                vl += o.value_loss;
-                ent += o.entropy;
-                r.extend(o.ratio);
-                grads = Some(match grads {
-                    None => o.grads,
-                    Some(mut g) => {
-                        for v in net.vars().values() {
-                            let t = v.as_tensor();
-                            if let Some(y) = o.grads.get(t) {
-                                let sum = match g.remove(t) {
-                                    Some(x) => (x + y)?,
-                                    None => y.clone(),
-                                };
-                                g.insert(t, sum);
-                            }
-                        }
-                        g
-                    }
+            for (w, chunk) in parts.chunks(wave).enumerate() {
+                let outs: Vec<candle_core::Result<PartOut>> = pool.install(|| {
+                    chunk
+                        .par_iter()
+                        .enumerate()
+                        .map(|(k, p)| ctx.run(p, w == 0 && k == 0))
+                        .collect()
                 });
+                for o in outs {
+                    let o = o?;
+                    pl += o.policy_loss;
+                    vl += o.value_loss;
+                    ent += o.entropy;
+                    r.extend(o.ratio);
+                    for v in net.vars().values() {
+                        let t = v.as_tensor();
+                        if let Some(y) = o.grads.get(t) {
+                            let sum = match grads.remove(t) {
+                                Some(x) => (x + y)?,
+                                None => y.clone(),
+                            };
+                            grads.insert(t, sum);
+                        }
+                    }
+                }
             }
-            let Some(mut grads) = grads else { continue };
             let gn = clip_grad_norm(&mut grads, actor.iter().copied(), h.max_grad_norm)?;
             clip_grad_norm(&mut grads, critic.iter().copied(), h.max_grad_norm)?;
             opt.step(net.vars(), &grads)?;
@@ -547,6 +564,18 @@ mod tests {
             }
         }
         Ok(())
+    }
+
+    #[test]
+    fn parts_are_whole_groups_of_at_most_part_rows() {
+        let idx: Vec<usize> = (0..1310).collect();
+        let parts = parts_of([300, 300, 100, 600, 10].into_iter(), &idx);
+        let spans: Vec<(usize, usize)> = parts.iter().map(|p| (p[0], p.len())).collect();
+        // 300 | 300 + 100 (400 ≤ 512) | 600 (one group larger than a part) | 10
+        assert_eq!(spans, vec![(0, 300), (300, 400), (700, 600), (1300, 10)]);
+        assert_eq!(parts_of(std::iter::empty(), &idx[..0]).len(), 0);
+        let one = parts_of([5].into_iter(), &idx[..5]);
+        assert_eq!(one, vec![&idx[..5]]);
     }
 
     #[test]
