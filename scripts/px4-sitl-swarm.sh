@@ -9,10 +9,15 @@
 #   PX4_DIR=/path/to/PX4-Autopilot scripts/px4-sitl-swarm.sh --scenario F --agents N \
 #     --episodes E --seed S --controller C [--out DIR] [--json] \
 #     [--autopilot px4|ardupilot|sim] [--spawn-seed K] [--profile release|debug] [--no-netns]
+#     [--px4-params FILE]
 #
 # --autopilot px4 (default) needs PX4_DIR with `make px4_sitl_default` built; instance i runs
 #   SIH quadx (PX4_SIM_MODEL=sihsim_quadx, autostart 10040) with `-i i`, system id i + 1, and
 #   sends its offboard link to udp 127.0.0.1:14540+i, as PX4's own multi-vehicle scripts do.
+#   --px4-params FILE sets PX4 parameters on every instance before its bridge starts (lines
+#   `NAME VALUE`, # comments; set with PX4's own `px4-param --instance i set`, each read back):
+#   configs/px4/sih-quadx-model.params gives PX4's velocity loop the response of the model
+#   the policies were trained on.
 # --autopilot ardupilot needs ARDUPILOT_DIR with `./waf copter` built; instance i is
 #   `arducopter -I i` serving MAVLink on tcp 127.0.0.1:5760+10*i (its EKF needs ~40 s).
 # --autopilot sim flies Starling's own simulated PX4-style vehicles (sim-server --vehicles
@@ -27,7 +32,7 @@ cd "$(dirname "$0")/.."
 root=$PWD
 
 scenario=configs/scenarios/obstacles-5.toml agents="" episodes=3 seed=0 controller=vasarhelyi
-out="" json=0 autopilot=px4 spawn_seed="" profile=release netns=1
+out="" json=0 autopilot=px4 spawn_seed="" profile=release netns=1 px4_params=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) scenario=$2; shift 2 ;;
@@ -41,7 +46,8 @@ while [ $# -gt 0 ]; do
     --spawn-seed) spawn_seed=$2; shift 2 ;;
     --profile) profile=$2; shift 2 ;;
     --no-netns) netns=0; shift ;;
-    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    --px4-params) px4_params=$2; shift 2 ;;
+    -h|--help) sed -n '2,30p' "$0"; exit 0 ;;
     *) echo "px4-sitl-swarm.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -53,6 +59,13 @@ case "$autopilot" in px4|ardupilot|sim) ;; *) echo "--autopilot must be px4, ard
 if [ "$autopilot" = px4 ]; then
   : "${PX4_DIR:?set PX4_DIR to a PX4-Autopilot tree built with make px4_sitl_default}"
   [ -x "$PX4_DIR/build/px4_sitl_default/bin/px4" ] || { echo "no $PX4_DIR/build/px4_sitl_default/bin/px4: build it with make px4_sitl_default" >&2; exit 2; }
+fi
+if [ -n "$px4_params" ]; then
+  [ "$autopilot" = px4 ] || { echo "--px4-params needs --autopilot px4" >&2; exit 2; }
+  [ -f "$px4_params" ] || { echo "--px4-params $px4_params: no such file" >&2; exit 2; }
+  px4_params=$(realpath "$px4_params")
+  bad=$(grep -vnE '^[[:space:]]*(#.*)?$|^[[:space:]]*[A-Z][A-Z0-9_]{0,15}[[:space:]]+-?[0-9.]+([eE][-+]?[0-9]+)?[[:space:]]*(#.*)?$' "$px4_params" | head -1 || true)
+  [ -z "$bad" ] || { echo "--px4-params $px4_params: line ${bad%%:*} is not 'NAME VALUE': ${bad#*:}" >&2; exit 2; }
 fi
 if [ "$autopilot" = ardupilot ]; then
   : "${ARDUPILOT_DIR:?set ARDUPILOT_DIR to an ArduPilot tree built with ./waf copter}"
@@ -125,6 +138,27 @@ case "$autopilot" in
         >"$logs/px4-$i.log" 2>&1) &
       pids+=($!)
     done
+    if [ -n "$px4_params" ]; then
+      p4=$PX4_DIR/build/px4_sitl_default/bin
+      for ((i = 0; i < agents; i++)); do
+        # After PX4's startup script (a first boot resets every parameter in it).
+        for ((t = 0; t < 120; t++)); do
+          grep -q "Startup script returned successfully" "$logs/px4-$i.log" 2>/dev/null && break
+          sleep 0.5
+        done
+        grep -q "Startup script returned successfully" "$logs/px4-$i.log" ||
+          { echo "px4 instance $i did not finish its startup script in 60 s (see $logs/px4-$i.log)" >&2; exit 1; }
+        while read -r name value _; do
+          case "$name" in ''|'#'*) continue ;; esac
+          "$p4/px4-param" --instance "$i" set "$name" "$value" >/dev/null 2>&1 ||
+            { echo "px4 instance $i: param set $name $value failed" >&2; exit 1; }
+          got=$("$p4/px4-param" --instance "$i" show -q "$name" 2>/dev/null | tr -d '[:space:]')
+          python3 -c 'import sys; a, b = float(sys.argv[1]), float(sys.argv[2]); sys.exit(abs(a - b) > 1e-4 * max(1.0, abs(b)))' "$got" "$value" ||
+            { echo "px4 instance $i: $name reads back '$got', not $value" >&2; exit 1; }
+        done < "$px4_params"
+      done
+      log "PX4 parameters from $px4_params set on $agents instance(s)"
+    fi
     ;;
   ardupilot)
     for ((i = 0; i < agents; i++)); do

@@ -222,6 +222,7 @@ impl EpisodeStats {
             path_efficiency: (!eff.is_empty()).then(|| eff.iter().sum::<f64>() / eff.len() as f64),
             mean_return: self.return_sum / n,
             agents: self.agents.len(),
+            agent_steps: self.agent_steps,
             ticks,
         }
     }
@@ -256,45 +257,136 @@ pub struct EpisodeMetrics {
     pub mean_return: f64,
     /// Swarm size.
     pub agents: usize,
+    /// Flying agent-steps (the denominator of the per-step rates and of the corridor
+    /// conformance).
+    pub agent_steps: u64,
     /// Episode length in control ticks.
     pub ticks: u64,
 }
 
-/// Mean and 95 % half-interval (normal approximation over episodes).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MeanCi {
-    /// Mean.
-    pub mean: f64,
-    /// Half width of the 95 % interval (1.96 · s / √n; 0 for one episode).
-    pub ci95: f64,
+/// Two-sided 95 % normal quantile.
+pub const Z95: f64 = 1.959_963_984_540_054;
+
+/// Wilson score interval (Wilson 1927) of `k` successes in `n` trials at normal
+/// quantile `z`; `n` may be fractional (an effective sample size). Unlike the normal
+/// approximation it never leaves [0, 1] and gives a real upper bound at k = 0
+/// (z² / (n + z²)). `(0, 1)` when `n` is 0.
+pub fn wilson(k: f64, n: f64, z: f64) -> (f64, f64) {
+    if n <= 0.0 {
+        return (0.0, 1.0);
+    }
+    let p = (k / n).clamp(0.0, 1.0);
+    let z2 = z * z;
+    let den = 1.0 + z2 / n;
+    let centre = (p + z2 / (2.0 * n)) / den;
+    let half = z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt() / den;
+    ((centre - half).max(0.0), (centre + half).min(1.0))
 }
 
-impl MeanCi {
-    /// From samples (None if empty).
-    pub fn of(xs: &[f64]) -> Option<MeanCi> {
-        if xs.is_empty() {
-            return None;
+/// A rate over episodes with its 95 % interval.
+///
+/// The trials of one episode (its drones, its agent-steps) are correlated: drones fly
+/// as a flock, and one bad obstacle field fails several. So the episode is the unit:
+/// the rate is pooled (Σ events / Σ trials), its variance is the between-episode
+/// (cluster) variance of that ratio, and the Wilson interval uses the effective sample
+/// size n / deff, with the design effect deff = cluster variance / binomial variance
+/// (Kish 1965), at least 1. With no events at all (or all trials events) the cluster
+/// variance says nothing and deff is 1, so a zero count prints the Wilson upper bound
+/// of the trials seen, not "± 0".
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RateCi {
+    /// Σ events / Σ trials (0 with no trials).
+    pub rate: f64,
+    /// Lower end of the 95 % interval.
+    pub lo: f64,
+    /// Upper end of the 95 % interval.
+    pub hi: f64,
+    /// Events counted.
+    pub events: u64,
+    /// Trials counted.
+    pub trials: u64,
+    /// Design effect used (≥ 1).
+    pub design_effect: f64,
+}
+
+impl RateCi {
+    /// From (events, trials) per episode.
+    pub fn clustered(episodes: &[(u64, u64)]) -> RateCi {
+        let k: u64 = episodes.iter().map(|e| e.0).sum();
+        let n: u64 = episodes.iter().map(|e| e.1).sum();
+        if n == 0 {
+            return RateCi {
+                rate: 0.0,
+                lo: 0.0,
+                hi: 1.0,
+                events: 0,
+                trials: 0,
+                design_effect: 1.0,
+            };
         }
-        let n = xs.len() as f64;
-        let mean = xs.iter().sum::<f64>() / n;
-        let ci95 = if xs.len() > 1 {
-            let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-            1.96 * (var / n).sqrt()
-        } else {
-            0.0
-        };
-        Some(MeanCi { mean, ci95 })
+        let (kf, nf) = (k as f64, n as f64);
+        let p = kf / nf;
+        let m = episodes.len() as f64;
+        let binomial = p * (1.0 - p) / nf;
+        let mut deff = 1.0;
+        if episodes.len() > 1 && binomial > 0.0 {
+            // Variance of the ratio estimator Σk / Σn over m clusters.
+            let ss: f64 = episodes
+                .iter()
+                .map(|&(ke, ne)| (ke as f64 - p * ne as f64).powi(2))
+                .sum();
+            let cluster = m / (m - 1.0) * ss / (nf * nf);
+            deff = (cluster / binomial).max(1.0);
+        }
+        let n_eff = nf / deff;
+        let (lo, hi) = wilson(p * n_eff, n_eff, Z95);
+        RateCi {
+            rate: p,
+            lo,
+            hi,
+            events: k,
+            trials: n,
+            design_effect: deff,
+        }
+    }
+
+    /// `0.987 [0.962, 0.996]`.
+    pub fn show(&self) -> String {
+        format!("{:.3} [{:.3}, {:.3}]", self.rate, self.lo, self.hi)
     }
 }
 
-/// Metrics over many episodes: means (over episodes where defined) and intervals.
+/// Interquartile mean: the mean of the middle half of `xs` (a trimmed mean cutting
+/// ⌊n/4⌋ values at each end, as rliable's IQM and `scipy.stats.trim_mean(xs, 0.25)`);
+/// None if empty. Robust across training seeds, unlike the best seed or the mean.
+pub fn iqm(xs: &[f64]) -> Option<f64> {
+    if xs.is_empty() {
+        return None;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let cut = v.len() / 4;
+    let mid = &v[cut..v.len() - cut];
+    Some(mid.iter().sum::<f64>() / mid.len() as f64)
+}
+
+/// Metrics over many episodes: pooled rates with 95 % intervals ([`RateCi`]) and
+/// means of the other metrics (over episodes where defined).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
-    /// Mean success rate.
+    /// Arrived agents / agents, with its interval.
+    pub success: RateCi,
+    /// Agents with ≥ 1 collision / agents.
+    pub collision: RateCi,
+    /// Agents with ≥ 1 loss of separation / agents.
+    pub deconfliction: RateCi,
+    /// Agent-steps inside the corridor / agent-steps.
+    pub corridor: RateCi,
+    /// `success.rate`.
     pub success_rate: f64,
-    /// Mean collision rate.
+    /// `collision.rate`.
     pub collision_rate: f64,
-    /// Mean deconfliction rate.
+    /// `deconfliction.rate`.
     pub deconfliction_rate: f64,
     /// Mean per-step collision rate.
     pub collision_step_rate: f64,
@@ -306,7 +398,7 @@ pub struct Summary {
     pub mean_separation_m: Option<f64>,
     /// Mean order parameter.
     pub order_parameter: Option<f64>,
-    /// Mean corridor conformance.
+    /// `corridor.rate`.
     pub corridor_conformance: f64,
     /// Mean time to goal (s).
     pub mean_time_to_goal_s: Option<f64>,
@@ -314,12 +406,6 @@ pub struct Summary {
     pub path_efficiency: Option<f64>,
     /// Mean per-agent return.
     pub mean_return: f64,
-    /// 95 % intervals of the three headline rates.
-    pub success_rate_ci95: f64,
-    /// See `success_rate_ci95`.
-    pub collision_rate_ci95: f64,
-    /// See `success_rate_ci95`.
-    pub deconfliction_rate_ci95: f64,
     /// Number of episodes.
     pub episodes: usize,
 }
@@ -327,36 +413,51 @@ pub struct Summary {
 impl Summary {
     /// Aggregates episode metrics (at least one).
     pub fn of(eps: &[EpisodeMetrics]) -> Summary {
-        let col = |f: fn(&EpisodeMetrics) -> f64| -> Vec<f64> { eps.iter().map(f).collect() };
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
         let opt = |f: fn(&EpisodeMetrics) -> Option<f64>| -> Option<f64> {
             let v: Vec<f64> = eps.iter().filter_map(f).collect();
-            MeanCi::of(&v).map(|m| m.mean)
+            mean(&v)
         };
         let m = |f: fn(&EpisodeMetrics) -> f64| {
-            MeanCi::of(&col(f)).unwrap_or(MeanCi {
-                mean: 0.0,
-                ci95: 0.0,
-            })
+            let v: Vec<f64> = eps.iter().map(f).collect();
+            mean(&v).unwrap_or(0.0)
         };
-        let s = m(|e| e.success_rate);
-        let c = m(|e| e.collision_rate);
-        let d = m(|e| e.deconfliction_rate);
+        // Per-agent rates are k / agents exactly; k is recovered by rounding.
+        let per_agent = |f: fn(&EpisodeMetrics) -> f64| {
+            let v: Vec<(u64, u64)> = eps
+                .iter()
+                .map(|e| ((f(e) * e.agents as f64).round() as u64, e.agents as u64))
+                .collect();
+            RateCi::clustered(&v)
+        };
+        let success = per_agent(|e| e.success_rate);
+        let collision = per_agent(|e| e.collision_rate);
+        let deconfliction = per_agent(|e| e.deconfliction_rate);
+        let corridor = RateCi::clustered(
+            &eps.iter()
+                .map(|e| {
+                    let n = e.agent_steps;
+                    ((e.corridor_conformance * n as f64).round() as u64, n)
+                })
+                .collect::<Vec<_>>(),
+        );
         Summary {
-            success_rate: s.mean,
-            collision_rate: c.mean,
-            deconfliction_rate: d.mean,
-            collision_step_rate: m(|e| e.collision_step_rate).mean,
-            deconfliction_step_rate: m(|e| e.deconfliction_step_rate).mean,
+            success_rate: success.rate,
+            collision_rate: collision.rate,
+            deconfliction_rate: deconfliction.rate,
+            corridor_conformance: corridor.rate,
+            success,
+            collision,
+            deconfliction,
+            corridor,
+            collision_step_rate: m(|e| e.collision_step_rate),
+            deconfliction_step_rate: m(|e| e.deconfliction_step_rate),
             min_separation_m: opt(|e| e.min_separation_m),
             mean_separation_m: opt(|e| e.mean_separation_m),
             order_parameter: opt(|e| e.order_parameter),
-            corridor_conformance: m(|e| e.corridor_conformance).mean,
             mean_time_to_goal_s: opt(|e| e.mean_time_to_goal_s),
             path_efficiency: opt(|e| e.path_efficiency),
-            mean_return: m(|e| e.mean_return).mean,
-            success_rate_ci95: s.ci95,
-            collision_rate_ci95: c.ci95,
-            deconfliction_rate_ci95: d.ci95,
+            mean_return: m(|e| e.mean_return),
             episodes: eps.len(),
         }
     }
@@ -434,10 +535,9 @@ mod tests {
         );
     }
 
-    #[test]
-    fn summary_mean_and_interval() {
-        let e = |s: f64| EpisodeMetrics {
-            success_rate: s,
+    fn episode(success: f64, agents: usize) -> EpisodeMetrics {
+        EpisodeMetrics {
+            success_rate: success,
             collision_rate: 0.0,
             deconfliction_rate: 0.0,
             collision_step_rate: 0.0,
@@ -449,14 +549,81 @@ mod tests {
             mean_time_to_goal_s: None,
             path_efficiency: None,
             mean_return: 0.0,
-            agents: 4,
+            agents,
+            agent_steps: 100,
             ticks: 1,
-        };
-        let s = Summary::of(&[e(1.0), e(0.5), e(0.75), e(0.75)]);
+        }
+    }
+
+    #[test]
+    fn wilson_matches_hand_computed_bounds() {
+        // k = 0 of 10: upper bound z² / (n + z²) = 3.8415 / 13.8415.
+        let (lo, hi) = wilson(0.0, 10.0, Z95);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 0.277_533).abs() < 1e-5, "{hi}");
+        // 5 of 10: the textbook [0.2366, 0.7634].
+        let (lo, hi) = wilson(5.0, 10.0, Z95);
+        assert!((lo - 0.236_593).abs() < 1e-5 && (hi - 0.763_407).abs() < 1e-5);
+        // 10 of 10 mirrors 0 of 10.
+        let (lo, hi) = wilson(10.0, 10.0, Z95);
+        assert!((lo - (1.0 - 0.277_533)).abs() < 1e-5 && (hi - 1.0).abs() < 1e-12);
+        assert_eq!(wilson(0.0, 0.0, Z95), (0.0, 1.0));
+    }
+
+    #[test]
+    fn clustered_rates_widen_with_between_episode_spread() {
+        // Equal episodes: no spread beyond the binomial, deff = 1, plain Wilson.
+        let even = RateCi::clustered(&[(2, 4), (2, 4)]);
+        assert_eq!((even.rate, even.events, even.trials), (0.5, 4, 8));
+        assert_eq!(even.design_effect, 1.0);
+        let (lo, hi) = wilson(4.0, 8.0, Z95);
+        assert_eq!((even.lo, even.hi), (lo, hi));
+        // All-or-nothing episodes: Σ(k − p n)² = 4 + 4 = 8, cluster variance
+        // 2/1 · 8 / 64 = 0.25, binomial 0.25 / 8: deff = 8, n_eff = 1:
+        // centre 0.5, half 1.96 · √(0.25 + 0.9604) / 4.8415 = 0.44539.
+        let split = RateCi::clustered(&[(0, 4), (4, 4)]);
+        assert!((split.design_effect - 8.0).abs() < 1e-12);
+        assert!((split.lo - 0.054_61).abs() < 1e-4, "{}", split.lo);
+        assert!((split.hi - 0.945_39).abs() < 1e-4, "{}", split.hi);
+        // Zero events in 100 episodes of 50 drones: an upper bound, never ± 0.
+        let zero = RateCi::clustered(&vec![(0, 50); 100]);
+        assert_eq!((zero.rate, zero.lo, zero.design_effect), (0.0, 0.0, 1.0));
+        assert!((zero.hi - Z95 * Z95 / (5000.0 + Z95 * Z95)).abs() < 1e-12);
+        assert!(
+            zero.show().starts_with("0.000 [0.000, 0.001]"),
+            "{}",
+            zero.show()
+        );
+    }
+
+    #[test]
+    fn iqm_is_the_mean_of_the_middle_half() {
+        assert_eq!(iqm(&[4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(iqm(&[8.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]), Some(4.5));
+        // Fewer than 4 values: nothing is cut.
+        assert_eq!(iqm(&[1.0, 2.0, 6.0]), Some(3.0));
+        // 5 values cut 1 at each end.
+        assert_eq!(iqm(&[100.0, 0.0, 1.0, 2.0, 3.0]), Some(2.0));
+        assert_eq!(iqm(&[]), None);
+    }
+
+    #[test]
+    fn summary_pools_rates_and_means_the_rest() {
+        let s = Summary::of(&[
+            episode(1.0, 4),
+            episode(0.5, 4),
+            episode(0.75, 4),
+            episode(0.75, 4),
+        ]);
         assert_eq!(s.success_rate, 0.75);
-        // sample sd = sqrt((0.0625+0.0625)/3) = 0.2041; ci = 1.96·0.2041/2 = 0.2000
-        assert!((s.success_rate_ci95 - 1.96 * (0.125f64 / 3.0).sqrt() / 2.0).abs() < 1e-12);
+        assert_eq!((s.success.events, s.success.trials), (12, 16));
+        assert!(s.success.lo < 0.75 && s.success.hi > 0.75 && s.success.hi <= 1.0);
+        assert_eq!(s.corridor_conformance, 1.0);
+        assert_eq!(s.corridor.trials, 400);
         assert_eq!(s.mean_separation_m, Some(2.0));
         assert_eq!(s.min_separation_m, None);
+        // Different swarm sizes: pooled over agents, not a mean of episode rates.
+        let s = Summary::of(&[episode(1.0, 2), episode(0.0, 6)]);
+        assert_eq!(s.success_rate, 0.25);
     }
 }

@@ -41,9 +41,11 @@ pub fn summary_json(s: &Summary, scenario: &Scenario, a: &RunInfo) -> serde_json
         "seed": a.seed,
         "controller": a.controller,
         "scenario": scenario.config.name,
-        "success_rate_ci95": s.success_rate_ci95,
-        "collision_rate_ci95": s.collision_rate_ci95,
-        "deconfliction_rate_ci95": s.deconfliction_rate_ci95,
+        "success_rate_ci95": [s.success.lo, s.success.hi],
+        "collision_rate_ci95": [s.collision.lo, s.collision.hi],
+        "deconfliction_rate_ci95": [s.deconfliction.lo, s.deconfliction.hi],
+        "corridor_conformance_ci95": [s.corridor.lo, s.corridor.hi],
+        "interval": "95 % Wilson, episodes as clusters (design effect)",
         "collision_step_rate": s.collision_step_rate,
         "deconfliction_step_rate": s.deconfliction_step_rate,
         "mean_return": s.mean_return,
@@ -61,21 +63,10 @@ pub fn print_table(s: &Summary, scenario: &Scenario, a: &RunInfo) {
         a.controller, scenario.config.name, scenario.config.agents, s.episodes, a.seed
     );
     let rows: Vec<(&str, String)> = vec![
-        (
-            "success_rate",
-            format!("{:.3} ± {:.3}", s.success_rate, s.success_rate_ci95),
-        ),
-        (
-            "collision_rate",
-            format!("{:.3} ± {:.3}", s.collision_rate, s.collision_rate_ci95),
-        ),
-        (
-            "deconfliction_rate",
-            format!(
-                "{:.3} ± {:.3}",
-                s.deconfliction_rate, s.deconfliction_rate_ci95
-            ),
-        ),
+        ("success_rate", s.success.show()),
+        ("corridor_conformance", s.corridor.show()),
+        ("collision_rate", s.collision.show()),
+        ("deconfliction_rate", s.deconfliction.show()),
         (
             "collision_step_rate",
             format!("{:.2e}", s.collision_step_rate),
@@ -87,15 +78,11 @@ pub fn print_table(s: &Summary, scenario: &Scenario, a: &RunInfo) {
         ("min_separation_m", fmt_opt(s.min_separation_m, " m")),
         ("mean_separation_m", fmt_opt(s.mean_separation_m, " m")),
         ("order_parameter", fmt_opt(s.order_parameter, "")),
-        (
-            "corridor_conformance",
-            format!("{:.3}", s.corridor_conformance),
-        ),
         ("mean_time_to_goal_s", fmt_opt(s.mean_time_to_goal_s, " s")),
         ("path_efficiency", fmt_opt(s.path_efficiency, "")),
         ("mean_return", format!("{:.2}", s.mean_return)),
     ];
-    println!("| metric | value |\n|---|---|");
+    println!("| metric | value [95 % Wilson interval, episodes as clusters] |\n|---|---|");
     for (k, v) in rows {
         println!("| {k} | {v} |");
     }

@@ -91,11 +91,10 @@ fn train(out: &Path, fake: Option<&Path>) {
     );
 }
 
-/// metrics.csv without the timing columns.
+/// metrics.csv (header included) without the timing columns.
 fn metrics(out: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
     let timing = [
         "wall_s",
         "env_s",
@@ -106,7 +105,7 @@ fn metrics(out: &Path) -> Vec<String> {
     let keep: Vec<usize> = (0..header.len())
         .filter(|k| !timing.contains(&header[*k]))
         .collect();
-    lines
+    text.lines()
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
             keep.iter().map(|k| f[*k]).collect::<Vec<_>>().join(",")
@@ -139,8 +138,8 @@ fn training_bits_do_not_depend_on_the_cpu_cache_sizes() {
     let reference_metrics = metrics(&runs[0].0);
     assert_eq!(
         reference_metrics.len(),
-        2,
-        "two updates: {reference_metrics:?}"
+        3,
+        "header and two updates: {reference_metrics:?}"
     );
     for (out, fake) in &runs[1..] {
         assert_eq!(
@@ -154,4 +153,65 @@ fn training_bits_do_not_depend_on_the_cpu_cache_sizes() {
             "the checkpoint trained with the caches of {fake:?} differs from this machine's"
         );
     }
+}
+
+/// The stage-1 arguments of `scripts/train-mappo.sh` (both recipes start with it).
+const RECIPE_STAGE1: &[&str] = &[
+    "train",
+    "--scenario",
+    "configs/scenarios/obstacles-5.toml",
+    "--agents-range",
+    "3..8",
+    "--scenario",
+    "configs/scenarios/obstacles-20.toml",
+    "--agents-range",
+    "10..30",
+    "--scenario",
+    "configs/scenarios/obstacles-50.toml",
+    "--agents-range",
+    "40..100",
+    "--steps",
+    "180000000",
+    "--seed",
+    "0",
+    "--envs",
+    "6",
+    "--minibatches",
+    "8",
+    "--ent-coef",
+    "0.001",
+    "--lr-decay",
+    "--eval-episodes",
+    "0",
+];
+
+/// The recipe's first two updates, every column but the timings, equal the committed
+/// reference (`tests/data/train-mappo-first-updates.csv`, made with this code on a
+/// different machine's caches than most CI runners). The shipped policies' own
+/// `metrics.csv` predate the cache-independent update (their update 2 differs on CPUs with
+/// other cache sizes); retrained policies make their first rows this reference.
+#[test]
+fn the_recipe_s_first_two_updates_match_the_reference() {
+    let out = fresh_dir("train-reproducible", "recipe");
+    let mut c = Command::new(bin("trainer", "trainer"));
+    c.current_dir(root())
+        .args(RECIPE_STAGE1)
+        .args(["--stop-after-updates", "2", "--out"])
+        .arg(&out);
+    let o = run_bounded(c, Duration::from_secs(900));
+    assert!(
+        o.status.success(),
+        "trainer train failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let got = metrics(&out);
+    let reference =
+        std::fs::read_to_string(root().join("tests/data/train-mappo-first-updates.csv"))
+            .expect("tests/data/train-mappo-first-updates.csv");
+    let want: Vec<String> = reference.lines().map(str::to_string).collect();
+    assert_eq!(got.len(), 3, "header and two updates: {got:?}");
+    assert_eq!(
+        got, want,
+        "the recipe's first two updates (every column but timings) differ from the reference"
+    );
 }

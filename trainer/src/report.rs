@@ -9,6 +9,14 @@
 //! (every summary) and, per scenario and controller, the outputs of `trainer eval
 //! --out` (episodes.csv, events.csv, final_positions.csv, summary.json,
 //! trajectories.png, events.png).
+//!
+//! `--suite DIR` adds every scenario file of DIR (sorted by name: the
+//! out-of-distribution suite is `configs/suites/ood/`). `--seeds LABEL=DIR` evaluates
+//! every training seed of one recipe (each subdirectory of DIR holding a
+//! `policy.safetensors`, in name order) as its own controller, and adds a table across
+//! the seeds: per scenario, the interquartile mean over seeds of each headline rate and
+//! its min–max (rliable's IQM; every seed's row stays in the main table, so no seed is
+//! hidden behind the best one).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -22,11 +30,18 @@ use crate::eval::{evaluate, load_scenario};
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
     /// Controllers, comma-separated: reynolds, olfati-saber, vasarhelyi, policy:PATH.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',')]
     pub controllers: Vec<String>,
+    /// Training seeds of one recipe, `LABEL=DIR`: every subdirectory of DIR with a
+    /// `policy.safetensors` is one seed's policy (repeatable).
+    #[arg(long = "seeds")]
+    pub seeds: Vec<String>,
     /// Scenario TOML files, comma-separated.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',')]
     pub scenarios: Vec<PathBuf>,
+    /// A directory of scenario files flown after `--scenarios` (every `*.toml`, by name).
+    #[arg(long)]
+    pub suite: Option<PathBuf>,
     /// Episodes per (controller, scenario).
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
@@ -48,22 +63,18 @@ fn f(v: Option<f64>, d: usize) -> String {
     v.map_or_else(|| "n/a".into(), |x| format!("{x:.d$}"))
 }
 
-fn ci(v: f64, c: f64) -> String {
-    format!("{v:.3} ± {c:.3}")
-}
-
 /// One markdown table row (DESIGN.md §6 metrics).
 pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
     let cells = [
         controller.to_string(),
         scenario.to_string(),
-        ci(s.success_rate, s.success_rate_ci95),
-        ci(s.collision_rate, s.collision_rate_ci95),
-        ci(s.deconfliction_rate, s.deconfliction_rate_ci95),
+        s.success.show(),
+        s.corridor.show(),
+        s.collision.show(),
+        s.deconfliction.show(),
         f(s.min_separation_m, 2),
         f(s.mean_separation_m, 2),
         f(s.order_parameter, 3),
-        format!("{:.3}", s.corridor_conformance),
         f(s.mean_time_to_goal_s, 1),
         f(s.path_efficiency, 3),
     ];
@@ -71,7 +82,7 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
 }
 
 /// The table header.
-pub const HEADER: &str = "| controller | scenario | success | collision | deconfliction | min sep (m) | mean sep (m) | order | corridor | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|";
+pub const HEADER: &str = "| controller | scenario | success | corridor | collision | deconfliction | min sep (m) | mean sep (m) | order | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|";
 
 fn safe_name(s: &str) -> String {
     s.chars()
@@ -85,10 +96,96 @@ fn safe_name(s: &str) -> String {
         .collect()
 }
 
+/// One recipe's training seeds: a label and one `policy:DIR` controller per seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeedGroup {
+    /// The recipe's name in the tables.
+    pub label: String,
+    /// `policy:<seed dir>`, in name order.
+    pub controllers: Vec<String>,
+}
+
+/// Parses `LABEL=DIR` and lists DIR's seed policies.
+pub fn seed_group(spec: &str) -> anyhow::Result<SeedGroup> {
+    let Some((label, dir)) = spec.split_once('=') else {
+        bail!("--seeds {spec}: expected LABEL=DIR");
+    };
+    if label.is_empty() {
+        bail!("--seeds {spec}: the label is empty");
+    }
+    let mut seeds: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("--seeds {spec}: reading {dir}"))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("policy.safetensors").is_file())
+        .collect();
+    seeds.sort();
+    if seeds.is_empty() {
+        bail!("--seeds {spec}: no subdirectory of {dir} holds a policy.safetensors");
+    }
+    Ok(SeedGroup {
+        label: label.to_string(),
+        controllers: seeds
+            .iter()
+            .map(|p| format!("policy:{}", p.display()))
+            .collect(),
+    })
+}
+
+/// The scenario files of a suite directory (every `*.toml`, by name).
+pub fn suite_files(dir: &std::path::Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("--suite {}: reading the directory", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        bail!("--suite {}: no .toml scenario files in it", dir.display());
+    }
+    Ok(v)
+}
+
+/// The header of the across-seeds table.
+pub const SEEDS_HEADER: &str = "| recipe | scenario | seeds | success IQM (min–max) | corridor IQM (min–max) | collision IQM (min–max) | deconfliction IQM (min–max) |\n|---|---|---|---|---|---|---|";
+
+/// One row of the across-seeds table from the seeds' summaries.
+pub fn seeds_row(label: &str, scenario: &str, per_seed: &[&Summary]) -> String {
+    let cell = |f: fn(&Summary) -> f64| {
+        let v: Vec<f64> = per_seed.iter().map(|s| f(s)).collect();
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        match flock::metrics::iqm(&v) {
+            Some(m) => format!("{m:.3} ({lo:.3}–{hi:.3})"),
+            None => "n/a".into(),
+        }
+    };
+    format!(
+        "| {label} | {scenario} | {} | {} | {} | {} | {} |",
+        per_seed.len(),
+        cell(|s| s.success_rate),
+        cell(|s| s.corridor_conformance),
+        cell(|s| s.collision_rate),
+        cell(|s| s.deconfliction_rate),
+    )
+}
+
 /// Runs the report.
 pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
-    if a.controllers.is_empty() || a.scenarios.is_empty() {
-        bail!("--controllers and --scenarios need at least one entry each");
+    let groups: Vec<SeedGroup> = a
+        .seeds
+        .iter()
+        .map(|s| seed_group(s))
+        .collect::<anyhow::Result<_>>()?;
+    let mut controllers = a.controllers.clone();
+    for g in &groups {
+        controllers.extend(g.controllers.iter().cloned());
+    }
+    let mut scenarios = a.scenarios.clone();
+    if let Some(d) = &a.suite {
+        scenarios.extend(suite_files(d)?);
+    }
+    if controllers.is_empty() || scenarios.is_empty() {
+        bail!("need at least one controller (--controllers or --seeds) and one scenario (--scenarios or --suite)");
     }
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("creating the output directory {}", a.out.display()))?;
@@ -96,10 +193,12 @@ pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
     let _ = writeln!(md, "# {}\n", a.title);
     let _ = writeln!(md, "{HEADER}");
     let mut json = Vec::new();
-    for path in &a.scenarios {
+    let mut seeds_md = Vec::new();
+    for path in &scenarios {
         let scenario = load_scenario(path, a.agents)
             .with_context(|| format!("scenario {}", path.display()))?;
-        for c in &a.controllers {
+        let mut by_controller: Vec<(String, Summary)> = Vec::new();
+        for c in &controllers {
             let (results, summary) = evaluate(&scenario, c, a.episodes, a.seed, true)?;
             let info = report::RunInfo {
                 controller: c.clone(),
@@ -114,6 +213,21 @@ pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
             eprintln!("{line}");
             let _ = writeln!(md, "{line}");
             json.push(report::summary_json(&summary, &scenario, &info));
+            by_controller.push((c.clone(), summary));
+        }
+        for g in &groups {
+            let per: Vec<&Summary> = by_controller
+                .iter()
+                .filter(|(c, _)| g.controllers.contains(c))
+                .map(|(_, s)| s)
+                .collect();
+            seeds_md.push(seeds_row(&g.label, &scenario.config.name, &per));
+        }
+    }
+    if !seeds_md.is_empty() {
+        let _ = writeln!(md, "\n## Across training seeds\n\n{SEEDS_HEADER}");
+        for l in &seeds_md {
+            let _ = writeln!(md, "{l}");
         }
     }
     let scen: Vec<String> = a
@@ -124,17 +238,32 @@ pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
     let _ = writeln!(
         md,
         "\n{} episodes per cell, evaluation root seed {} (episode k: `episode_seed({}, k)`); \
-         ± is the 95 % interval over episodes.{}\n\nCommand: `trainer report --controllers {} \
-         --scenarios {} --episodes {} --seed {}{}`\n\nPer-cell outputs (CSVs, trajectories.png, \
-         events.png): `<scenario>/<controller>/`.",
+         [lo, hi] is the 95 % Wilson interval with the episode as the cluster (design \
+         effect).{}\n\nCommand: `trainer report{}{}{}{} --episodes {} --seed {}{}`\n\nPer-cell \
+         outputs (CSVs, trajectories.png, events.png): `<scenario>/<controller>/`.",
         a.episodes,
         a.seed,
         a.seed,
         a.agents.map_or(String::new(), |n| format!(
             " Every scenario flown with {n} drones."
         )),
-        a.controllers.join(","),
-        scen.join(","),
+        if a.controllers.is_empty() {
+            String::new()
+        } else {
+            format!(" --controllers {}", a.controllers.join(","))
+        },
+        a.seeds
+            .iter()
+            .map(|s| format!(" --seeds {s}"))
+            .collect::<String>(),
+        if scen.is_empty() {
+            String::new()
+        } else {
+            format!(" --scenarios {}", scen.join(","))
+        },
+        a.suite
+            .as_ref()
+            .map_or(String::new(), |d| format!(" --suite {}", d.display())),
         a.episodes,
         a.seed,
         a.agents.map_or(String::new(), |n| format!(" --agents {n}")),
@@ -154,9 +283,9 @@ mod tests {
 
     #[test]
     fn row_formats_every_metric() {
-        let s = Summary {
-            success_rate: 0.98,
-            collision_rate: 0.01,
+        let e = |success: f64| flock::metrics::EpisodeMetrics {
+            success_rate: success,
+            collision_rate: 0.0,
             deconfliction_rate: 0.0,
             collision_step_rate: 0.0,
             deconfliction_step_rate: 0.0,
@@ -167,18 +296,83 @@ mod tests {
             mean_time_to_goal_s: Some(31.25),
             path_efficiency: Some(0.95),
             mean_return: 0.0,
-            success_rate_ci95: 0.01,
-            collision_rate_ci95: 0.02,
-            deconfliction_rate_ci95: 0.0,
-            episodes: 3,
+            agents: 10,
+            agent_steps: 1000,
+            ticks: 100,
         };
+        let s = Summary::of(&[e(1.0), e(1.0)]);
+        // 20 of 20 arrived: Wilson lower bound 1 − z²/(20 + z²) = 0.839; 0 of 20 collided:
+        // upper bound 0.161; 2000 of 2000 steps inside: lower bound 0.998.
         assert_eq!(
             row("vasarhelyi", "obstacles-5", &s),
-            "| vasarhelyi | obstacles-5 | 0.980 ± 0.010 | 0.010 ± 0.020 | 0.000 ± 0.000 | 1.23 | n/a | 0.900 | 1.000 | 31.2 | 0.950 |"
+            "| vasarhelyi | obstacles-5 | 1.000 [0.839, 1.000] | 1.000 [0.998, 1.000] | 0.000 [0.000, 0.161] | 0.000 [0.000, 0.161] | 1.23 | n/a | 0.900 | 31.2 | 0.950 |"
         );
         assert_eq!(
             HEADER.lines().next().map(|l| l.matches('|').count()),
             Some(12)
+        );
+    }
+
+    #[test]
+    fn seed_groups_and_suites_list_their_files_in_name_order() -> anyhow::Result<()> {
+        let d = std::env::temp_dir().join(format!("starling-report-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        for s in ["seed-2", "seed-0", "seed-1"] {
+            std::fs::create_dir_all(d.join("runs").join(s))?;
+            std::fs::write(d.join("runs").join(s).join("policy.safetensors"), b"x")?;
+        }
+        std::fs::create_dir_all(d.join("runs/notes"))?; // no policy: not a seed
+        let g = seed_group(&format!("mappo={}", d.join("runs").display()))?;
+        assert_eq!(g.label, "mappo");
+        let names: Vec<&str> = g
+            .controllers
+            .iter()
+            .map(|c| c.rsplit('/').next().unwrap_or(""))
+            .collect();
+        assert_eq!(names, ["seed-0", "seed-1", "seed-2"]);
+        assert!(g.controllers[0].starts_with("policy:"));
+        assert!(seed_group("no-equals-sign").is_err());
+        let e = seed_group(&format!("x={}", d.join("runs/notes").display()));
+        assert!(e.is_err_and(|e| format!("{e:#}").contains("no subdirectory")));
+        std::fs::create_dir_all(d.join("suite"))?;
+        for f in ["b.toml", "a.toml", "readme.md"] {
+            std::fs::write(d.join("suite").join(f), "")?;
+        }
+        let v = suite_files(&d.join("suite"))?;
+        assert_eq!(v, vec![d.join("suite/a.toml"), d.join("suite/b.toml")]);
+        std::fs::remove_dir_all(&d)?;
+        Ok(())
+    }
+
+    #[test]
+    fn seeds_row_gives_the_iqm_and_the_range() {
+        let e = |success: f64, collision: f64| flock::metrics::EpisodeMetrics {
+            success_rate: success,
+            collision_rate: collision,
+            deconfliction_rate: 0.0,
+            collision_step_rate: 0.0,
+            deconfliction_step_rate: 0.0,
+            min_separation_m: None,
+            mean_separation_m: None,
+            order_parameter: None,
+            corridor_conformance: 0.5,
+            mean_time_to_goal_s: None,
+            path_efficiency: None,
+            mean_return: 0.0,
+            agents: 10,
+            agent_steps: 1000,
+            ticks: 100,
+        };
+        let s: Vec<Summary> = [(1.0, 0.0), (0.9, 0.1), (0.8, 0.0), (0.5, 0.3)]
+            .iter()
+            .map(|&(a, c)| Summary::of(&[e(a, c)]))
+            .collect();
+        let refs: Vec<&Summary> = s.iter().collect();
+        // Success IQM of {0.5, 0.8, 0.9, 1.0} = (0.8 + 0.9) / 2; collision of
+        // {0, 0, 0.1, 0.3} = (0 + 0.1) / 2.
+        assert_eq!(
+            seeds_row("mappo", "obstacles-5", &refs),
+            "| mappo | obstacles-5 | 4 | 0.850 (0.500–1.000) | 0.500 (0.500–0.500) | 0.050 (0.000–0.300) | 0.000 (0.000–0.000) |"
         );
     }
 

@@ -34,7 +34,10 @@
 //! are stepped on the trainer's own pool of `--threads` threads. Letting candle
 //! use 2 threads for the PPO update's minibatches (thousands of rows) measured
 //! no faster here (≈ 85–100 µs per sample per update either way, on a loaded
-//! machine), so the update stays single-threaded and bit-reproducible.
+//! machine), so candle stays single-threaded; the update instead runs the parts of a
+//! minibatch (at most [`ppo::PART_ROWS`] samples each) on the trainer's pool, and
+//! adds their gradients in part order: the same bits for any thread count and on
+//! any x86-64 CPU (see [`ppo`]).
 
 mod common;
 pub mod curves;
@@ -165,6 +168,12 @@ pub struct TrainArgs {
     /// Episodes of the final evaluation (0: none).
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
+    /// Stop after this many updates in total (resumed ones counted) even before
+    /// `--steps`; the learning-rate schedule still follows `--steps`, so the updates
+    /// done are exactly the first ones of the full run (MAPPO only; used to check a
+    /// recipe's first updates against its shipped `metrics.csv`).
+    #[arg(long)]
+    pub stop_after_updates: Option<u64>,
 }
 
 /// What `--resume` needs besides the checkpoint.
@@ -266,6 +275,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
                 ("ent-coef", a.ent_coef.is_some()),
                 ("value-clip", a.value_clip.is_some()),
                 ("lr-decay", a.lr_decay),
+                ("stop-after-updates", a.stop_after_updates.is_some()),
             ]);
             if !wrong.is_empty() {
                 bail!("{}: MAPPO only; not with --algo maddpg", wrong.join(", "));
@@ -311,7 +321,7 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     let bar = common::progress_bar(a.steps, st.env_steps);
     let t_run = Instant::now();
     let wall0 = st.wall_s;
-    while st.env_steps < a.steps {
+    while st.env_steps < a.steps && a.stop_after_updates.is_none_or(|n| st.updates < n) {
         let u = st.updates;
         let (scenarios, seeds) =
             common::pick_episodes(st.seed, st.episodes, h.envs, &scen, &st.agents_ranges);

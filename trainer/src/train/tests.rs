@@ -32,6 +32,7 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         action_smoothing: None,
         hidden: Some(32),
         eval_episodes: 0,
+        stop_after_updates: None,
     }
 }
 
@@ -156,4 +157,40 @@ fn parse_range_accepts_min_max_and_rejects_nonsense() {
     assert_eq!(parse_range("5..=5").expect("ok"), [5, 5]);
     assert!(parse_range("20..5").is_err());
     assert!(parse_range("x").is_err());
+}
+
+#[test]
+fn stop_after_updates_gives_the_first_updates_of_the_full_run() {
+    // The lr schedule follows --steps, so 2 updates of a 4-update run with lr decay are
+    // the first 2 rows of the full run, bit for bit (timings aside).
+    let (a, b) = (tmp("stop-a"), tmp("stop-b"));
+    let mut full = args(&a, 3600 * 4);
+    full.lr_decay = true;
+    run(&full).expect("full");
+    let mut part = args(&b, 3600 * 4);
+    part.lr_decay = true;
+    part.stop_after_updates = Some(2);
+    run(&part).expect("stopped");
+    let rows = |d: &Path| -> Vec<String> {
+        std::fs::read_to_string(d.join("metrics.csv"))
+            .expect("metrics")
+            .lines()
+            .skip(1)
+            .map(|l| {
+                // Drop wall_s (column 2) and the env/infer/update seconds and rate (22–25).
+                let f: Vec<&str> = l.split(',').collect();
+                f.iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != 2 && !(22..=25).contains(k))
+                    .map(|(_, v)| *v)
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
+            .collect()
+    };
+    let (ra, rb) = (rows(&a), rows(&b));
+    assert_eq!(ra.len(), 4);
+    assert_eq!(rb, ra[..2].to_vec());
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
 }
