@@ -78,7 +78,7 @@ if [ "$netns" = 1 ] && [ "$autopilot" != sim ] && [ "$(id -u)" = 0 ] && [ -z "${
     bash -c 'ip link set lo up && exec "$0" "$@"' "$0" --scenario "$scenario" --agents "$agents" \
     --episodes "$episodes" --seed "$seed" --controller "$controller" --out "$out" \
     --autopilot "$autopilot" --spawn-seed "$spawn_seed" --profile "$profile" \
-    $([ "$json" = 1 ] && echo --json)
+    $([ "$json" = 1 ] && echo --json) ${px4_params:+--px4-params "$px4_params"}
 fi
 
 log() { if [ "$json" = 1 ]; then echo "$*" >&2; else echo "$*"; fi; }
