@@ -11,6 +11,7 @@ use flock::controllers::{Action, Controller};
 use flock::dynamics::QuadState;
 use flock::env::Env;
 use flock::obs::{CommModel, NeighbourObs, Observation};
+use flock::realism::{EstimateError, StateNoise};
 use flock::scenario::Scenario;
 use flock::world::Corridor;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -42,6 +43,10 @@ struct Flight {
     corridor: Corridor,
     goal: Vector3<f64>,
     controller: Box<dyn Controller>,
+    /// The scenario's own-state and neighbour noise and this drone's estimate error
+    /// (`[realism.noise]`): the same pure functions of seed, tick and ids the in-process
+    /// environment applies. Scan noise arrives in the sim-server's scans.
+    noise: Option<(StateNoise, EstimateError)>,
 }
 
 /// The latest state heard of one drone (real time), with its batch's episode and tick
@@ -245,6 +250,15 @@ fn decide_loop(
                     episode: m.episode,
                     lockstep: m.lockstep,
                     comm: CommModel::new(&scenario.config.sensing, m.episode_seed),
+                    noise: StateNoise::new(
+                        &scenario.config.realism.noise,
+                        m.episode_seed,
+                        scenario.control_dt_s(),
+                    )
+                    .map(|n| {
+                        let e = n.estimate(me as usize);
+                        (n, e)
+                    }),
                     corridor: Corridor::of(&scenario),
                     goal: Vector3::from(scenario.config.goal.position_enu_m),
                     scenario,
@@ -324,7 +338,7 @@ fn decide_loop(
                     if !own.flying {
                         continue;
                     }
-                    let d = f.scenario.config.sensing.delay_ticks;
+                    let d = f.comm.delay_ticks;
                     if d > 0 {
                         history.push_back((k, current.iter().map(|s| (*s).clone()).collect()));
                         while history.len() > d + 1 {
@@ -374,6 +388,10 @@ fn decide_loop(
                             f.scenario.config.sensing.rays,
                             f.scenario.config.sensing.d_scan_m,
                         ),
+                    }
+                    if let Some((n, e)) = &mut f.noise {
+                        e.advance_to(n, k);
+                        n.apply(&mut o, &st, e, k, &f.corridor, &f.goal);
                     }
                     let mut a = [Action::default()];
                     f.controller.act(std::slice::from_ref(&o), &mut a);

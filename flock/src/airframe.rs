@@ -246,6 +246,16 @@ impl Airframe {
             100.0,
         )?;
 
+        Ok(Self::derive(c))
+    }
+
+    /// The precomputed quantities of a (validated) config, motor factor cached for
+    /// [`DEFAULT_PHYSICS_DT_S`].
+    fn derive(c: AirframeConfig) -> Airframe {
+        let g = &c.gains;
+        let weight = c.mass_kg * GRAVITY_M_S2;
+        let max_collective_thrust =
+            4.0 * c.thrust_coeff * c.max_rotor_speed_rad_s * c.max_rotor_speed_rad_s;
         let inertia = Vector3::from(c.inertia_kg_m2);
         let d = c.arm_m * std::f64::consts::FRAC_1_SQRT_2;
         let mut af = Airframe {
@@ -272,7 +282,22 @@ impl Airframe {
             config: c,
         };
         af.set_physics_dt(DEFAULT_PHYSICS_DT_S);
-        Ok(af)
+        af
+    }
+
+    /// This airframe with its mass, thrust coefficient k_t and linear drag k_d scaled by
+    /// the given factors (a perturbed plant; [`crate::realism`]), everything derived from
+    /// them recomputed and the physics step's motor factor kept. The caller keeps the
+    /// factors near 1 (the scenario validates that the weakest, heaviest drone can lift
+    /// itself); the inertia, the gains and the limits stay as they are.
+    pub fn scaled(&self, mass: f64, thrust: f64, drag: f64) -> Airframe {
+        let mut c = self.config.clone();
+        c.mass_kg *= mass;
+        c.thrust_coeff *= thrust;
+        c.linear_drag_n_s_per_m *= drag;
+        let mut af = Self::derive(c);
+        af.set_physics_dt(self.cached_dt);
+        af
     }
 
     /// Reads, parses (strictly) and validates an airframe TOML file.

@@ -6,7 +6,7 @@
 //!
 //! ```text
 //! motors:      ω̇_i = (ω_cmd,i − ω_i) / τ_m,                ω_i ∈ [0, ω_max]
-//! translation: m v̇ = T R e3 − m g e3 − k_d v,              ṗ = v
+//! translation: m v̇ = T R e3 − m g e3 − k_d (v − w),        ṗ = v   (w: wind, 0 in `step`)
 //! rotation:    J Ω̇ = τ − Ω × JΩ − k_w Ω,                   q̇ = ½ q ⊗ (0, Ω)
 //! ```
 //!
@@ -141,6 +141,20 @@ pub fn step(
     rotor_cmd_rad_s: &[f64; 4],
     dt_s: f64,
 ) -> StepOutcome {
+    step_in_wind(af, s, rotor_cmd_rad_s, dt_s, &Vector3::zeros())
+}
+
+/// [`step`] in wind: the linear drag acts on the air-relative velocity, force
+/// `−k_d (v − w)` with `wind_enu` = w (world ENU, m/s) held over the step. With zero wind
+/// it is `step` bit for bit (v − 0 = v exactly).
+#[inline]
+pub fn step_in_wind(
+    af: &Airframe,
+    s: &mut QuadState,
+    rotor_cmd_rad_s: &[f64; 4],
+    dt_s: f64,
+    wind_enu: &Vector3<f64>,
+) -> StepOutcome {
     let c = &af.config;
     let wmax = c.max_rotor_speed_rad_s;
     let alpha = af.motor_alpha(dt_s);
@@ -156,7 +170,7 @@ pub fn step(
 
     // Translation: semi-implicit Euler.
     let bz = body_z(&s.attitude);
-    let mut acc = bz * (thrust * af.inv_mass) - s.velocity_enu * af.lin_drag_per_mass;
+    let mut acc = bz * (thrust * af.inv_mass) - (s.velocity_enu - wind_enu) * af.lin_drag_per_mass;
     acc.z -= GRAVITY_M_S2;
     s.velocity_enu += acc * dt_s;
     s.position_enu += s.velocity_enu * dt_s;

@@ -15,7 +15,8 @@
 //!    arrivals (within d_max^g of the goal), losses of separation and corridor exits
 //!    are detected on true positions; drones that arrive or collide stop flying and
 //!    leave the world (they are no longer neighbours or obstacles);
-//! 3. new observations are built and the reward terms computed.
+//! 3. new observations are built and the reward terms computed; then the observation
+//!    noise of [`crate::realism`] (off by default) is applied to what the drones observe.
 //!
 //! ```
 //! use flock::{env::Env, scenario::Scenario, controllers};
@@ -42,6 +43,7 @@ use crate::dynamics::{self, QuadState};
 use crate::grid::{ObstacleGrid, PointGrid};
 use crate::metrics::{EpisodeMetrics, EpisodeStats, Event, EventKind};
 use crate::obs::{ray_angle, CommModel, NeighbourObs, Observation};
+use crate::realism::Realism;
 use crate::reward::{self, RewardInputs, RewardTerms};
 use crate::rng::derive_seed;
 use crate::scenario::Scenario;
@@ -109,6 +111,7 @@ pub struct Env {
     scratch: Vec<u32>,
     candidates: Vec<(f64, usize)>,
     comm: CommModel,
+    realism: Realism,
 }
 
 impl Env {
@@ -160,6 +163,7 @@ impl Env {
             scratch: Vec::new(),
             candidates: Vec::new(),
             comm: CommModel::new(&scenario.config.sensing, seed),
+            realism: Realism::new(&scenario, seed, n),
             states,
             positions,
             world,
@@ -189,6 +193,14 @@ impl Env {
     /// The episode seed.
     pub fn seed(&self) -> u64 {
         self.seed
+    }
+    /// The episode's realism: its wind, airframe factors and estimate errors.
+    pub fn realism(&self) -> &Realism {
+        &self.realism
+    }
+    /// The episode's communication model (packet loss and delay as drawn).
+    pub fn comm(&self) -> &CommModel {
+        &self.comm
     }
     /// Rigid-body states (index = drone id).
     pub fn states(&self) -> &[QuadState] {
@@ -242,7 +254,7 @@ impl Env {
     }
 
     fn push_history(&mut self) {
-        let d = self.scenario.config.sensing.delay_ticks;
+        let d = self.comm.delay_ticks;
         if d == 0 {
             return;
         }
@@ -364,6 +376,7 @@ impl Env {
             return;
         }
         let mut ground = vec![false; self.states.len()];
+        self.realism.begin_tick();
         for (i, on_ground) in ground.iter_mut().enumerate() {
             if self.status[i] != Status::Flying {
                 continue;
@@ -413,10 +426,31 @@ impl Env {
         let c = &mut self.controllers[i];
         let before = s.position_enu;
         let mut ground = false;
-        for _ in 0..sub {
-            let cmd = c.update(af, s, sp, dt);
-            let out = dynamics::step(af, s, &cmd, dt);
-            ground |= out.ground_contact;
+        if self.realism.affects_physics() {
+            // Wind, a perturbed plant, and a controller flying on the velocity estimate
+            // (see crate::realism); the controller keeps the nominal airframe.
+            let r = &mut self.realism;
+            let err = r.velocity_error(i);
+            for k in 0..sub {
+                let cmd = match err {
+                    Some(e) => {
+                        let mut est = *s;
+                        est.velocity_enu += e;
+                        c.update(af, &est, sp, dt)
+                    }
+                    None => c.update(af, s, sp, dt),
+                };
+                let wind = r.wind_next(i, k).unwrap_or_else(Vector3::zeros);
+                let plant = r.plant(i).unwrap_or(af);
+                let out = dynamics::step_in_wind(plant, s, &cmd, dt, &wind);
+                ground |= out.ground_contact;
+            }
+        } else {
+            for _ in 0..sub {
+                let cmd = c.update(af, s, sp, dt);
+                let out = dynamics::step(af, s, &cmd, dt);
+                ground |= out.ground_contact;
+            }
         }
         self.stats.agents[i].path_length_m += (s.position_enu - before).norm();
         self.positions[i] = s.position_enu;
@@ -589,7 +623,7 @@ impl Env {
         let cfg = &sc.config;
         let se = &cfg.sensing;
         let n = self.states.len();
-        let delayed = se.delay_ticks > 0;
+        let delayed = self.comm.delay_ticks > 0;
         if delayed {
             let snap = &self.history[0];
             self.delayed_positions.clear();
@@ -707,6 +741,15 @@ impl Env {
             self.stats.return_sum += terms.total;
             self.rewards[i] = terms;
         }
+        // What the drones observe is noisy; the reward above and every event stay on truth.
+        self.realism.observe(
+            self.tick,
+            &mut self.obs,
+            &self.states,
+            &self.world.corridor,
+            &self.world.goal,
+            se.d_scan_m,
+        );
     }
 }
 

@@ -17,6 +17,7 @@
 //! | [`metrics`] | events, per-episode metrics, summaries |
 //! | [`env`] | one episode: physics, sensing, events, reward |
 //! | [`controllers`] | the controller trait and rule-based flocking |
+//! | [`realism`] | wind, state-estimate and scan noise, airframe variation, domain randomization |
 //! | [`rng`] | seeded random streams |
 
 pub mod airframe;
@@ -29,6 +30,7 @@ pub mod error;
 pub mod grid;
 pub mod metrics;
 pub mod obs;
+pub mod realism;
 pub mod reward;
 pub mod rng;
 pub mod scenario;

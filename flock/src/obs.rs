@@ -249,18 +249,27 @@ pub struct CommModel {
     pub d_com_m: f64,
     /// K.
     pub max_neighbours: usize,
-    /// Loss probability.
+    /// Loss probability (the episode's draw of `sensing.packet_loss`).
     pub packet_loss: f64,
+    /// Age of received messages in control ticks (the episode's draw of
+    /// `sensing.delay_ticks`).
+    pub delay_ticks: usize,
     loss_seed: u64,
 }
 
 impl CommModel {
-    /// The model of a scenario's sensing config for one episode.
+    /// The model of a scenario's sensing config for one episode (packet loss and delay
+    /// drawn from the episode seed where they are ranges).
     pub fn new(sensing: &crate::scenario::SensingConfig, episode_seed: u64) -> Self {
         Self {
             d_com_m: sensing.d_com_m,
             max_neighbours: sensing.max_neighbours,
-            packet_loss: sensing.packet_loss,
+            packet_loss: sensing
+                .packet_loss
+                .draw(episode_seed, "sensing.packet_loss"),
+            delay_ticks: sensing
+                .delay_ticks
+                .draw(episode_seed, "sensing.delay_ticks"),
             loss_seed: crate::rng::derive_seed(episode_seed, &[LOSS_STREAM]),
         }
     }

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::airframe::Airframe;
 use crate::error::{parse_toml, read_text, Check, ConfigError};
+use crate::realism::{self, IntParam, Param, RealismConfig};
 
 /// Largest swarm the model accepts.
 pub const MAX_AGENTS: usize = 1000;
@@ -67,6 +68,10 @@ pub struct ScenarioConfig {
     pub sensing: SensingConfig,
     /// Reward weights and thresholds.
     pub reward: RewardConfig,
+    /// Wind, sensor noise and airframe variation (all off by default; see
+    /// [`crate::realism`]).
+    #[serde(default)]
+    pub realism: RealismConfig,
 }
 
 fn default_physics_hz() -> u32 {
@@ -176,12 +181,14 @@ pub struct SensingConfig {
     pub d_com_m: f64,
     /// At most this many nearest neighbours are observed (K).
     pub max_neighbours: usize,
-    /// Probability that a neighbour's message is lost on a given tick.
+    /// Probability that a neighbour's message is lost on a given tick, 0..=1: a number,
+    /// or a range `[lo, hi]` drawn per episode ([`crate::realism::Param`]).
     #[serde(default)]
-    pub packet_loss: f64,
-    /// Age of neighbour messages, in control ticks.
+    pub packet_loss: Param,
+    /// Age of neighbour messages, in control ticks, 0..=100: an integer, or a range of
+    /// integers `[lo, hi]` drawn per episode.
     #[serde(default)]
-    pub delay_ticks: usize,
+    pub delay_ticks: IntParam,
     /// Perception range d_scan (m).
     pub d_scan_m: f64,
     /// Field of view θ_scan centred on the heading (degrees, up to 360).
@@ -380,6 +387,7 @@ impl Scenario {
         let af_cfg = parse_toml(airframe_toml, path)?;
         let mut airframe = Airframe::from_config(af_cfg, path)?;
         airframe.set_physics_dt(1.0 / f64::from(config.physics_hz));
+        realism::check_airframe(&config.realism.airframe, &airframe, path)?;
         Ok(Self {
             config,
             airframe,
@@ -418,6 +426,7 @@ impl Scenario {
         };
         let mut airframe = airframe;
         airframe.set_physics_dt(1.0 / f64::from(config.physics_hz));
+        realism::check_airframe(&config.realism.airframe, &airframe, path)?;
         Ok(Self {
             config,
             airframe,
@@ -576,8 +585,12 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     }
     ck.positive("sensing.d_com_m", c.sensing.d_com_m)?;
     ck.range_usize("sensing.max_neighbours", c.sensing.max_neighbours, 0, 64)?;
-    ck.range("sensing.packet_loss", c.sensing.packet_loss, 0.0, 1.0)?;
-    ck.range_usize("sensing.delay_ticks", c.sensing.delay_ticks, 0, 100)?;
+    c.sensing
+        .packet_loss
+        .check(&ck, "sensing.packet_loss", 0.0, 1.0)?;
+    c.sensing
+        .delay_ticks
+        .check(&ck, "sensing.delay_ticks", 0, 100)?;
     ck.positive("sensing.d_scan_m", c.sensing.d_scan_m)?;
     ck.range(
         "sensing.theta_scan_deg",
@@ -643,5 +656,6 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         ));
     }
     ck.positive("reward.d_max_cohesion_m", r.d_max_cohesion_m)?;
+    realism::validate(&c.realism, file)?;
     Ok(())
 }
