@@ -10,7 +10,9 @@
 //! 1. each flying drone's action (a velocity setpoint, norm clipped to v_max;
 //!    non-finite actions become a hover) is handed to its cascade controller, which
 //!    runs with the rigid-body dynamics for `physics_hz / control_hz` sub-steps; the
-//!    yaw setpoint follows the commanded horizontal velocity (held below 0.3 m/s);
+//!    yaw setpoint follows the commanded horizontal velocity (held below 0.3 m/s); with
+//!    `[realism]` the body flies in wind, its plant may be a perturbed airframe and the
+//!    controller flies on the velocity estimate ([`crate::realism`]);
 //! 2. collisions (obstacle, drone–drone at 2 × collision radius, ground, ceiling),
 //!    arrivals (within d_max^g of the goal), losses of separation and corridor exits
 //!    are detected on true positions; drones that arrive or collide stop flying and

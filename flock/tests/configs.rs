@@ -87,6 +87,51 @@ fn every_config_file_loads() {
                     f.display()
                 );
             }
+            "randomized" => {
+                // The domain-randomized training mixture: overlays of the stage-7 file of
+                // the same name that change only [realism] and the loss and delay of
+                // [sensing], with at least one range among them.
+                let raw: toml::Table = toml::from_str(&std::fs::read_to_string(f).expect("read"))
+                    .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let mut keys: Vec<&str> = raw.keys().map(String::as_str).collect();
+                keys.sort_unstable();
+                assert_eq!(keys, ["base", "realism", "sensing"], "{}", f.display());
+                let name = f.file_name().and_then(|n| n.to_str()).expect("file name");
+                assert_eq!(
+                    raw["base"].as_str(),
+                    Some(format!("../mappo-stage7/{name}").as_str()),
+                    "{}",
+                    f.display()
+                );
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let base = configs_dir().join("training/mappo-stage7").join(name);
+                let b = Scenario::load(&base).unwrap_or_else(|e| panic!("{}: {e}", base.display()));
+                let mut c = s.config.clone();
+                c.realism = b.config.realism.clone();
+                c.sensing.packet_loss = b.config.sensing.packet_loss;
+                c.sensing.delay_ticks = b.config.sensing.delay_ticks;
+                assert_eq!(
+                    c,
+                    b.config,
+                    "{} differs from {} outside [realism] and loss/delay",
+                    f.display(),
+                    base.display()
+                );
+                assert!(
+                    matches!(
+                        s.config.sensing.packet_loss,
+                        flock::realism::Param::Range(_)
+                    ) && matches!(
+                        s.config.sensing.delay_ticks,
+                        flock::realism::IntParam::Range(_)
+                    ) && matches!(
+                        s.config.realism.wind.steady_speed_m_s,
+                        flock::realism::Param::Range(_)
+                    ),
+                    "{}: no ranges",
+                    f.display()
+                );
+            }
             other => panic!(
                 "config {} in unknown folder {other}: add a loader to this test",
                 f.display()
@@ -101,6 +146,9 @@ fn every_config_file_loads() {
         "obstacles-20",
         "obstacles-50",
         "demo",
+        "ood-gusts-5",
+        "ood-noisy-5",
+        "ood-lossy-5",
     ] {
         assert!(
             files

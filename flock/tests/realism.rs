@@ -512,3 +512,46 @@ fn malformed_realism_is_rejected_naming_the_key() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn ood_files_change_only_what_they_name() {
+    let base = with_text("obstacles-5", |t| t).config;
+    for name in ["ood-gusts-5", "ood-noisy-5", "ood-lossy-5"] {
+        let s = Scenario::load(&scenario_path(name)).expect("load");
+        let c = &s.config;
+        assert_eq!(c.name, name);
+        let mut same = c.clone();
+        same.name = base.name.clone();
+        same.description = base.description.clone();
+        same.realism = base.realism.clone();
+        same.sensing = base.sensing.clone();
+        assert_eq!(same, base, "{name} changes more than realism and sensing");
+        let gusty = c.realism.wind.gust_std_m_s != Param::Fixed(0.0);
+        let noisy = c.realism.noise.position_std_m != Param::Fixed(0.0)
+            && c.realism.scan.dropout != Param::Fixed(0.0);
+        let lossy = c.sensing.packet_loss == Param::Fixed(0.3)
+            && c.sensing.delay_ticks == IntParam::Fixed(3);
+        let want = match name {
+            "ood-gusts-5" => (true, false, false),
+            "ood-noisy-5" => (false, true, false),
+            _ => (true, true, true),
+        };
+        assert_eq!((gusty, noisy, lossy), want, "{name}");
+        // It flies: a short episode with every drone observing noisy, finite numbers.
+        let mut env = Env::new(&s, 1);
+        let mut ctl = controllers::by_name("vasarhelyi", &s).expect("controller");
+        let mut a = vec![Action::default(); c.agents];
+        for _ in 0..100 {
+            ctl.act(env.observations(), &mut a);
+            env.step(&a);
+        }
+        assert_eq!(env.flying(), c.agents, "{name}: {:?}", env.events());
+        for o in env.observations() {
+            assert!(o
+                .velocity_enu
+                .iter()
+                .chain(&o.rays_m)
+                .all(|x| x.is_finite()));
+        }
+    }
+}

@@ -163,3 +163,38 @@ fn lockstep_shipped_policy_matches_trainer_eval() {
         5,
     );
 }
+
+#[test]
+fn lockstep_with_realism_matches_trainer_eval() {
+    // Wind, gusts and airframe variation live in the sim-server's physics; the agents
+    // apply the same own-state and neighbour noise as the in-process env (pure functions
+    // of episode seed, tick and ids) and receive the scan noise in the scans; every key
+    // of the randomized training mixture is a range drawn per episode, packet loss and
+    // delay included. The noise is turned up to the ood-lossy-5 levels so it matters.
+    let dir = fresh_dir("zenoh-parity", "realism-scenario");
+    let base = root().join("configs/training/randomized/obstacles-5.toml");
+    let text = format!(
+        "base = {:?}\n[sensing]\npacket_loss = [0.1, 0.3]\ndelay_ticks = [1, 3]\n\
+         [realism.noise]\nposition_std_m = [0.1, 0.2]\nposition_bias_std_m = 0.3\n\
+         velocity_std_m_s = 0.1\nneighbour_position_std_m = 0.2\n\
+         [realism.scan]\nrange_std_m = 0.1\ndropout = 0.1\n",
+        base.to_str().expect("utf-8 path")
+    );
+    let scenario = dir.join("realism.toml");
+    std::fs::write(&scenario, text).expect("write scenario");
+    let scenario = scenario.to_str().expect("utf-8 path").to_string();
+    assert_parity(
+        "realism",
+        &[
+            "--scenario",
+            &scenario,
+            "--controller",
+            "vasarhelyi",
+            "--episodes",
+            "2",
+            "--seed",
+            "5",
+        ],
+        5,
+    );
+}
