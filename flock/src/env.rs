@@ -12,8 +12,8 @@
 //!    runs with the rigid-body dynamics for `physics_hz / control_hz` sub-steps; the
 //!    yaw setpoint follows the commanded horizontal velocity (held below 0.3 m/s);
 //! 2. collisions (obstacle, drone–drone at 2 × collision radius, ground, ceiling),
-//!    arrivals (within d_max^g of the goal), losses of separation and corridor exits
-//!    are detected on true positions; drones that arrive or collide stop flying and
+//!    arrivals (within d_max^g of the goal), losses of separation, corridor exits and
+//!    re-entries are detected on true positions; drones that arrive or collide stop flying and
 //!    leave the world (they are no longer neighbours or obstacles);
 //! 3. new observations are built and the reward terms computed.
 //!
@@ -507,9 +507,18 @@ impl Env {
                 let inside = self.world.corridor.contains(&p);
                 if inside {
                     self.stats.inside_corridor_steps += 1;
-                    rec.outside_corridor = false;
+                    if rec.outside_corridor {
+                        rec.outside_corridor = false;
+                        self.events.push(Event {
+                            tick: self.tick,
+                            agent: i,
+                            kind: EventKind::CorridorReentry,
+                            position_enu: [p.x, p.y, p.z],
+                        });
+                    }
                 } else if !rec.outside_corridor {
                     rec.outside_corridor = true;
+                    rec.corridor_exits += 1;
                     self.events.push(Event {
                         tick: self.tick,
                         agent: i,

@@ -13,6 +13,7 @@
 //! nearest-neighbour distance over agent-steps, neighbours within d_com),
 //! `order_parameter` (mean over ticks of |Σv| / Σ|v| over flying drones),
 //! `corridor_conformance` (share of agent-steps inside the corridor),
+//! `corridor_exits_per_agent` (corridor exits, counted at onset, per agent),
 //! `mean_time_to_goal_s` (over arrived agents) and `path_efficiency` (straight
 //! distance start → arrival point / flown distance, over arrived agents).
 //! All distances are ground truth, not what the drones observe.
@@ -38,6 +39,8 @@ pub enum EventKind {
     LossOfSeparation(usize),
     /// Left the corridor (onset).
     CorridorExit,
+    /// Came back inside the corridor after a [`EventKind::CorridorExit`].
+    CorridorReentry,
     /// Still flying at the timeout.
     Timeout,
     /// Runtime only (sim-server, bridge): the drone's agent went silent and the
@@ -58,6 +61,7 @@ impl EventKind {
             EventKind::CollisionCeiling => "collision_ceiling",
             EventKind::LossOfSeparation(_) => "loss_of_separation",
             EventKind::CorridorExit => "corridor_exit",
+            EventKind::CorridorReentry => "corridor_reentry",
             EventKind::Timeout => "timeout",
             EventKind::Failsafe => "failsafe",
             EventKind::AgentRejoined => "agent_rejoined",
@@ -110,6 +114,8 @@ pub struct AgentRecord {
     pub in_los: bool,
     /// Currently outside the corridor (for onset detection).
     pub outside_corridor: bool,
+    /// Corridor exits (onsets of being outside).
+    pub corridor_exits: u32,
     /// Flown distance (m).
     pub path_length_m: f64,
     /// Start position.
@@ -218,6 +224,12 @@ impl EpisodeStats {
             order_parameter: (self.order_count > 0)
                 .then(|| self.order_sum / self.order_count as f64),
             corridor_conformance: ratio(self.inside_corridor_steps, self.agent_steps),
+            corridor_exits_per_agent: self
+                .agents
+                .iter()
+                .map(|a| f64::from(a.corridor_exits))
+                .sum::<f64>()
+                / n,
             mean_time_to_goal_s: mean_time,
             path_efficiency: (!eff.is_empty()).then(|| eff.iter().sum::<f64>() / eff.len() as f64),
             mean_return: self.return_sum / n,
@@ -248,6 +260,8 @@ pub struct EpisodeMetrics {
     pub order_parameter: Option<f64>,
     /// Share of flying agent-steps inside the corridor.
     pub corridor_conformance: f64,
+    /// Corridor exits per agent (each exit counted at its onset).
+    pub corridor_exits_per_agent: f64,
     /// Mean arrival time of arrived agents (s).
     pub mean_time_to_goal_s: Option<f64>,
     /// Mean path efficiency of arrived agents.
@@ -308,6 +322,8 @@ pub struct Summary {
     pub order_parameter: Option<f64>,
     /// Mean corridor conformance.
     pub corridor_conformance: f64,
+    /// Mean corridor exits per agent.
+    pub corridor_exits_per_agent: f64,
     /// Mean time to goal (s).
     pub mean_time_to_goal_s: Option<f64>,
     /// Mean path efficiency.
@@ -351,6 +367,7 @@ impl Summary {
             mean_separation_m: opt(|e| e.mean_separation_m),
             order_parameter: opt(|e| e.order_parameter),
             corridor_conformance: m(|e| e.corridor_conformance).mean,
+            corridor_exits_per_agent: m(|e| e.corridor_exits_per_agent).mean,
             mean_time_to_goal_s: opt(|e| e.mean_time_to_goal_s),
             path_efficiency: opt(|e| e.path_efficiency),
             mean_return: m(|e| e.mean_return).mean,
@@ -387,6 +404,8 @@ mod tests {
         s.agents[2].collided = true;
         s.collision_events = 1;
         s.agents[3].lost_separation = true;
+        s.agents[1].corridor_exits = 2;
+        s.agents[3].corridor_exits = 1;
         s.agent_steps = 1000;
         s.los_agent_steps = 5;
         s.inside_corridor_steps = 900;
@@ -402,6 +421,8 @@ mod tests {
         assert_eq!(m.collision_step_rate, 0.001);
         assert_eq!(m.deconfliction_step_rate, 0.005);
         assert_eq!(m.corridor_conformance, 0.9);
+        // (0 + 2 + 0 + 1) exits / 4 agents
+        assert_eq!(m.corridor_exits_per_agent, 0.75);
         assert_eq!(m.mean_separation_m, Some(2.5));
         assert_eq!(m.min_separation_m, Some(0.8));
         assert_eq!(m.order_parameter, Some(0.9));
@@ -446,6 +467,7 @@ mod tests {
             mean_separation_m: Some(2.0),
             order_parameter: None,
             corridor_conformance: 1.0,
+            corridor_exits_per_agent: 0.5,
             mean_time_to_goal_s: None,
             path_efficiency: None,
             mean_return: 0.0,
@@ -458,5 +480,6 @@ mod tests {
         assert!((s.success_rate_ci95 - 1.96 * (0.125f64 / 3.0).sqrt() / 2.0).abs() < 1e-12);
         assert_eq!(s.mean_separation_m, Some(2.0));
         assert_eq!(s.min_separation_m, None);
+        assert_eq!(s.corridor_exits_per_agent, 0.5);
     }
 }

@@ -9,24 +9,32 @@
 //! ray k always looks the same way relative to its inputs (the model's nose follows
 //! its velocity, so "forward" is where it flies). A learned policy's action is in
 //! H too ([`heading_to_world`]). With K = `sensing.max_neighbours` and R =
-//! `sensing.rays`, the vector has `10 + 8·K + R + 4` entries (see [`ObsLayout`]),
+//! `sensing.rays`, the vector has `12 + 8·K + R + 4` entries (see [`ObsLayout`]),
 //! scaled to roughly [−1, 1]:
 //!
 //! | slice | entries | content |
 //! |---|---|---|
-//! | self | 10 | velocity in H / v_max (3), roll, pitch (rad, 2), corridor offset in H: lateral offset vector (f, l) / half-width (2), vertical offset / half-height (1), corridor axis direction in H (f, l) (2) |
+//! | self | 12 | velocity in H / v_max (3), roll, pitch (rad, 2), corridor offset from the nearest segment in H: lateral offset vector (f, l) / half-width (2), vertical offset / half-height (1), nearest segment's direction in H (f, l) (2), next segment's direction in H (f, l) (2; the nearest segment's own on the last segment) |
 //! | neighbours | 8 per slot, K slots, nearest first | relative position in H / d_com (3), relative velocity in H / (2 v_max) (3), distance / d_com (1), mask (1 = present) |
 //! | rays | R | hit distance / d_scan (1 = nothing within range), ray k at heading − θ/2 + (k + ½)·θ/R |
 //! | goal | 4 | unit direction to the goal in H (3), min(distance, clip) / clip (1) |
 //!
 //! Empty neighbour slots are all zeros. The layout version is recorded in every
-//! checkpoint; a change of any slice bumps it (version 1 was world-frame ENU, 9 +
-//! 7·K + R + 4 entries).
+//! checkpoint; a change of any slice bumps it. Version 1 was world-frame ENU, 9 +
+//! 7·K + R + 4 entries. Version 2 is version 3 without the next segment's direction
+//! (a self slice of 10 entries, `10 + 8·K + R + 4` in all); it is still written for
+//! checkpoints trained with it ([`ObsLayout::with_version`]), so the policies shipped
+//! with version 2 fly exactly as before (on a straight corridor the nearest segment
+//! is the whole axis).
 
 use nalgebra::Vector3;
 
 /// Version of the flat observation layout.
-pub const OBS_LAYOUT_VERSION: u32 = 2;
+pub const OBS_LAYOUT_VERSION: u32 = 3;
+
+/// Every layout version [`ObsLayout::write`] can produce (checkpoints trained with one
+/// of them load).
+pub const SUPPORTED_LAYOUT_VERSIONS: [u32; 2] = [2, 3];
 
 /// One observed neighbour (as received, possibly delayed).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,9 +66,15 @@ pub struct Observation {
     pub corridor_lateral_m: f64,
     /// Vertical offset from the corridor axis (m, + = above).
     pub corridor_vertical_m: f64,
-    /// Horizontal unit vector along the corridor axis, towards the goal (ENU x, y);
-    /// zeros when unknown.
+    /// Horizontal unit vector along the nearest corridor segment, towards the goal
+    /// (ENU x, y); zeros when unknown.
     pub corridor_axis_xy: [f64; 2],
+    /// Horizontal unit vector along the segment after the nearest one (the nearest
+    /// one's own on the last segment; ENU x, y); zeros when unknown.
+    pub corridor_next_axis_xy: [f64; 2],
+    /// Corridor segments after the nearest one (0 on the last segment, and always on
+    /// a straight corridor).
+    pub corridor_segments_left: usize,
     /// Neighbours heard this tick, nearest first, at most K.
     pub neighbours: Vec<NeighbourObs>,
     /// Range of each ray (m); `d_scan` when nothing is within range.
@@ -74,6 +88,8 @@ pub struct Observation {
 /// Sizes and scales of the flat observation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObsLayout {
+    /// Layout version written (one of [`SUPPORTED_LAYOUT_VERSIONS`]).
+    pub version: u32,
     /// K neighbour slots.
     pub max_neighbours: usize,
     /// R rays.
@@ -93,17 +109,20 @@ pub struct ObsLayout {
 }
 
 impl ObsLayout {
-    /// Self-state entries.
-    pub const SELF: usize = 10;
+    /// Self-state entries of the current layout.
+    pub const SELF: usize = 12;
+    /// Self-state entries of layout version 2.
+    pub const SELF_V2: usize = 10;
     /// Entries per neighbour slot.
     pub const NEIGHBOUR: usize = 8;
     /// Goal entries.
     pub const GOAL: usize = 4;
 
-    /// Builds the layout of a scenario.
+    /// Builds the layout of a scenario (version [`OBS_LAYOUT_VERSION`]).
     pub fn of(s: &crate::scenario::Scenario) -> Self {
         let c = &s.config;
         Self {
+            version: OBS_LAYOUT_VERSION,
             max_neighbours: c.sensing.max_neighbours,
             rays: c.sensing.rays,
             v_max_m_s: c.v_max_m_s,
@@ -115,9 +134,26 @@ impl ObsLayout {
         }
     }
 
+    /// The same layout written as version `version`; `None` if it is not one of
+    /// [`SUPPORTED_LAYOUT_VERSIONS`].
+    pub fn with_version(self, version: u32) -> Option<Self> {
+        SUPPORTED_LAYOUT_VERSIONS
+            .contains(&version)
+            .then_some(Self { version, ..self })
+    }
+
+    /// Self-state entries of this layout's version.
+    pub fn self_len(&self) -> usize {
+        if self.version == 2 {
+            Self::SELF_V2
+        } else {
+            Self::SELF
+        }
+    }
+
     /// Total length of the flat vector.
     pub fn len(&self) -> usize {
-        Self::SELF + Self::NEIGHBOUR * self.max_neighbours + self.rays + Self::GOAL
+        self.self_len() + Self::NEIGHBOUR * self.max_neighbours + self.rays + Self::GOAL
     }
 
     /// Never empty (the self and goal slices always exist).
@@ -154,6 +190,12 @@ impl ObsLayout {
         let (af, al) = h(ax, ay);
         put(af);
         put(al);
+        if self.version != 2 {
+            let [nx, ny] = o.corridor_next_axis_xy;
+            let (nf, nl) = h(nx, ny);
+            put(nf);
+            put(nl);
+        }
         for slot in 0..self.max_neighbours {
             if let Some(n) = o.neighbours.get(slot) {
                 let p = n.rel_position_enu;
@@ -221,10 +263,12 @@ impl Observation {
         let (roll, pitch) = state.roll_pitch_rad();
         self.roll_pitch_rad = [roll, pitch];
         self.yaw_rad = state.yaw_rad();
-        let (_, lat, ver) = corridor.offsets(&p);
-        self.corridor_lateral_m = lat;
-        self.corridor_vertical_m = ver;
-        self.corridor_axis_xy = [corridor.axis_xy.x, corridor.axis_xy.y];
+        let f = corridor.locate(&p);
+        self.corridor_lateral_m = f.lateral_m;
+        self.corridor_vertical_m = f.vertical_m;
+        self.corridor_axis_xy = [f.dir_xy.x, f.dir_xy.y];
+        self.corridor_next_axis_xy = [f.next_dir_xy.x, f.next_dir_xy.y];
+        self.corridor_segments_left = corridor.segments.len() - 1 - f.segment;
         let to_goal = goal - p;
         let gd = to_goal.norm();
         self.goal_distance_m = gd;
@@ -290,8 +334,10 @@ impl CommModel {
 mod tests {
     use super::*;
 
+    /// A version-2 layout (the hand-written vectors below were written for it).
     fn layout() -> ObsLayout {
         ObsLayout {
+            version: 2,
             max_neighbours: 2,
             rays: 3,
             v_max_m_s: 2.0,
@@ -320,6 +366,7 @@ mod tests {
             distance_m: p.norm(),
         };
         let axis = rot(a, Vector3::new(0.6, 0.8, 0.0));
+        let next = rot(a, Vector3::new(-0.8, 0.6, 0.0));
         Observation {
             id: 0,
             active: true,
@@ -329,6 +376,8 @@ mod tests {
             corridor_lateral_m: 2.0,
             corridor_vertical_m: -1.0,
             corridor_axis_xy: [axis.x, axis.y],
+            corridor_next_axis_xy: [next.x, next.y],
+            corridor_segments_left: 1,
             neighbours: vec![nb(
                 1,
                 Vector3::new(2.0, 0.0, 0.0),
@@ -367,9 +416,59 @@ mod tests {
         }
     }
 
+    /// Version 3: the version-2 vector with the next segment's direction in H after
+    /// the nearest segment's (self slice of 12).
+    #[test]
+    fn v3_adds_the_next_segment_direction_after_the_axis() {
+        // Yaw 90° (nose north); corridor along +x (east), the next segment turns left
+        // to +y (north): north is "forward" (1, 0). Everything else as in the v2 test.
+        let mut o = obs(0.0);
+        o.yaw_rad = std::f64::consts::FRAC_PI_2;
+        o.corridor_axis_xy = [1.0, 0.0];
+        o.corridor_next_axis_xy = [0.0, 1.0];
+        let l = layout().with_version(3).expect("v3");
+        assert_eq!(l.len(), 12 + 8 * 2 + 3 + 4);
+        assert_eq!(l.self_len(), ObsLayout::SELF);
+        let mut v = vec![0.0f32; l.len()];
+        l.write(&o, &mut v);
+        let want: Vec<f32> = vec![
+            0.25, -0.5, -0.1, 0.05, -0.1, // velocity, roll, pitch
+            0.5, 0.0, -0.5, // lateral offset vector, vertical offset
+            0.0, -1.0, // nearest segment: east = right
+            1.0, 0.0, // next segment: north = forward
+            0.0, -0.25, 0.0, 0.25, 0.0, 0.0, 0.25, 1.0, // neighbour
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, // empty slot
+            1.0, 0.5, 0.25, // rays
+            1.0, 0.0, 0.0, 0.5, // goal
+        ];
+        assert_eq!(v.len(), want.len());
+        for (k, (a, b)) in v.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() < 1e-6, "entry {k}: {a} vs {b}\n{v:?}");
+        }
+        // Next segment to the right (south) of a nose-east drone: (0, −1).
+        o.yaw_rad = 0.0;
+        o.corridor_next_axis_xy = [0.0, -1.0];
+        l.write(&o, &mut v);
+        assert!(
+            v[10].abs() < 1e-6 && (v[11] + 1.0).abs() < 1e-6,
+            "{:?}",
+            &v[..12]
+        );
+    }
+
+    #[test]
+    fn only_supported_versions_are_written() {
+        assert_eq!(layout().with_version(1), None);
+        assert_eq!(layout().with_version(4), None);
+        assert_eq!(
+            layout().with_version(2).map(|l| l.len()),
+            Some(10 + 16 + 3 + 4)
+        );
+    }
+
     #[test]
     fn flat_vector_is_invariant_to_rotating_the_whole_situation() {
-        let l = layout();
+        let l = layout().with_version(3).expect("v3");
         let mut v0 = vec![0.0f32; l.len()];
         l.write(&obs(0.0), &mut v0);
         for a in [0.7, 2.0, -2.9] {

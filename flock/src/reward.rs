@@ -213,6 +213,7 @@ mod tests {
             enabled: true,
             half_width_m: 10.0,
             half_height_m: 2.0,
+            waypoints_enu_m: Vec::new(),
         }
     }
     fn base<'a>(n: &'a [NeighbourObs]) -> RewardInputs<'a> {

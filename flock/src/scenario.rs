@@ -103,8 +103,9 @@ pub struct GoalConfig {
     pub distance_clip_m: f64,
 }
 
-/// The virtual corridor: a straight tube from the start centre to the goal with a
-/// rectangular cross-section (thesis d_lat, d_ver limits).
+/// The virtual corridor: a tube along a polyline axis from the start centre through
+/// optional waypoints to the goal, with a rectangular cross-section (thesis d_lat,
+/// d_ver limits). Without waypoints it is the straight tube from start to goal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CorridorConfig {
@@ -114,6 +115,13 @@ pub struct CorridorConfig {
     pub half_width_m: f64,
     /// Vertical half-height (m): |d_ver| allowed.
     pub half_height_m: f64,
+    /// Interior vertices of the corridor axis (ENU, m), in order: the axis runs start
+    /// centre → these → goal. Each bend (the turn between two consecutive segments'
+    /// horizontal directions) is at most 90°, and every segment is at least
+    /// max(1 m, half-width) long horizontally. Empty (the default): the straight
+    /// corridor from the start centre to the goal.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub waypoints_enu_m: Vec<[f64; 3]>,
 }
 
 /// Obstacles: vertical, full-height cylinders and axis-aligned boxes.
@@ -166,6 +174,17 @@ pub struct GenerateConfig {
     /// Guaranteed free gap (m) between any two obstacles, so the free space inside
     /// the corridor stays connected for anything narrower than the gap.
     pub min_gap_m: f64,
+    /// Width (m) of a band on both sides of the corridor, outside its walls and along
+    /// it between the clear zones, where obstacles are generated too, at the same
+    /// target density and with the same `min_gap_m` (so leaving the corridor buys no
+    /// free space). Drawn from a seed stream of its own after the inside field, so the
+    /// inside obstacles are the same with or without the band. 0 (the default): none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub outside_band_m: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// Communication (d_com, K nearest, loss, delay) and perception (rays).
@@ -454,6 +473,74 @@ impl Scenario {
     }
 }
 
+/// Checks `corridor.waypoints_enu_m` (ranges, segment lengths, bends ≤ 90°) and
+/// returns the axis' horizontal length when there are waypoints.
+fn validate_waypoints(
+    c: &ScenarioConfig,
+    ck: &Check<'_>,
+    file: &Path,
+) -> Result<Option<f64>, ConfigError> {
+    let wps = &c.corridor.waypoints_enu_m;
+    if wps.is_empty() {
+        return Ok(None);
+    }
+    for (i, w) in wps.iter().enumerate() {
+        for (k, v) in ["x", "y"].iter().zip(w) {
+            ck.range(&format!("corridor.waypoints_enu_m[{i}].{k}"), *v, -1e5, 1e5)?;
+        }
+        ck.range(
+            &format!("corridor.waypoints_enu_m[{i}].z"),
+            w[2],
+            0.0,
+            c.ceiling_m,
+        )?;
+    }
+    let mut vertices = vec![c.start.center_enu_m];
+    vertices.extend(wps.iter().copied());
+    vertices.push(c.goal.position_enu_m);
+    let min_len = c.corridor.half_width_m.max(1.0);
+    let mut dirs: Vec<[f64; 2]> = Vec::with_capacity(vertices.len() - 1);
+    let mut total = 0.0;
+    for (k, pair) in vertices.windows(2).enumerate() {
+        let (dx, dy) = (pair[1][0] - pair[0][0], pair[1][1] - pair[0][1]);
+        let len = (dx * dx + dy * dy).sqrt();
+        if !(len >= min_len) {
+            // Segment k ends at waypoint k (or at the goal after the last waypoint).
+            let (key, to) = if k < wps.len() {
+                (
+                    format!("corridor.waypoints_enu_m[{k}]"),
+                    format!("waypoint {k}"),
+                )
+            } else {
+                ("goal.position_enu_m".to_string(), "the goal".to_string())
+            };
+            return Err(ConfigError::invalid(
+                file,
+                &key,
+                format!(
+                    "the corridor segment to {to} is {len:.3} m long horizontally; each segment must be at least max(1 m, corridor.half_width_m) = {min_len} m"
+                ),
+            ));
+        }
+        total += len;
+        dirs.push([dx / len, dy / len]);
+    }
+    for (i, d) in dirs.windows(2).enumerate() {
+        let cos = (d[0][0] * d[1][0] + d[0][1] * d[1][1]).clamp(-1.0, 1.0);
+        let bend_deg = cos.acos().to_degrees();
+        if bend_deg > 90.0 + 1e-9 {
+            return Err(ConfigError::invalid(
+                file,
+                &format!("corridor.waypoints_enu_m[{i}]"),
+                format!(
+                    "the corridor bends by {bend_deg:.1}° at waypoint {i}; at most 90° is allowed"
+                ),
+            ));
+        }
+    }
+    Ok(Some(total))
+}
+
 fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     let ck = Check { file };
     ck.range_usize("agents", c.agents, 1, MAX_AGENTS)?;
@@ -523,6 +610,7 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     }
     ck.positive("corridor.half_width_m", c.corridor.half_width_m)?;
     ck.positive("corridor.half_height_m", c.corridor.half_height_m)?;
+    let horizontal = validate_waypoints(c, &ck, file)?.unwrap_or(horizontal);
     for (i, o) in c.obstacles.fixed.iter().enumerate() {
         let key = format!("obstacles.fixed[{i}]");
         match o {
@@ -572,6 +660,12 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
             gc.min_gap_m,
             0.0,
             c.corridor.half_width_m,
+        )?;
+        ck.range(
+            "obstacles.generate.outside_band_m",
+            gc.outside_band_m,
+            0.0,
+            1000.0,
         )?;
     }
     ck.positive("sensing.d_com_m", c.sensing.d_com_m)?;

@@ -377,7 +377,9 @@ fn non_finite_actions_hover_and_speed_is_bounded() {
 fn observation_vector_has_the_documented_layout() {
     let s = load("obstacles-5");
     let env = Env::new(&s, 0);
-    let layout = flock::obs::ObsLayout::of(&s);
+    // Version 2 (what the shipped policies read); version 3 adds two self entries.
+    assert_eq!(flock::obs::ObsLayout::of(&s).len(), 12 + 8 * 6 + 18 + 4);
+    let layout = flock::obs::ObsLayout::of(&s).with_version(2).expect("v2");
     assert_eq!(layout.len(), 10 + 8 * 6 + 18 + 4);
     let mut v = vec![0.0f32; layout.len()];
     let o = &env.observations()[0];

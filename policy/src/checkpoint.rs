@@ -16,7 +16,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
+use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION, SUPPORTED_LAYOUT_VERSIONS};
 use flock::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
@@ -222,7 +222,7 @@ impl Checkpoint {
                 ),
             });
         }
-        if meta.obs_layout_version != OBS_LAYOUT_VERSION {
+        if !SUPPORTED_LAYOUT_VERSIONS.contains(&meta.obs_layout_version) {
             return Err(PolicyError::LayoutVersion {
                 path: json_path,
                 found: meta.obs_layout_version,
@@ -260,10 +260,22 @@ impl Checkpoint {
         })
     }
 
-    /// Checks that `scenario`'s observation has the length the policy was trained
-    /// on (`path` names the checkpoint in the error).
+    /// The observation layout of `scenario` in the version the policy was trained
+    /// with (`path` names the checkpoint in the error).
+    pub fn layout(&self, path: &Path, scenario: &Scenario) -> Result<ObsLayout> {
+        ObsLayout::of(scenario)
+            .with_version(self.meta.obs_layout_version)
+            .ok_or_else(|| PolicyError::LayoutVersion {
+                path: metadata_path(path),
+                found: self.meta.obs_layout_version,
+                expected: OBS_LAYOUT_VERSION,
+            })
+    }
+
+    /// Checks that `scenario`'s observation, in the policy's layout version, has the
+    /// length the policy was trained on (`path` names the checkpoint in the error).
     pub fn check_scenario(&self, path: &Path, scenario: &Scenario) -> Result<()> {
-        let len = ObsLayout::of(scenario).len();
+        let len = self.layout(path, scenario)?.len();
         if len != self.meta.net.obs_dim {
             return Err(PolicyError::ObsLen {
                 path: metadata_path(path),

@@ -47,9 +47,13 @@ impl PolicyController {
         Self::from_checkpoint(&ck, scenario, format!("policy:{}", path.display()))
     }
 
-    /// A controller from a checkpoint in memory (the caller checked the scenario).
+    /// A controller from a checkpoint in memory (the caller checked the scenario). It
+    /// writes observations in the layout version the checkpoint was trained with.
     pub fn from_checkpoint(ck: &Checkpoint, scenario: &Scenario, name: String) -> Result<Self> {
-        let layout = ObsLayout::of(scenario);
+        let layout = ck.layout(
+            Path::new(name.strip_prefix("policy:").unwrap_or(&name)),
+            scenario,
+        )?;
         Ok(Self {
             name,
             layout,

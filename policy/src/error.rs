@@ -65,7 +65,7 @@ pub enum PolicyError {
     },
     /// The checkpoint was trained with another observation layout version.
     #[error(
-        "{}: trained with observation layout version {found}, this build uses version {expected}: retrain the policy or use a build with that layout",
+        "{}: trained with observation layout version {found}, this build reads versions 2 to {expected}: retrain the policy or use a build with that layout",
         path.display()
     )]
     LayoutVersion {
@@ -73,7 +73,7 @@ pub enum PolicyError {
         path: PathBuf,
         /// Version in the checkpoint.
         found: u32,
-        /// `flock::obs::OBS_LAYOUT_VERSION`.
+        /// `flock::obs::OBS_LAYOUT_VERSION` (the newest version this build reads).
         expected: u32,
     },
     /// The scenario's observation length differs from the checkpoint's.

@@ -34,6 +34,7 @@ pub fn summary_json(s: &Summary, scenario: &Scenario, a: &RunInfo) -> serde_json
         "mean_separation_m": s.mean_separation_m,
         "order_parameter": s.order_parameter,
         "corridor_conformance": s.corridor_conformance,
+        "corridor_exits_per_agent": s.corridor_exits_per_agent,
         "mean_time_to_goal_s": s.mean_time_to_goal_s,
         "path_efficiency": s.path_efficiency,
         "episodes": s.episodes,
@@ -66,6 +67,14 @@ pub fn print_table(s: &Summary, scenario: &Scenario, a: &RunInfo) {
             format!("{:.3} ± {:.3}", s.success_rate, s.success_rate_ci95),
         ),
         (
+            "corridor_conformance",
+            format!("{:.3}", s.corridor_conformance),
+        ),
+        (
+            "corridor_exits_per_agent",
+            format!("{:.3}", s.corridor_exits_per_agent),
+        ),
+        (
             "collision_rate",
             format!("{:.3} ± {:.3}", s.collision_rate, s.collision_rate_ci95),
         ),
@@ -87,10 +96,6 @@ pub fn print_table(s: &Summary, scenario: &Scenario, a: &RunInfo) {
         ("min_separation_m", fmt_opt(s.min_separation_m, " m")),
         ("mean_separation_m", fmt_opt(s.mean_separation_m, " m")),
         ("order_parameter", fmt_opt(s.order_parameter, "")),
-        (
-            "corridor_conformance",
-            format!("{:.3}", s.corridor_conformance),
-        ),
         ("mean_time_to_goal_s", fmt_opt(s.mean_time_to_goal_s, " s")),
         ("path_efficiency", fmt_opt(s.path_efficiency, "")),
         ("mean_return", format!("{:.2}", s.mean_return)),
@@ -113,13 +118,13 @@ pub fn write_outputs(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // Per-episode CSV.
     let mut csv = String::from(
-        "episode,seed,agents,ticks,success_rate,collision_rate,deconfliction_rate,collision_step_rate,deconfliction_step_rate,min_separation_m,mean_separation_m,order_parameter,corridor_conformance,mean_time_to_goal_s,path_efficiency,mean_return\n",
+        "episode,seed,agents,ticks,success_rate,collision_rate,deconfliction_rate,collision_step_rate,deconfliction_step_rate,min_separation_m,mean_separation_m,order_parameter,corridor_conformance,mean_time_to_goal_s,path_efficiency,mean_return,corridor_exits_per_agent\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
     for r in results {
         let m = &r.metrics;
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.index,
             r.seed,
             m.agents,
@@ -135,7 +140,8 @@ pub fn write_outputs(
             m.corridor_conformance,
             o(m.mean_time_to_goal_s),
             o(m.path_efficiency),
-            m.mean_return
+            m.mean_return,
+            m.corridor_exits_per_agent
         ));
     }
     write_atomic(&dir.join("episodes.csv"), csv.as_bytes())?;

@@ -172,9 +172,11 @@ fn bounds(r: &EpisodeResult, paths: &[Vec<[f64; 3]>]) -> (f64, f64, f64, f64) {
     let mut pts = vec![(g.x - gr, g.y - gr), (g.x + gr, g.y + gr)];
     pts.extend(w.starts.iter().map(|p| (p.x, p.y)));
     if c.enabled {
-        let l = c.left_xy() * c.half_width_m;
-        let walls = [c.start, c.end].map(|p| [(p.x + l.x, p.y + l.y), (p.x - l.x, p.y - l.y)]);
-        pts.extend(walls.into_iter().flatten());
+        for s in &c.segments {
+            let l = s.left_xy() * c.half_width_m;
+            let walls = [s.a, s.b].map(|p| [(p.x + l.x, p.y + l.y), (p.x - l.x, p.y - l.y)]);
+            pts.extend(walls.into_iter().flatten());
+        }
     }
     for (lo, hi) in w.obstacles.iter().map(Obstacle::aabb) {
         pts.extend([(lo.x, lo.y), (hi.x, hi.y)]);
@@ -230,6 +232,7 @@ enum Marker {
     Square(RGBColor),
     HollowSquare(RGBColor),
     Diamond(RGBColor),
+    HollowDiamond(RGBColor),
     Bar(RGBColor),
     Line(RGBColor, bool),
     Patch(RGBColor),
@@ -245,6 +248,7 @@ fn marker(k: &EventKind) -> Marker {
         EventKind::CollisionCeiling => Marker::HollowSquare(RED),
         EventKind::LossOfSeparation(_) => Marker::Ring(ORANGE),
         EventKind::CorridorExit => Marker::Diamond(BLUE),
+        EventKind::CorridorReentry => Marker::HollowDiamond(BLUE),
         EventKind::Timeout => Marker::Bar(GREY),
         EventKind::Failsafe => Marker::HollowSquare(MAGENTA),
         EventKind::AgentRejoined => Marker::Square(MAGENTA),
@@ -273,6 +277,10 @@ where
         Marker::Diamond(c) => {
             let pts = vec![(0, -7), (7, 0), (0, 7), (-7, 0)];
             area.draw(&(e + Polygon::new(pts, c.filled())))
+        }
+        Marker::HollowDiamond(c) => {
+            let pts = vec![(0, -7), (7, 0), (0, 7), (-7, 0), (0, -7)];
+            area.draw(&(e + PathElement::new(pts, c.stroke_width(2))))
         }
         Marker::Bar(c) => area.draw(&(e + Rectangle::new([(-2, -8), (2, 8)], c.filled()))),
         Marker::Line(c, dashed) => {
@@ -340,20 +348,21 @@ fn view(
         }
     }
     if c.enabled {
-        for side in [-1.0, 1.0] {
-            let pts = if top {
-                let l = c.left_xy() * (side * c.half_width_m);
-                [
-                    (c.start.x + l.x, c.start.y + l.y),
-                    (c.end.x + l.x, c.end.y + l.y),
-                ]
-            } else {
-                let dz = side * c.half_height_m;
-                [(c.start.x, c.start.z + dz), (c.end.x, c.end.z + dz)]
-            };
-            chart
-                .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
-                .map_err(ctx(path))?;
+        // Each segment's walls (a polyline corridor: the segments' tubes overlap on the
+        // inside of a bend and leave a corner on the outside, joined round in the model).
+        for s in &c.segments {
+            for side in [-1.0, 1.0] {
+                let pts = if top {
+                    let l = s.left_xy() * (side * c.half_width_m);
+                    [(s.a.x + l.x, s.a.y + l.y), (s.b.x + l.x, s.b.y + l.y)]
+                } else {
+                    let dz = side * c.half_height_m;
+                    [(s.a.x, s.a.z + dz), (s.b.x, s.b.z + dz)]
+                };
+                chart
+                    .draw_series(DashedLineSeries::new(pts, 10, 6, BLACK.stroke_width(2)))
+                    .map_err(ctx(path))?;
+            }
         }
     }
     let (gx, gy) = proj([w.goal.x, w.goal.y, w.goal.z]);
@@ -495,6 +504,7 @@ pub fn events(
         K::CollisionCeiling,
         K::LossOfSeparation(0),
         K::CorridorExit,
+        K::CorridorReentry,
         K::Timeout,
         K::Failsafe,
         K::AgentRejoined,

@@ -441,6 +441,7 @@ pub(crate) fn event_msg(episode: u32, e: &Event) -> EventMsg {
         EventKind::CollisionCeiling => EventKindMsg::CollisionCeiling,
         EventKind::LossOfSeparation(_) => EventKindMsg::LossOfSeparation,
         EventKind::CorridorExit => EventKindMsg::CorridorExit,
+        EventKind::CorridorReentry => EventKindMsg::CorridorReentry,
         EventKind::Timeout => EventKindMsg::Timeout,
         EventKind::Failsafe => EventKindMsg::Failsafe,
         EventKind::AgentRejoined => EventKindMsg::AgentRejoined,

@@ -58,12 +58,13 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
         controller.to_string(),
         scenario.to_string(),
         ci(s.success_rate, s.success_rate_ci95),
+        format!("{:.3}", s.corridor_conformance),
+        format!("{:.2}", s.corridor_exits_per_agent),
         ci(s.collision_rate, s.collision_rate_ci95),
         ci(s.deconfliction_rate, s.deconfliction_rate_ci95),
         f(s.min_separation_m, 2),
         f(s.mean_separation_m, 2),
         f(s.order_parameter, 3),
-        format!("{:.3}", s.corridor_conformance),
         f(s.mean_time_to_goal_s, 1),
         f(s.path_efficiency, 3),
     ];
@@ -71,7 +72,7 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
 }
 
 /// The table header.
-pub const HEADER: &str = "| controller | scenario | success | collision | deconfliction | min sep (m) | mean sep (m) | order | corridor | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|";
+pub const HEADER: &str = "| controller | scenario | success | corridor | exits/agent | collision | deconfliction | min sep (m) | mean sep (m) | order | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 fn safe_name(s: &str) -> String {
     s.chars()
@@ -163,7 +164,8 @@ mod tests {
             min_separation_m: Some(1.234),
             mean_separation_m: None,
             order_parameter: Some(0.9),
-            corridor_conformance: 1.0,
+            corridor_conformance: 0.875,
+            corridor_exits_per_agent: 1.25,
             mean_time_to_goal_s: Some(31.25),
             path_efficiency: Some(0.95),
             mean_return: 0.0,
@@ -174,11 +176,11 @@ mod tests {
         };
         assert_eq!(
             row("vasarhelyi", "obstacles-5", &s),
-            "| vasarhelyi | obstacles-5 | 0.980 ± 0.010 | 0.010 ± 0.020 | 0.000 ± 0.000 | 1.23 | n/a | 0.900 | 1.000 | 31.2 | 0.950 |"
+            "| vasarhelyi | obstacles-5 | 0.980 ± 0.010 | 0.875 | 1.25 | 0.010 ± 0.020 | 0.000 ± 0.000 | 1.23 | n/a | 0.900 | 31.2 | 0.950 |"
         );
         assert_eq!(
             HEADER.lines().next().map(|l| l.matches('|').count()),
-            Some(12)
+            Some(13)
         );
     }
 

@@ -92,7 +92,7 @@
 //! | 4 | 4 | u32 | `episode` |
 //! | 8 | 8 | u64 | `tick` |
 //! | 16 | 4 | u32 | `id` |
-//! | 20 | 1 | u8 | `kind`, code of [`EventKindMsg`] (0 `Arrival` … 14 `Ready`) |
+//! | 20 | 1 | u8 | `kind`, code of [`EventKindMsg`] (0 `Arrival` … 14 `Ready`, 15 `CorridorReentry`) |
 //! | 21 | 1 | u8 | `other` flag (0 = none, 1 = some) |
 //! | 22 | 4 | u32 | `other` drone id (0 when none) |
 //! | 26 | 24 | 3 × f64 | `position_enu_m` |

@@ -191,6 +191,8 @@ coded_enum! {
         ModeChanged = 13,
         /// (14) At its start pose for the coming episode, holding, ready (bridge).
         Ready = 14,
+        /// (15) Came back inside the flight corridor after leaving it.
+        CorridorReentry = 15,
     }
 }
 

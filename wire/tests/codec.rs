@@ -1010,13 +1010,17 @@ fn error_messages_name_message_and_field() {
 #[test]
 fn event_and_enum_codes_are_stable() {
     let codes: Vec<u8> = EventKindMsg::ALL.iter().map(|k| k.code()).collect();
-    assert_eq!(codes, (0..15).collect::<Vec<u8>>());
+    assert_eq!(codes, (0..16).collect::<Vec<u8>>());
     assert_eq!(
         EventKindMsg::from_code(2),
         Some(EventKindMsg::CollisionDrone)
     );
     assert_eq!(EventKindMsg::from_code(14), Some(EventKindMsg::Ready));
-    assert_eq!(EventKindMsg::from_code(15), None);
+    assert_eq!(
+        EventKindMsg::from_code(15),
+        Some(EventKindMsg::CorridorReentry)
+    );
+    assert_eq!(EventKindMsg::from_code(16), None);
     assert_eq!(ClockPhase::Shutdown.code(), 2);
     assert_eq!(CommandKindMsg::Land.code(), 4);
     assert_eq!(CommandKindMsg::ALL.len(), 5);

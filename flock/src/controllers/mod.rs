@@ -174,7 +174,7 @@ pub(crate) fn corridor_push(m: &Mission, o: &Observation, margin: f64, k: f64) -
     let lat_lim = (m.half_width_m - margin).max(0.0);
     let over = o.corridor_lateral_m.abs() - lat_lim;
     if over > 0.0 {
-        v -= m.left() * (o.corridor_lateral_m.signum() * k * over);
+        v -= corridor_left(m, o) * (o.corridor_lateral_m.signum() * k * over);
     }
     let ver_lim = (m.half_height_m - margin.min(m.half_height_m * 0.5)).max(0.0);
     let over = o.corridor_vertical_m.abs() - ver_lim;
@@ -182,6 +182,32 @@ pub(crate) fn corridor_push(m: &Mission, o: &Observation, margin: f64, k: f64) -
         v.z -= o.corridor_vertical_m.signum() * k * over;
     }
     v
+}
+
+/// Unit vector to the left of the corridor segment nearest to the drone (ENU): from
+/// the observation's segment direction, the mission's start → goal axis when the
+/// observation carries none.
+pub(crate) fn corridor_left(m: &Mission, o: &Observation) -> Vector3<f64> {
+    let [ax, ay] = o.corridor_axis_xy;
+    if ax == 0.0 && ay == 0.0 {
+        m.left()
+    } else {
+        Vector3::new(-ay, ax, 0.0)
+    }
+}
+
+/// The horizontal unit direction a baseline seeks: towards the goal, except before
+/// the last segment of a corridor with bends, where it is the nearest segment's
+/// direction pulled back towards the axis (by half the lateral offset in units of the
+/// half-width: about 27° at the wall), so the swarm follows the bends instead of
+/// cutting them.
+pub(crate) fn guidance(m: &Mission, o: &Observation) -> Vector3<f64> {
+    if !m.corridor || o.corridor_segments_left == 0 {
+        return horizontal_unit(&o.goal_direction_enu);
+    }
+    let [ax, ay] = o.corridor_axis_xy;
+    let back = corridor_left(m, o) * (-0.5 * o.corridor_lateral_m / m.half_width_m);
+    horizontal_unit(&(Vector3::new(ax, ay, 0.0) + back))
 }
 
 /// The obstacle points a drone perceives: the rays whose range is a local minimum

@@ -49,8 +49,8 @@
 use nalgebra::Vector3;
 
 use super::{
-    clip_norm, clip_vertical_first, detour, horizontal_unit, obstacle_points, Action, Controller,
-    Memory, Mission, TURN_MAX_RAD_S,
+    clip_norm, clip_vertical_first, corridor_left, detour, guidance, obstacle_points, Action,
+    Controller, Memory, Mission, TURN_MAX_RAD_S,
 };
 use crate::obs::Observation;
 
@@ -220,14 +220,14 @@ impl OlfatiSaber {
             ub += beta((rho - body).max(0.0), dir);
         }
         if self.m.corridor {
-            let left = self.m.left();
+            let left = corridor_left(&self.m, o);
             let lat = o.corridor_lateral_m;
             ub += beta(self.m.half_width_m - lat, left);
             ub += beta(self.m.half_width_m + lat, -left);
         }
         u += ub;
         // γ-agent.
-        let goal = horizontal_unit(&o.goal_direction_enu);
+        let goal = guidance(&self.m, o);
         let e = detour(
             &self.m,
             o,

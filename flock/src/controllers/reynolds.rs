@@ -35,8 +35,8 @@
 use nalgebra::Vector3;
 
 use super::{
-    clip_vertical_first, corridor_push, detour, horizontal_unit, obstacle_points, Action,
-    Controller, Memory, Mission, TURN_MAX_RAD_S,
+    clip_vertical_first, corridor_push, detour, guidance, obstacle_points, Action, Controller,
+    Memory, Mission, TURN_MAX_RAD_S,
 };
 use crate::obs::Observation;
 
@@ -104,7 +104,7 @@ impl Reynolds {
     fn desired(&mut self, o: &Observation) -> Vector3<f64> {
         let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
         obstacle_points(&self.m, o, &mut self.points);
-        let goal = horizontal_unit(&o.goal_direction_enu);
+        let goal = guidance(&self.m, o);
         let e = detour(
             &self.m,
             o,

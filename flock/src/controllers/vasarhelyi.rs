@@ -54,8 +54,8 @@
 use nalgebra::Vector3;
 
 use super::{
-    clip_norm, clip_vertical_first, detour, horizontal_unit, obstacle_points, Action, Controller,
-    Memory, Mission, TURN_MAX_RAD_S,
+    clip_norm, clip_vertical_first, corridor_left, detour, guidance, obstacle_points, Action,
+    Controller, Memory, Mission, TURN_MAX_RAD_S,
 };
 use crate::obs::Observation;
 
@@ -176,7 +176,7 @@ impl Vasarhelyi {
         let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
         let v_i = flat(o.velocity_enu);
         obstacle_points(&self.m, o, &mut self.points);
-        let goal = horizontal_unit(&o.goal_direction_enu);
+        let goal = guidance(&self.m, o);
         let e = detour(
             &self.m,
             o,
@@ -202,7 +202,7 @@ impl Vasarhelyi {
             }
         }
         if self.m.corridor {
-            let left = self.m.left();
+            let left = corridor_left(&self.m, o);
             let lat = o.corridor_lateral_m;
             v += self.shill(&v_i, self.m.half_width_m - lat, -left);
             v += self.shill(&v_i, self.m.half_width_m + lat, left);

@@ -121,13 +121,27 @@ pub(crate) fn resumed_scenarios(
     Ok(())
 }
 
+/// The observation layout a run writes for `s`: the version its checkpoint records
+/// (a fresh run records [`OBS_LAYOUT_VERSION`]; a resumed one keeps the version it was
+/// trained with).
+pub(crate) fn layout(s: &Scenario, version: u32) -> anyhow::Result<ObsLayout> {
+    ObsLayout::of(s).with_version(version).with_context(|| {
+        format!(
+            "observation layout version {version} is not one this build writes ({:?})",
+            flock::obs::SUPPORTED_LAYOUT_VERSIONS
+        )
+    })
+}
+
 /// Loads every (file, drone count) scenario, checking that they share the
-/// observation length `obs_dim` and v_max; returns them and v_max.
+/// observation length `obs_dim` (in layout version `layout_version`) and v_max;
+/// returns them and v_max.
 pub(crate) fn load_scenarios(
     files: &[String],
     ranges: &[[usize; 2]],
     max_time_s: Option<f64>,
     obs_dim: usize,
+    layout_version: u32,
 ) -> anyhow::Result<(ScenarioSet, f64)> {
     let mut scen: ScenarioSet = Vec::new();
     for (file, range) in files.iter().zip(ranges) {
@@ -156,11 +170,12 @@ pub(crate) fn load_scenarios(
     let v_max = first.config.v_max_m_s;
     for by_n in &scen {
         let s = by_n.values().next().context("no scenario")?;
-        if ObsLayout::of(s).len() != obs_dim || s.config.v_max_m_s != v_max {
+        let len = layout(s, layout_version)?.len();
+        if len != obs_dim || s.config.v_max_m_s != v_max {
             bail!(
                 "--scenario {}: its observation length ({}) or v_max ({} m/s) differs from the policy's ({}, {} m/s); scenarios trained together must share sensing and v_max",
                 s.source.display(),
-                ObsLayout::of(s).len(),
+                len,
                 s.config.v_max_m_s,
                 obs_dim,
                 v_max

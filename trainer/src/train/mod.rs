@@ -298,6 +298,7 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         &st.agents_ranges,
         st.max_time_s,
         ck.meta.net.obs_dim,
+        ck.meta.obs_layout_version,
     )?;
     let h = st.hyper.clone();
     let mut value_norm = RunningMeanStd {
@@ -319,6 +320,7 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         let (mut batch, rs) = rollout::collect(
             &ck.net,
             &ck.obs_norm,
+            ck.meta.obs_layout_version,
             &value_norm,
             &scenarios,
             &seeds,

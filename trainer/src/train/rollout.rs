@@ -126,6 +126,7 @@ pub fn episode_out(env: &Env, drone_terms: &[[f64; 7]]) -> EpisodeOut {
 pub fn collect(
     net: &ActorCritic,
     obs_norm: &RunningMeanStd,
+    layout_version: u32,
     value_norm: &RunningMeanStd,
     scenarios: &[Arc<Scenario>],
     seeds: &[u64],
@@ -136,7 +137,10 @@ pub fn collect(
 ) -> anyhow::Result<(Batch, RolloutStats)> {
     // Per environment: scenarios may differ in corridor size, which scales the
     // observation (its length is the same for all).
-    let layouts: Vec<ObsLayout> = scenarios.iter().map(|s| ObsLayout::of(s)).collect();
+    let layouts: Vec<ObsLayout> = scenarios
+        .iter()
+        .map(|s| super::common::layout(s, layout_version))
+        .collect::<anyhow::Result<_>>()?;
     let d = layouts[0].len();
     let mut slots: Vec<Held> = scenarios
         .iter()

@@ -40,6 +40,7 @@ pub struct Noise {
 pub fn collect(
     actor: &ActorCritic,
     obs_norm: &RunningMeanStd,
+    layout_version: u32,
     scenarios: &[Arc<Scenario>],
     seeds: &[u64],
     action_repeat: u32,
@@ -49,7 +50,10 @@ pub fn collect(
     rng: &mut Rng,
     pool: &rayon::ThreadPool,
 ) -> anyhow::Result<(Vec<SwarmStep>, RolloutStats)> {
-    let layouts: Vec<ObsLayout> = scenarios.iter().map(|s| ObsLayout::of(s)).collect();
+    let layouts: Vec<ObsLayout> = scenarios
+        .iter()
+        .map(|s| crate::train::common::layout(s, layout_version))
+        .collect::<anyhow::Result<_>>()?;
     let d = layouts[0].len();
     let mut slots: Vec<Held> = scenarios
         .iter()

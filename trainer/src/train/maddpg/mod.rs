@@ -462,6 +462,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         &st.agents_ranges,
         st.max_time_s,
         ck.meta.net.obs_dim,
+        ck.meta.obs_layout_version,
     )?;
     let h = st.hyper.clone();
     let mut csv = common::open_csv(&a.out.join("metrics.csv"), CSV_HEADER, a.resume, st.updates)?;
@@ -480,6 +481,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         let (steps, rs) = collect::collect(
             &ck.net,
             &ck.obs_norm,
+            ck.meta.obs_layout_version,
             &scenarios,
             &seeds,
             h.action_repeat,
