@@ -504,7 +504,7 @@ fn validate_waypoints(
     for (k, pair) in vertices.windows(2).enumerate() {
         let (dx, dy) = (pair[1][0] - pair[0][0], pair[1][1] - pair[0][1]);
         let len = (dx * dx + dy * dy).sqrt();
-        if !(len >= min_len) {
+        if len < min_len {
             // Segment k ends at waypoint k (or at the goal after the last waypoint).
             let (key, to) = if k < wps.len() {
                 (
@@ -531,7 +531,7 @@ fn validate_waypoints(
         if bend_deg > 90.0 + 1e-9 {
             return Err(ConfigError::invalid(
                 file,
-                &format!("corridor.waypoints_enu_m[{i}]"),
+                format!("corridor.waypoints_enu_m[{i}]"),
                 format!(
                     "the corridor bends by {bend_deg:.1}° at waypoint {i}; at most 90° is allowed"
                 ),

@@ -464,3 +464,21 @@ fn vasarhelyi_flies_a_bent_corridor() {
     assert_eq!(m.success_rate, 1.0, "{m:?}");
     assert!(m.corridor_conformance > 0.95, "{m:?}");
 }
+
+/// Agents get the corridor from the mission message's scenario text
+/// (`Scenario::to_toml` → `Scenario::parse_with_airframe`): waypoints and the band
+/// travel; a straight scenario's text has neither key (their defaults are skipped).
+#[test]
+fn waypoints_and_band_travel_in_the_mission_text() {
+    let s = load("bent-5");
+    let (text, af) = s.to_toml();
+    let back = Scenario::parse_with_airframe(&text, &af, Path::new("<mission>")).expect("parses");
+    assert_eq!(back.config, s.config);
+    assert_eq!(back.config.corridor.waypoints_enu_m.len(), 2);
+    assert_eq!(World::generate(&back, 4), World::generate(&s, 4));
+    let (t, _) = load("obstacles-5").to_toml();
+    assert!(
+        !t.contains("waypoints_enu_m") && !t.contains("outside_band_m"),
+        "{t}"
+    );
+}

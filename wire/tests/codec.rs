@@ -783,13 +783,13 @@ fn invalid_bools_tags_and_utf8() {
     .to_bytes();
     assert_eq!(ev[20], 13);
     let mut b = ev.clone();
-    b[20] = 15;
+    b[20] = 16;
     assert_eq!(
         EventMsg::decode(&b),
         Err(DecodeError::UnknownTag {
             message: "EventMsg",
             field: "kind",
-            tag: 15
+            tag: 16
         })
     );
     let mut b = ev.clone();
