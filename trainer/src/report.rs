@@ -70,6 +70,7 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
         scenario.to_string(),
         s.success.show(),
         s.corridor.show(),
+        format!("{:.2}", s.corridor_exits_per_agent),
         s.collision.show(),
         s.deconfliction.show(),
         f(s.min_separation_m, 2),
@@ -82,7 +83,7 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
 }
 
 /// The table header.
-pub const HEADER: &str = "| controller | scenario | success | corridor | collision | deconfliction | min sep (m) | mean sep (m) | order | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|";
+pub const HEADER: &str = "| controller | scenario | success | corridor | exits/agent | collision | deconfliction | min sep (m) | mean sep (m) | order | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 fn safe_name(s: &str) -> String {
     s.chars()
@@ -292,7 +293,8 @@ mod tests {
             min_separation_m: Some(1.234),
             mean_separation_m: None,
             order_parameter: Some(0.9),
-            corridor_conformance: 1.0,
+            corridor_conformance: 0.875,
+            corridor_exits_per_agent: 1.25,
             mean_time_to_goal_s: Some(31.25),
             path_efficiency: Some(0.95),
             mean_return: 0.0,
@@ -302,14 +304,14 @@ mod tests {
         };
         let s = Summary::of(&[e(1.0), e(1.0)]);
         // 20 of 20 arrived: Wilson lower bound 1 − z²/(20 + z²) = 0.839; 0 of 20 collided:
-        // upper bound 0.161; 2000 of 2000 steps inside: lower bound 0.998.
+        // upper bound 0.161; 1750 of 2000 steps inside: Wilson [0.860, 0.889].
         assert_eq!(
             row("vasarhelyi", "obstacles-5", &s),
-            "| vasarhelyi | obstacles-5 | 1.000 [0.839, 1.000] | 1.000 [0.998, 1.000] | 0.000 [0.000, 0.161] | 0.000 [0.000, 0.161] | 1.23 | n/a | 0.900 | 31.2 | 0.950 |"
+            "| vasarhelyi | obstacles-5 | 1.000 [0.839, 1.000] | 0.875 [0.860, 0.889] | 1.25 | 0.000 [0.000, 0.161] | 0.000 [0.000, 0.161] | 1.23 | n/a | 0.900 | 31.2 | 0.950 |"
         );
         assert_eq!(
             HEADER.lines().next().map(|l| l.matches('|').count()),
-            Some(12)
+            Some(13)
         );
     }
 
@@ -356,6 +358,7 @@ mod tests {
             mean_separation_m: None,
             order_parameter: None,
             corridor_conformance: 0.5,
+            corridor_exits_per_agent: 0.0,
             mean_time_to_goal_s: None,
             path_efficiency: None,
             mean_return: 0.0,
