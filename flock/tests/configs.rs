@@ -87,6 +87,14 @@ fn every_config_file_loads() {
                     f.display()
                 );
             }
+            "ood" => {
+                // The out-of-distribution suite (configs/suites/ood/, `trainer report
+                // --suite`): overlays of scenarios, named `ood-<file stem>`.
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+                assert_eq!(s.config.name, format!("ood-{stem}"), "{}", f.display());
+                scenarios += 1;
+            }
             "randomized" => {
                 // The domain-randomized training mixture: overlays of the stage-7 file of
                 // the same name that change only [realism] and the loss and delay of
