@@ -102,7 +102,11 @@ fn out_writes_csv_event_log_and_plots() {
     );
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(
-        table.contains("success_rate") && table.contains("| metric | value |"),
+        table.contains("| metric | value [95 % Wilson interval, episodes as clusters] |")
+            && table
+                .lines()
+                .find(|l| l.starts_with("| success_rate | "))
+                .is_some_and(|l| l.contains(" [") && l.ends_with("] |")),
         "{table}"
     );
     let episodes = std::fs::read_to_string(dir.join("episodes.csv")).expect("episodes.csv");
