@@ -1,19 +1,15 @@
 //! The agent's loop: Zenoh callbacks feed one channel (so messages keep their
 //! arrival order); one thread builds observations, decides and publishes.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::mpsc;
 use std::time::Instant;
 
 use anyhow::{anyhow, Context};
 use flock::controllers::{Action, Controller};
-use flock::dynamics::QuadState;
 use flock::env::Env;
-use flock::obs::{CommModel, NeighbourObs, Observation};
 use flock::scenario::Scenario;
-use flock::world::Corridor;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use wire::{
     cells, ClockMsg, ClockPhase, DroneStateMsg, Keys, MissionMsg, Role, ScanMsg, SessionOptions,
     SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg,
@@ -21,6 +17,7 @@ use wire::{
 use zenoh::pubsub::Subscriber;
 use zenoh::Wait;
 
+use crate::observe::{fresh_states, lockstep_states, record_latest, Latest, Observer};
 use crate::Args;
 
 /// What the callbacks hand to the decision thread.
@@ -38,19 +35,8 @@ struct Flight {
     /// latest fresh state of each drone (see [`Latest`]).
     lockstep: bool,
     scenario: Scenario,
-    comm: CommModel,
-    corridor: Corridor,
-    goal: Vector3<f64>,
+    observer: Observer,
     controller: Box<dyn Controller>,
-}
-
-/// The latest state heard of one drone (real time), with its batch's episode and tick
-/// and when it arrived.
-struct Latest {
-    state: DroneStateMsg,
-    episode: u32,
-    tick: u64,
-    at: Instant,
 }
 
 /// Cell subscriptions: either every cell (until the drone has found itself) or the
@@ -58,17 +44,6 @@ struct Latest {
 struct Cells {
     center: Option<(i32, i32)>,
     subs: Vec<Subscriber<()>>,
-}
-
-fn state_of(s: &DroneStateMsg) -> QuadState {
-    let [w, i, j, k] = s.attitude_wxyz;
-    QuadState {
-        position_enu: Vector3::from(s.position_enu_m),
-        velocity_enu: Vector3::from(s.velocity_enu_m_s),
-        attitude: UnitQuaternion::new_unchecked(Quaternion::new(w, i, j, k)),
-        angular_velocity_flu: Vector3::from(s.angular_velocity_flu_rad_s),
-        rotor_speed_rad_s: [0.0; 4],
-    }
 }
 
 /// Runs the agent until the shutdown clock.
@@ -195,15 +170,13 @@ fn decide_loop(
         center: None,
         subs: subscribe_cells(session, keys, &tx, None)?,
     };
-    // Latest batch per cell (tick-tagged), own scan, and past neighbour snapshots for
-    // the communication delay.
+    // Latest batch per cell (tick-tagged), own scan, and the latest state per drone
+    // (real time).
     let mut batches: BTreeMap<(i32, i32), StateBatchMsg> = BTreeMap::new();
     let mut scan: Option<(ScanMsg, Instant)> = None;
     let mut latest: BTreeMap<u32, Latest> = BTreeMap::new();
     let stale = std::time::Duration::from_secs_f64(args.stale_s);
-    let mut history: VecDeque<(u64, Vec<DroneStateMsg>)> = VecDeque::new();
     let mut latencies: Vec<f64> = Vec::new();
-    let mut cands: Vec<(f64, usize)> = Vec::new();
     let setpoint_key = keys.setpoint(me);
     let publish = |m: &SetpointMsg| -> anyhow::Result<()> {
         session
@@ -228,7 +201,7 @@ fn decide_loop(
                         scenario.config.agents
                     );
                 }
-                let controller = policy::controller::by_name(&args.controller, &scenario)
+                let controller = policy_infer::controller::by_name(&args.controller, &scenario)
                     .map_err(|e| anyhow!("--controller {}: {e}", args.controller))?;
                 // Our own start cell: where the episode's drones start is part of the
                 // mission (the drone knows where it is before take-off).
@@ -239,14 +212,11 @@ fn decide_loop(
                 cells.center = Some(c);
                 batches.clear();
                 latest.clear();
-                history.clear();
                 scan = None;
                 flight = Some(Flight {
                     episode: m.episode,
                     lockstep: m.lockstep,
-                    comm: CommModel::new(&scenario.config.sensing, m.episode_seed),
-                    corridor: Corridor::of(&scenario),
-                    goal: Vector3::from(scenario.config.goal.position_enu_m),
+                    observer: Observer::new(me, &scenario, m.episode_seed),
                     scenario,
                     controller,
                 });
@@ -263,22 +233,8 @@ fn decide_loop(
             Inbound::Batch(b) => {
                 let now = Instant::now();
                 // The per-drone latest states serve real-time missions only.
-                let realtime = flight.as_ref().is_some_and(|f| !f.lockstep);
-                for st in b.states.iter().filter(|_| realtime) {
-                    let keep = latest.get(&st.id).is_some_and(|old| {
-                        old.episode == b.episode && old.tick > b.tick && now - old.at <= stale
-                    });
-                    if !keep {
-                        latest.insert(
-                            st.id,
-                            Latest {
-                                state: st.clone(),
-                                episode: b.episode,
-                                tick: b.tick,
-                                at: now,
-                            },
-                        );
-                    }
+                if flight.as_ref().is_some_and(|f| !f.lockstep) {
+                    record_latest(&mut latest, &b, now, stale);
                 }
                 let newer = batches.get(&b.cell).is_none_or(|old| {
                     (old.episode, old.tick) <= (b.episode, b.tick) || old.episode != b.episode
@@ -298,19 +254,11 @@ fn decide_loop(
                     };
                     let k = c.tick;
                     let current: Vec<&DroneStateMsg> = if f.lockstep {
-                        batches
-                            .values()
-                            .filter(|b| b.episode == c.episode && b.tick == k)
-                            .flat_map(|b| b.states.iter())
-                            .collect()
+                        lockstep_states(&batches, c.episode, k)
                     } else {
                         // Real time: the newest state of each drone, if fresh (the
                         // sim-server's batches or bridges' batches of one).
-                        latest
-                            .values()
-                            .filter(|l| l.episode == c.episode && t0 - l.at <= stale)
-                            .map(|l| &l.state)
-                            .collect()
+                        fresh_states(&latest, c.episode, t0, stale)
                     };
                     let Some(own) = current.iter().find(|s| s.id == me).copied() else {
                         // Not found where we looked (we joined late or moved far): look
@@ -324,61 +272,21 @@ fn decide_loop(
                     if !own.flying {
                         continue;
                     }
-                    let d = f.scenario.config.sensing.delay_ticks;
-                    if d > 0 {
-                        history.push_back((k, current.iter().map(|s| (*s).clone()).collect()));
-                        while history.len() > d + 1 {
-                            history.pop_front();
-                        }
-                    }
-                    let st = state_of(own);
-                    let p = st.position_enu;
-                    let mut o = Observation::default();
-                    o.reset_from_state(me as usize, true, &st, &f.corridor, &f.goal);
-                    // Neighbours: current flying status, positions as old as the delay.
-                    let flying_now = |id: u32| current.iter().any(|s| s.id == id && s.flying);
-                    let snapshot: Vec<&DroneStateMsg> = match history.front() {
-                        Some((_, snap)) if d > 0 => snap.iter().collect(),
-                        _ => current.clone(),
-                    };
-                    cands.clear();
-                    let r2 = f.comm.d_com_m * f.comm.d_com_m;
-                    for s in &snapshot {
-                        if s.id != me && flying_now(s.id) {
-                            let d2 = (Vector3::from(s.position_enu_m) - p).norm_squared();
-                            if d2 <= r2 && f.comm.heard(k, me as usize, s.id as usize) {
-                                cands.push((d2, s.id as usize));
-                            }
-                        }
-                    }
-                    f.comm.keep_nearest(&mut cands);
-                    for &(d2, j) in &cands {
-                        if let Some(s) = snapshot.iter().find(|s| s.id as usize == j) {
-                            o.neighbours.push(NeighbourObs {
-                                id: j,
-                                rel_position_enu: Vector3::from(s.position_enu_m) - p,
-                                rel_velocity_enu: Vector3::from(s.velocity_enu_m_s)
-                                    - st.velocity_enu,
-                                distance_m: d2.sqrt(),
-                            });
-                        }
-                    }
-                    match &scan {
+                    let rays = match &scan {
                         Some((s, at))
                             if s.episode == c.episode
                                 && (s.tick == k || (!f.lockstep && t0 - *at <= stale)) =>
                         {
-                            o.rays_m.extend_from_slice(&s.rays_m)
+                            Some(s.rays_m.as_slice())
                         }
-                        _ => o.rays_m.resize(
-                            f.scenario.config.sensing.rays,
-                            f.scenario.config.sensing.d_scan_m,
-                        ),
-                    }
+                        _ => None,
+                    };
+                    let o = f.observer.observe(k, own, &current, rays);
                     let mut a = [Action::default()];
                     f.controller.act(std::slice::from_ref(&o), &mut a);
                     // Move the cell subscriptions before answering (see the crate docs).
-                    let cell = cells::cell_of(p.x, p.y, f.scenario.config.sensing.d_com_m);
+                    let [x, y, _] = own.position_enu_m;
+                    let cell = cells::cell_of(x, y, f.scenario.config.sensing.d_com_m);
                     if cells.center != Some(cell) {
                         cells.subs = subscribe_cells(session, keys, &tx, Some(cell))?;
                         cells.center = Some(cell);

@@ -8,9 +8,11 @@
 //! queryable and mission key, subscribes to its own scan, the clock, and the state
 //! cells its d_com disc touches (3 × 3 cells of side d_com around its own cell,
 //! moved when it changes cell; all cells until it has found itself), builds its
-//! observation with the model crate (`flock::obs`: the same communication model —
-//! range, K nearest, seeded packet loss, delay — as the in-process environment),
-//! decides with its controller and publishes its setpoint tagged with the tick.
+//! observation with the model crate (`observe`: `flock::neighbours` and `flock::obs`,
+//! the same communication model — range, K nearest, seeded packet loss, delay — as the
+//! in-process environment), decides with its controller and publishes its setpoint
+//! tagged with the tick. A `policy:PATH` controller runs `policy_infer` (no candle, no
+//! training code in this binary).
 //! In a lockstep mission it decides on the states of exactly the clock's tick; in a
 //! real-time mission on the newest state heard of each drone (from the sim-server's
 //! batches or from bridges' batches of one, see `bridge-mavlink`), dropping those older
@@ -23,6 +25,7 @@
 //! place. It exits on the shutdown clock and prints its decision latency.
 
 mod decide;
+mod observe;
 
 use std::path::PathBuf;
 
@@ -65,7 +68,7 @@ pub struct Args {
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    if !policy::controller::is_known(&args.controller) {
+    if !policy_infer::controller::is_known(&args.controller) {
         anyhow::bail!(
             "unknown controller `{}`: expected one of {} or policy:PATH",
             args.controller,

@@ -41,7 +41,7 @@ use crate::controllers::Action;
 use crate::dynamics::{self, QuadState};
 use crate::grid::{ObstacleGrid, PointGrid};
 use crate::metrics::{EpisodeMetrics, EpisodeStats, Event, EventKind};
-use crate::obs::{ray_angle, CommModel, NeighbourObs, Observation};
+use crate::obs::{ray_angle, CommModel, Observation};
 use crate::reward::{self, RewardInputs, RewardTerms};
 use crate::rng::derive_seed;
 use crate::scenario::Scenario;
@@ -631,39 +631,28 @@ impl Env {
                 } else {
                     (&self.grid, &self.positions)
                 };
-                let (t, comm) = (self.tick, &self.comm);
-                let cands = &mut self.candidates;
-                // The K nearest heard neighbours within d_com: if half the range
-                // already holds K of them, they are the K nearest.
-                for r in [se.d_com_m / 2.0, se.d_com_m] {
-                    cands.clear();
-                    let r2 = r * r;
-                    grid.for_each_candidate(&p, r, |j| {
-                        if j != i {
-                            let d2 = (pos[j] - p).norm_squared();
-                            if d2 <= r2 && comm.heard(t, i, j) {
-                                cands.push((d2, j));
-                            }
+                let (history, states) = (&self.history, &self.states);
+                let known = crate::neighbours::GridStates {
+                    grid,
+                    positions: pos,
+                    velocity: |j: usize| {
+                        if delayed {
+                            history[0][j].1
+                        } else {
+                            states[j].velocity_enu
                         }
-                    });
-                    if cands.len() >= comm.max_neighbours {
-                        break;
-                    }
-                }
-                comm.keep_nearest(cands);
-                for &(d2, j) in cands.iter() {
-                    let vj = if delayed {
-                        self.history[0][j].1
-                    } else {
-                        self.states[j].velocity_enu
-                    };
-                    o.neighbours.push(NeighbourObs {
-                        id: j,
-                        rel_position_enu: pos[j] - p,
-                        rel_velocity_enu: vj - st.velocity_enu,
-                        distance_m: d2.sqrt(),
-                    });
-                }
+                    },
+                };
+                crate::neighbours::nearest_heard(
+                    i,
+                    &p,
+                    &st.velocity_enu,
+                    &self.comm,
+                    self.tick,
+                    &known,
+                    &mut self.candidates,
+                    &mut o.neighbours,
+                );
                 // Rays (horizontal, around the heading) against obstacles.
                 let p2 = Vector2::new(p.x, p.y);
                 self.obstacle_grid

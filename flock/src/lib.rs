@@ -13,6 +13,7 @@
 //! | [`world`] | obstacles, corridor, goal, start positions (seeded) |
 //! | [`grid`] | spatial grids for neighbour and obstacle queries |
 //! | [`obs`] | the observation and its versioned flat layout |
+//! | [`neighbours`] | who a drone hears: the K nearest within d_com through the communication model (env and agent) |
 //! | [`reward`] | reward terms |
 //! | [`metrics`] | events, per-episode metrics, summaries |
 //! | [`env`] | one episode: physics, sensing, events, reward |
@@ -28,6 +29,7 @@ pub mod episode;
 pub mod error;
 pub mod grid;
 pub mod metrics;
+pub mod neighbours;
 pub mod obs;
 pub mod reward;
 pub mod rng;

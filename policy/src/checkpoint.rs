@@ -1,85 +1,30 @@
 //! Checkpoints: weights as safetensors, metadata as JSON beside them.
 //!
-//! A checkpoint `P.json` names its weights file (`P.safetensors`) and records its
-//! size and FNV-1a 64 checksum, so a truncated or torn write is a clear error, not
-//! garbage weights. Both files are written atomically (temp file, then rename),
-//! weights first: a reader sees the old pair or the new pair, and a crash between
-//! the two renames leaves a pair whose checksum disagrees (detected on load).
+//! The format, [`Metadata`] and the checked reads live in `policy_infer::checkpoint`
+//! (re-exported here) so that inference needs no candle; this module adds the
+//! training side: [`Checkpoint`] (the whole actor-critic as candle tensors) and its
+//! atomic save. Both files are written atomically (temp file, then rename), weights
+//! first: a reader sees the old pair or the new pair, and a crash between the two
+//! renames leaves a pair whose checksum disagrees (detected on load).
 //!
 //! The safetensors file holds every network parameter (names from
-//! [`crate::net::NetConfig::shapes`]) plus `obs_norm.mean` and `obs_norm.var` (F64);
-//! the JSON holds [`Metadata`]: the observation layout version the policy was
-//! trained with (a mismatch refuses to load), the action bound, airframe, scenario,
-//! hyperparameters, seed, env steps, git commit and evaluation figures.
+//! [`crate::net::NetConfig::shapes`]) plus `obs_norm.mean` and `obs_norm.var` (F64).
 
-use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
-use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
 use flock::scenario::Scenario;
-use serde::{Deserialize, Serialize};
+use policy_infer::checkpoint::io;
+pub use policy_infer::checkpoint::{
+    check_obs_len, fnv64, metadata_path, read_metadata, read_weights, tensor_err, ActorCheckpoint,
+    Metadata, FORMAT, FORMAT_VERSION,
+};
+use policy_infer::CheckpointError;
 
 use crate::error::{PolicyError, Result};
-use crate::net::{ActorCritic, NetConfig};
+use crate::net::ActorCritic;
 use crate::norm::RunningMeanStd;
-
-/// The `format` field of every checkpoint.
-pub const FORMAT: &str = "starling-policy";
-/// Version of this checkpoint format.
-pub const FORMAT_VERSION: u32 = 1;
-
-/// The JSON half of a checkpoint.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Metadata {
-    /// Always [`FORMAT`].
-    pub format: String,
-    /// [`FORMAT_VERSION`] when written.
-    pub format_version: u32,
-    /// `flock::obs::OBS_LAYOUT_VERSION` the policy was trained with.
-    pub obs_layout_version: u32,
-    /// Network sizes.
-    pub net: NetConfig,
-    /// Action bound: actions are in units of this speed (m/s).
-    pub v_max_m_s: f64,
-    /// A decision is held for this many control ticks.
-    pub action_repeat: u32,
-    /// Setpoint smoothing α: at each decision the setpoint becomes
-    /// α · previous + (1 − α) · new (0: none).
-    pub action_smoothing: f64,
-    /// Airframe trained on.
-    pub airframe: String,
-    /// Scenario name trained on.
-    pub scenario: String,
-    /// Scenario file trained on.
-    pub scenario_file: String,
-    /// Training hyperparameters (free-form, for the record).
-    pub hyperparameters: serde_json::Value,
-    /// Root training seed.
-    pub seed: u64,
-    /// Agent control steps trained on.
-    pub env_steps: u64,
-    /// PPO updates done.
-    pub updates: u64,
-    /// `git rev-parse HEAD` of the training build's tree when the run started, if
-    /// available (`-dirty` appended when tracked files had uncommitted changes).
-    pub git_commit: Option<String>,
-    /// The same at each `--resume`, as `update N: COMMIT` (N: the update it continued
-    /// from); absent for a run never resumed.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub resumed_git_commits: Vec<String>,
-    /// Rows seen by the observation normaliser.
-    pub obs_norm_count: f64,
-    /// Weights file, relative to this JSON file's folder.
-    pub weights_file: String,
-    /// Size of the weights file (bytes).
-    pub weights_bytes: u64,
-    /// FNV-1a 64 of the weights file, hex.
-    pub weights_fnv64: String,
-    /// Evaluation figures, if any.
-    pub eval: Option<serde_json::Value>,
-}
 
 /// A policy checkpoint in memory.
 #[derive(Debug, Clone)]
@@ -92,27 +37,11 @@ pub struct Checkpoint {
     pub obs_norm: RunningMeanStd,
 }
 
-/// FNV-1a 64 of `bytes`, as 16 hex digits.
-pub fn fnv64(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PolicyError + '_ {
-    move |cause| PolicyError::Io {
-        path: path.to_path_buf(),
-        cause,
-    }
-}
-
 /// Writes `bytes` to `path` atomically (temp file `<path>.tmp` in the same folder, fsync,
-/// rename): [`starling_util::write_atomic`], with its error as [`PolicyError::Io`] for `path`.
+/// rename): [`starling_util::write_atomic`], with its error as [`CheckpointError::Io`] for
+/// `path`.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    starling_util::write_atomic(path, bytes).map_err(io(path))
+    Ok(starling_util::write_atomic(path, bytes).map_err(io(path))?)
 }
 
 /// Serialises named tensors to safetensors bytes.
@@ -126,50 +55,6 @@ pub fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<
     let bytes = tensors_to_bytes(tensors)?;
     write_atomic(path, &bytes)?;
     Ok((bytes.len() as u64, fnv64(&bytes)))
-}
-
-/// Reads named tensors, checking the size and checksum recorded for them.
-pub fn read_tensors(path: &Path, bytes: u64, fnv: &str) -> Result<HashMap<String, Tensor>> {
-    let data = std::fs::read(path).map_err(io(path))?;
-    if data.len() as u64 != bytes {
-        return Err(PolicyError::Truncated {
-            path: path.to_path_buf(),
-            expected: bytes,
-            actual: data.len() as u64,
-        });
-    }
-    let sum = fnv64(&data);
-    if sum != fnv {
-        return Err(PolicyError::Checksum {
-            path: path.to_path_buf(),
-            expected: fnv.to_string(),
-            actual: sum,
-        });
-    }
-    candle_core::safetensors::load_buffer(&data, &Device::Cpu).map_err(|e| PolicyError::Weights {
-        path: path.to_path_buf(),
-        msg: e.to_string(),
-    })
-}
-
-/// The metadata file a `policy:PATH` names: a folder means `PATH/policy.json`,
-/// `X.safetensors` means `X.json`, anything else is taken as the JSON file.
-pub fn metadata_path(path: &Path) -> PathBuf {
-    if path.is_dir() {
-        path.join("policy.json")
-    } else if path.extension().is_some_and(|e| e == "safetensors") {
-        path.with_extension("json")
-    } else {
-        path.to_path_buf()
-    }
-}
-
-fn tensor_err(path: &Path, name: &str, msg: impl Into<String>) -> PolicyError {
-    PolicyError::Tensor {
-        path: path.to_path_buf(),
-        name: name.to_string(),
-        msg: msg.into(),
-    }
 }
 
 impl Checkpoint {
@@ -197,41 +82,25 @@ impl Checkpoint {
             .unwrap_or_default();
         self.meta.weights_bytes = bytes;
         self.meta.weights_fnv64 = sum;
-        let json = serde_json::to_vec_pretty(&self.meta).map_err(|e| PolicyError::Metadata {
-            path: json_path.to_path_buf(),
-            msg: e.to_string(),
-        })?;
+        let json =
+            serde_json::to_vec_pretty(&self.meta).map_err(|e| CheckpointError::Metadata {
+                path: json_path.to_path_buf(),
+                msg: e.to_string(),
+            })?;
         write_atomic(json_path, &json)
     }
 
     /// Loads a checkpoint (see [`metadata_path`] for what `path` may name),
     /// checking format, layout version, weights size, checksum and every shape.
     pub fn load(path: &Path) -> Result<Self> {
-        let json_path = metadata_path(path);
-        let text = std::fs::read(&json_path).map_err(io(&json_path))?;
-        let meta: Metadata = serde_json::from_slice(&text).map_err(|e| PolicyError::Metadata {
-            path: json_path.clone(),
-            msg: e.to_string(),
+        let (json_path, meta) = read_metadata(path)?;
+        let (weights, data) = read_weights(&json_path, &meta)?;
+        let tensors = candle_core::safetensors::load_buffer(&data, &Device::Cpu).map_err(|e| {
+            CheckpointError::Weights {
+                path: weights.clone(),
+                msg: e.to_string(),
+            }
         })?;
-        if meta.format != FORMAT || meta.format_version != FORMAT_VERSION {
-            return Err(PolicyError::Metadata {
-                path: json_path,
-                msg: format!(
-                    "format `{}` version {}, expected `{FORMAT}` version {FORMAT_VERSION}",
-                    meta.format, meta.format_version
-                ),
-            });
-        }
-        if meta.obs_layout_version != OBS_LAYOUT_VERSION {
-            return Err(PolicyError::LayoutVersion {
-                path: json_path,
-                found: meta.obs_layout_version,
-                expected: OBS_LAYOUT_VERSION,
-            });
-        }
-        let base = json_path.parent().unwrap_or(Path::new("."));
-        let weights = base.join(&meta.weights_file);
-        let tensors = read_tensors(&weights, meta.weights_bytes, &meta.weights_fnv64)?;
         let net = ActorCritic::from_tensors(meta.net, &tensors)
             .map_err(|(n, m)| tensor_err(&weights, &n, m))?;
         let d = meta.net.obs_dim;
@@ -244,7 +113,8 @@ impl Checkpoint {
                     &weights,
                     name,
                     format!("shape {:?}, expected [{d}]", t.dims()),
-                ));
+                )
+                .into());
             }
             Ok(t.to_dtype(DType::F64)?.to_vec1()?)
         };
@@ -263,16 +133,18 @@ impl Checkpoint {
     /// Checks that `scenario`'s observation has the length the policy was trained
     /// on (`path` names the checkpoint in the error).
     pub fn check_scenario(&self, path: &Path, scenario: &Scenario) -> Result<()> {
-        let len = ObsLayout::of(scenario).len();
-        if len != self.meta.net.obs_dim {
-            return Err(PolicyError::ObsLen {
-                path: metadata_path(path),
-                found: self.meta.net.obs_dim,
-                expected: len,
-                scenario: scenario.config.name.clone(),
-            });
-        }
-        Ok(())
+        Ok(check_obs_len(path, self.meta.net.obs_dim, scenario)?)
+    }
+
+    /// What inference needs of this checkpoint (the actor on plain numbers, the
+    /// normaliser, the metadata): the same values `ActorCheckpoint::load` reads from
+    /// the saved files.
+    pub fn actor_checkpoint(&self) -> Result<ActorCheckpoint> {
+        Ok(ActorCheckpoint {
+            meta: self.meta.clone(),
+            actor: self.net.actor_weights()?,
+            obs_norm: self.obs_norm.clone(),
+        })
     }
 }
 
@@ -282,6 +154,10 @@ mod tests {
     use crate::controller::PolicyController;
     use flock::controllers::{Action, Controller};
     use flock::env::Env;
+    use crate::net::NetConfig;
+    use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
+    use std::collections::HashMap;
+    use std::path::PathBuf;
 
     fn scenario() -> Scenario {
         Scenario::load(Path::new("../configs/scenarios/open-5.toml")).expect("open-5")
@@ -355,7 +231,8 @@ mod tests {
         let dir = tmpdir("roundtrip");
         let mut ck = checkpoint(&s);
         ck.save(&dir.join("policy.json")).expect("save");
-        let mut before = PolicyController::from_checkpoint(&ck, &s, "a".into()).expect("c");
+        let ac = ck.actor_checkpoint().expect("actor");
+        let mut before = PolicyController::from_checkpoint(&ac, &s, "a".into());
         let mut after = PolicyController::load(&dir, &s).expect("load");
         let (a, b) = (actions(&mut before, &s), actions(&mut after, &s));
         assert_eq!(a, b);
@@ -421,5 +298,62 @@ mod tests {
             .to_string();
         assert!(e.contains("nope"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn shipped_policy_plain_forward_matches_candle() {
+        // The shipped checkpoint read both ways: the candle loader and the plain
+        // safetensors reader give the same actor and normaliser bit for bit, and the
+        // plain forward pass agrees with candle's to 1e-5 relative on the normalised
+        // observations of real episodes and on random inputs.
+        let dir = Path::new("../policies/flock-mappo");
+        let ck = Checkpoint::load(dir).expect("candle load");
+        let plain = ActorCheckpoint::load(dir).expect("plain load");
+        assert_eq!(ck.actor_checkpoint().expect("actor"), plain);
+        let s = Scenario::load(Path::new("../configs/scenarios/obstacles-20.toml")).expect("s");
+        let layout = ObsLayout::of(&s);
+        let d = layout.len();
+        let mut rows: Vec<f32> = Vec::new();
+        for seed in [1, 2] {
+            let mut env = Env::new(&s, seed);
+            let mut c = PolicyController::load(dir, &s).expect("controller");
+            let mut a = vec![Action::default(); s.config.agents];
+            for _ in 0..100 {
+                let mut raw = vec![0.0f32; d];
+                let mut norm = vec![0.0f32; d];
+                for o in env.observations().iter().filter(|o| o.active).step_by(3) {
+                    layout.write(o, &mut raw);
+                    plain.obs_norm.normalize(&raw, &mut norm);
+                    rows.extend_from_slice(&norm);
+                }
+                c.act(env.observations(), &mut a);
+                env.step(&a);
+            }
+        }
+        let mut rng = flock::rng::Rng::new(5);
+        rows.extend((0..200 * d).map(|_| (rng.normal() * 2.0).clamp(-10.0, 10.0) as f32));
+        let b = rows.len() / d;
+        let x = Tensor::from_slice(&rows, (b, d), &Device::Cpu).expect("x");
+        let want: Vec<Vec<f32>> = ck.net.actor_mean(&x).expect("mu").to_vec2().expect("v");
+        let mut scratch = [Vec::new(), Vec::new()];
+        let mut differ = 0;
+        for (r, w) in want.iter().enumerate() {
+            let mut out = [0.0f32; 3];
+            plain
+                .actor
+                .mean(&rows[r * d..(r + 1) * d], &mut scratch, &mut out);
+            for k in 0..3 {
+                assert!(
+                    crate::net::tests::close(out[k], w[k]),
+                    "row {r}: {out:?} vs candle {w:?}"
+                );
+                differ += usize::from(out[k] != w[k]);
+            }
+        }
+        assert!(b > 1500, "{b} rows");
+        eprintln!(
+            "{b} rows: {differ} of {} outputs differ in some bit from candle's",
+            3 * b
+        );
     }
 }

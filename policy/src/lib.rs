@@ -1,20 +1,23 @@
 //! # policy — Starling's learned flocking policy
 //!
-//! Candle (CPU) networks, the action distribution, checkpoints and inference, and
-//! [`PolicyController`], which flies a checkpoint through the same
-//! [`flock::controllers::Controller`] trait as the rule-based baselines. Training
-//! (PPO/MAPPO) lives in the `trainer` binary; this crate has no I/O besides
-//! reading and writing checkpoint files.
+//! Candle (CPU) networks, the action distribution, checkpoint writing and loading for
+//! training. Inference — the checkpoint reader, the plain-number actor, the normaliser
+//! and [`PolicyController`], which flies a checkpoint through the same
+//! [`flock::controllers::Controller`] trait as the rule-based baselines — is the
+//! candle-free `policy_infer` crate, re-exported here (`policy::controller`,
+//! `policy::norm`), so every evaluation runs the agent's code. Training (PPO/MAPPO)
+//! lives in the `trainer` binary; this crate has no I/O besides reading and writing
+//! checkpoint files.
 //!
 //! | module | owns |
 //! |---|---|
-//! | [`net`] | parameter-shared actor, deep-set centralised critic, plain-number actor |
+//! | [`net`] | parameter-shared actor, deep-set centralised critic (candle); the plain-number actor re-exported |
 //! | [`gaussian`] | diagonal Gaussian log-density, entropy, sampling |
-//! | [`norm`] | running mean/variance: observation and value normalisation |
+//! | [`norm`] | running mean/variance: observation and value normalisation (`policy_infer::norm`) |
 //! | [`init`] | orthogonal initialisation from a seeded RNG |
 //! | [`optim`] | Adam with saveable state, global-norm gradient clipping |
 //! | [`checkpoint`] | safetensors + JSON metadata, atomic writes, checked loads |
-//! | [`controller`] | [`PolicyController`] |
+//! | [`controller`] | [`PolicyController`] (`policy_infer::controller`) |
 //!
 //! Threading: candle's CPU matmul uses rayon with `RAYON_NUM_THREADS` threads;
 //! small tensors pay heavily for that pool, so the trainer sets it to 1 and runs
@@ -31,13 +34,13 @@
 //! ```
 
 pub mod checkpoint;
-pub mod controller;
 pub mod error;
 pub mod gaussian;
 pub mod init;
 pub mod net;
-pub mod norm;
 pub mod optim;
+
+pub use policy_infer::{controller, norm};
 
 pub use checkpoint::Checkpoint;
 pub use controller::PolicyController;

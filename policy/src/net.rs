@@ -13,6 +13,10 @@
 //!   pooling makes it independent of the drones' order and of their number, so one
 //!   critic serves any swarm size.
 //!
+//! The sizes ([`NetConfig`]) and the plain-number actor that evaluation runs
+//! ([`ActorWeights`]) live in `policy_infer::actor` (re-exported here), so the agent
+//! binary flies a policy without linking candle.
+//!
 //! Initialisation: orthogonal (gain √2 hidden, 0.01 for μ, 1 for the value), biases
 //! zero, from [`flock::rng::Rng`].
 
@@ -20,80 +24,10 @@ use std::collections::BTreeMap;
 
 use candle_core::{DType, Device, Tensor, Var};
 use flock::rng::Rng;
-use serde::{Deserialize, Serialize};
+pub use policy_infer::actor::{ActorWeights, Dense, MeanOutput, NetConfig};
 
 use crate::error::Result;
 use crate::init::orthogonal;
-
-/// What the actor's mean layer ends with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum MeanOutput {
-    /// μ = W h + b (MAPPO's Gaussian mean; the default, and what checkpoints
-    /// written before this field existed mean).
-    #[default]
-    Linear,
-    /// μ = tanh(W h + b), in (−1, 1) (MADDPG's deterministic actor).
-    Tanh,
-}
-
-/// Sizes of the networks.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NetConfig {
-    /// Flat observation length.
-    pub obs_dim: usize,
-    /// Action dimension (3: a velocity).
-    pub action_dim: usize,
-    /// Hidden width of the actor and critic.
-    pub hidden: usize,
-    /// Width of the critic's per-drone embedding φ.
-    pub embed: usize,
-    /// Initial log-std of the horizontal action components.
-    pub log_std_init: f32,
-    /// Initial log-std of the vertical component (smaller: random climbs and
-    /// descents put drones into the ground long before they learn anything).
-    pub log_std_init_z: f32,
-    /// The actor's output: linear (default) or tanh-squashed.
-    #[serde(default)]
-    pub mean_output: MeanOutput,
-}
-
-impl NetConfig {
-    /// The default sizes for an observation length (MAPPO: hidden 64).
-    pub fn new(obs_dim: usize) -> Self {
-        Self {
-            obs_dim,
-            action_dim: 3,
-            hidden: 64,
-            embed: 64,
-            log_std_init: -1.0,
-            log_std_init_z: -1.7,
-            mean_output: MeanOutput::Linear,
-        }
-    }
-
-    /// Name → shape of every parameter, actor first.
-    pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
-        let (d, h, e, a) = (self.obs_dim, self.hidden, self.embed, self.action_dim);
-        let lin = |n: &str, i: usize, o: usize| {
-            [
-                (format!("{n}.weight"), vec![o, i]),
-                (format!("{n}.bias"), vec![o]),
-            ]
-        };
-        let mut v = Vec::new();
-        v.extend(lin("actor.l0", d, h));
-        v.extend(lin("actor.l1", h, h));
-        v.extend(lin("actor.mu", h, a));
-        v.push(("actor.log_std".to_string(), vec![a]));
-        v.extend(lin("critic.phi", d, e));
-        v.extend(lin("critic.l0", d + e, h));
-        v.extend(lin("critic.l1", h, h));
-        v.extend(lin("critic.v", h, 1));
-        v
-    }
-}
 
 /// How the samples of a batch form swarms (groups): the critic pools over a group.
 #[derive(Debug, Clone, PartialEq)]
@@ -266,10 +200,11 @@ impl ActorCritic {
         Ok(linear(&h, self.t("critic.v.weight"), self.t("critic.v.bias"))?.squeeze(1)?)
     }
 
-    /// Plain-number copy of the actor for fast single-threaded inference.
+    /// Plain-number copy of the actor: what every evaluation runs
+    /// ([`ActorWeights::mean`], bit-reproducible; see `policy_infer::actor`).
     pub fn actor_weights(&self) -> Result<ActorWeights> {
         let mut layers = Vec::new();
-        for n in ["actor.l0", "actor.l1", "actor.mu"] {
+        for n in policy_infer::actor::ACTOR_LAYERS {
             let w = self.t(&format!("{n}.weight"));
             let (o, i) = w.dims2()?;
             layers.push(Dense {
@@ -287,55 +222,77 @@ impl ActorCritic {
     }
 }
 
-/// One dense layer on plain numbers (weight row-major, outputs × inputs).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Dense {
-    /// Input width.
-    pub inputs: usize,
-    /// Output width.
-    pub outputs: usize,
-    /// Weights, row-major (outputs × inputs).
-    pub weight: Vec<f32>,
-    /// Biases.
-    pub bias: Vec<f32>,
-}
-
-/// The actor on plain numbers: the same function as [`ActorCritic::actor_mean`]
-/// without candle's per-call overhead (a decision takes a few µs on one core).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ActorWeights {
-    /// Hidden layers (tanh) then the mean layer (linear or tanh, see `mean_output`).
-    pub layers: Vec<Dense>,
-    /// Log-std.
-    pub log_std: Vec<f32>,
-    /// What the mean layer ends with.
-    pub mean_output: MeanOutput,
-}
-
-impl ActorWeights {
-    /// Action mean of one normalised observation into `out`; `scratch` is reused.
-    pub fn mean(&self, obs: &[f32], scratch: &mut [Vec<f32>; 2], out: &mut [f32]) {
-        let [a, b] = scratch;
-        a.clear();
-        a.extend_from_slice(obs);
-        let last = self.layers.len() - 1;
-        let squash = self.mean_output == MeanOutput::Tanh;
-        for (k, l) in self.layers.iter().enumerate() {
-            b.clear();
-            for o in 0..l.outputs {
-                let row = &l.weight[o * l.inputs..(o + 1) * l.inputs];
-                let s: f32 = row.iter().zip(a.iter()).map(|(w, x)| w * x).sum::<f32>() + l.bias[o];
-                b.push(if k < last || squash { s.tanh() } else { s });
-            }
-            std::mem::swap(a, b);
-        }
-        out.copy_from_slice(&a[..out.len()]);
-    }
-}
-
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+
+    /// |plain − candle| ≤ 1e-5 · max(|candle|, 1): 1e-5 relative, and for outputs
+    /// below 1 (v_max) 1e-5 of v_max. An output near zero is a sum of terms of order
+    /// 1 that cancel; its f32 rounding (~1e-7 absolute, summed in different orders)
+    /// has no meaningful relative size.
+    pub(crate) fn close(plain: f32, candle: f32) -> bool {
+        (plain - candle).abs() <= 1e-5 * candle.abs().max(1.0)
+    }
+
+    #[test]
+    fn plain_actor_matches_candle_on_random_inputs_and_networks() -> Result<()> {
+        // Random networks (orthogonal init, random biases, a scaled mean layer) and
+        // random inputs (normal, then ±10: what the clipped normaliser can give).
+        let mut rng = Rng::new(2027);
+        let mut worst = 0.0f32;
+        for trial in 0..6 {
+            let mut cfg = NetConfig::new(80);
+            cfg.mean_output = if trial % 2 == 0 {
+                MeanOutput::Linear
+            } else {
+                MeanOutput::Tanh
+            };
+            let net = ActorCritic::new(cfg, 100 + trial)?;
+            let mut map: std::collections::HashMap<String, Tensor> =
+                net.tensors()?.into_iter().collect();
+            for (name, shape) in cfg.actor_shapes() {
+                if name.ends_with(".bias") {
+                    let b: Vec<f32> = (0..shape[0]).map(|_| rng.normal() as f32 * 0.3).collect();
+                    map.insert(name, Tensor::from_vec(b, shape[0], &Device::Cpu)?);
+                }
+            }
+            map.insert(
+                "actor.mu.weight".into(),
+                map["actor.mu.weight"].affine(100.0, 0.0)?,
+            );
+            let net = ActorCritic::from_tensors(cfg, &map).map_err(|(n, m)| {
+                crate::PolicyError::Candle(candle_core::Error::Msg(format!("{n}: {m}")))
+            })?;
+            let rows = 64;
+            let obs: Vec<f32> = (0..rows * 80)
+                .map(|k| {
+                    let z = rng.normal() as f32;
+                    if k % 7 == 0 {
+                        z.signum() * 10.0
+                    } else {
+                        z
+                    }
+                })
+                .collect();
+            let x = Tensor::from_slice(&obs, (rows, 80), &Device::Cpu)?;
+            let want: Vec<Vec<f32>> = net.actor_mean(&x)?.to_vec2()?;
+            let aw = net.actor_weights()?;
+            let mut scratch = [Vec::new(), Vec::new()];
+            for (r, w) in want.iter().enumerate() {
+                let mut out = [0.0; 3];
+                aw.mean(&obs[r * 80..(r + 1) * 80], &mut scratch, &mut out);
+                for k in 0..3 {
+                    assert!(close(out[k], w[k]), "trial {trial} row {r}: {out:?} {w:?}");
+                    if w[k].abs() > 0.1 {
+                        worst = worst.max((out[k] - w[k]).abs() / w[k].abs());
+                    }
+                }
+            }
+        }
+        eprintln!("largest relative difference plain vs candle (|μ| > 0.1): {worst:e}");
+        assert!(worst > 0.0, "different summation orders should differ somewhere");
+        Ok(())
+    }
 
     #[test]
     fn plain_actor_matches_candle_for_both_mean_outputs() -> Result<()> {
@@ -363,10 +320,7 @@ mod tests {
                 let mut out = [0.0; 3];
                 aw.mean(&obs[r * 7..(r + 1) * 7], &mut scratch, &mut out);
                 for k in 0..3 {
-                    assert!(
-                        (out[k] - want[r][k]).abs() < 1e-5,
-                        "{mo:?} {out:?} {want:?}"
-                    );
+                    assert!(close(out[k], want[r][k]), "{mo:?} {out:?} {want:?}");
                 }
             }
             outs.push(want);
@@ -379,20 +333,8 @@ mod tests {
             beyond |= l.abs() > 1.0;
         }
         assert!(beyond, "test weights should push the linear mean beyond ±1");
-        // Old metadata without the field reads as linear; the field round-trips.
-        let mut cfg = NetConfig::new(7);
-        let mut v =
-            serde_json::to_value(cfg).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        if let Some(m) = v.as_object_mut() {
-            m.remove("mean_output");
-        }
-        let old: NetConfig =
-            serde_json::from_value(v).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        assert_eq!(old.mean_output, MeanOutput::Linear);
-        cfg.mean_output = MeanOutput::Tanh;
-        let text =
-            serde_json::to_string(&cfg).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        assert!(text.contains("\"mean_output\":\"tanh\""), "{text}");
+        // (That old metadata without `mean_output` reads as linear is tested in
+        // policy_infer::actor.)
         Ok(())
     }
 
@@ -419,7 +361,7 @@ mod tests {
             let mut out = [0.0; 3];
             aw.mean(&obs[r * 7..(r + 1) * 7], &mut scratch, &mut out);
             for k in 0..3 {
-                assert!((out[k] - want[r][k]).abs() < 1e-5, "{out:?} {:?}", want[r]);
+                assert!(close(out[k], want[r][k]), "{out:?} {:?}", want[r]);
             }
         }
         // Critic: one group of 3; permuting the rows permutes the values.

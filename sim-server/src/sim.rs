@@ -110,7 +110,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("--episodes must be at least 1");
     }
     if let Some(c) = &args.controller {
-        policy::controller::by_name(c, &scenario).map_err(|e| anyhow!("--controller {c}: {e}"))?;
+        policy_infer::controller::by_name(c, &scenario)
+            .map_err(|e| anyhow!("--controller {c}: {e}"))?;
     }
     let n = scenario.config.agents;
     let keys =

@@ -454,7 +454,11 @@ pub(crate) fn final_eval(
         let Some(sc) = by_n.values().next_back() else {
             continue;
         };
-        let ctl = PolicyController::from_checkpoint(ck, sc, format!("policy:{}", out.display()))?;
+        let ctl = PolicyController::from_checkpoint(
+            &ck.actor_checkpoint()?,
+            sc,
+            format!("policy:{}", out.display()),
+        );
         let results: Vec<_> = pool.install(|| {
             (0..episodes)
                 .into_par_iter()

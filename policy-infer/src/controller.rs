@@ -6,8 +6,9 @@
 //! scaled by the checkpoint's v_max and turned into world ENU, low-pass filtered with the
 //! checkpoint's `action_smoothing` α (setpoint = α · previous + (1 − α) · new,
 //! starting from zero); a decision is held for the checkpoint's `action_repeat`
-//! control ticks (as in training), counted per drone from its first call. Inference runs on plain numbers ([`ActorWeights`]), a few
-//! µs per decision on one core with no thread pool.
+//! control ticks (as in training), counted per drone from its first call. Inference runs
+//! on plain numbers ([`ActorWeights::mean`], in a fixed order: bit-reproducible on every
+//! x86-64 CPU), a few µs per decision on one core with no thread pool and no candle.
 
 use std::path::Path;
 
@@ -16,9 +17,9 @@ use flock::obs::{ObsLayout, Observation};
 use flock::scenario::Scenario;
 use nalgebra::Vector3;
 
-use crate::checkpoint::Checkpoint;
+use crate::actor::ActorWeights;
+use crate::checkpoint::ActorCheckpoint;
 use crate::error::Result;
-use crate::net::ActorWeights;
 use crate::norm::RunningMeanStd;
 
 /// A learned policy as a controller.
@@ -42,18 +43,23 @@ impl PolicyController {
     /// Loads the checkpoint at `path` (a folder, `.json` or `.safetensors`) for
     /// `scenario`, checking the layout version and the observation length.
     pub fn load(path: &Path, scenario: &Scenario) -> Result<Self> {
-        let ck = Checkpoint::load(path)?;
+        let ck = ActorCheckpoint::load(path)?;
         ck.check_scenario(path, scenario)?;
-        Self::from_checkpoint(&ck, scenario, format!("policy:{}", path.display()))
+        Ok(Self::from_checkpoint(
+            &ck,
+            scenario,
+            format!("policy:{}", path.display()),
+        ))
     }
 
-    /// A controller from a checkpoint in memory (the caller checked the scenario).
-    pub fn from_checkpoint(ck: &Checkpoint, scenario: &Scenario, name: String) -> Result<Self> {
+    /// A controller from a checkpoint in memory (the caller checked the scenario;
+    /// `policy::Checkpoint::actor_checkpoint` gives one from a training checkpoint).
+    pub fn from_checkpoint(ck: &ActorCheckpoint, scenario: &Scenario, name: String) -> Self {
         let layout = ObsLayout::of(scenario);
-        Ok(Self {
+        Self {
             name,
             layout,
-            actor: ck.net.actor_weights()?,
+            actor: ck.actor.clone(),
             obs_norm: ck.obs_norm.clone(),
             v_max_m_s: ck.meta.v_max_m_s,
             repeat: ck.meta.action_repeat.max(1),
@@ -62,7 +68,7 @@ impl PolicyController {
             raw: vec![0.0; layout.len()],
             norm: vec![0.0; layout.len()],
             scratch: [Vec::new(), Vec::new()],
-        })
+        }
     }
 
     /// The deterministic action of one observation (no holding).
