@@ -17,7 +17,9 @@ use wire::{
 use zenoh::pubsub::Subscriber;
 use zenoh::Wait;
 
-use crate::observe::{fresh_states, lockstep_states, record_latest, Latest, Observer};
+use crate::observe::{
+    fresh_states, lockstep_states, observe, record_latest, HeardObserver, Latest,
+};
 use crate::Args;
 
 /// What the callbacks hand to the decision thread.
@@ -35,7 +37,7 @@ struct Flight {
     /// latest fresh state of each drone (see [`Latest`]).
     lockstep: bool,
     scenario: Scenario,
-    observer: Observer,
+    observer: HeardObserver,
     controller: Box<dyn Controller>,
 }
 
@@ -216,7 +218,7 @@ fn decide_loop(
                 flight = Some(Flight {
                     episode: m.episode,
                     lockstep: m.lockstep,
-                    observer: Observer::new(me, &scenario, m.episode_seed),
+                    observer: HeardObserver::new(me as usize, &scenario, m.episode_seed),
                     scenario,
                     controller,
                 });
@@ -281,7 +283,7 @@ fn decide_loop(
                         }
                         _ => None,
                     };
-                    let o = f.observer.observe(k, own, &current, rays);
+                    let o = observe(&mut f.observer, k, own, &current, rays);
                     let mut a = [Action::default()];
                     f.controller.act(std::slice::from_ref(&o), &mut a);
                     // Move the cell subscriptions before answering (see the crate docs).

@@ -1,25 +1,24 @@
 //! The agent's observation: from the states and the scan it heard to the
-//! [`Observation`] the in-process environment builds for the same drone, with the
-//! model's own code for every part of it — self, corridor and goal
-//! ([`Observation::reset_from_state`]) and the neighbours
-//! ([`flock::neighbours::nearest_heard`]: range, seeded packet loss, K nearest) — so
-//! a lockstep run decides on exactly the observations of `trainer eval`.
+//! [`Observation`] the in-process environment builds for the same drone. The model
+//! builds it ([`HeardObserver`]: self, corridor and goal through
+//! [`Observation::reset_from_state`], the neighbours through
+//! [`flock::neighbours::nearest_heard`] — range, seeded packet loss, K nearest — and
+//! the delay line of a delayed communication model), so a lockstep run decides on
+//! exactly the observations of `trainer eval`.
 //!
-//! What is the agent's own: which states count this tick ([`lockstep_states`]: the
+//! What is the agent's own: the wire messages turned into model states
+//! ([`state_of`], [`known_of`]), which states count this tick ([`lockstep_states`]: the
 //! batches of the clock's tick; [`fresh_states`]: real time, the newest state of each
-//! drone unless stale), the delay line for a delayed communication model (positions
-//! and velocities as old as the delay, flying status as of now, as in the
-//! environment) and the scan (missing or of another tick: every ray at d_scan,
-//! "nothing seen").
+//! drone unless stale) and which scan counts (the caller's; missing or of another
+//! tick: every ray at d_scan, "nothing seen").
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use flock::dynamics::QuadState;
-use flock::neighbours::{nearest_heard, KnownState, StateList};
-use flock::obs::{CommModel, Observation};
-use flock::scenario::Scenario;
-use flock::world::Corridor;
+pub use flock::neighbours::HeardObserver;
+use flock::neighbours::KnownState;
+use flock::obs::Observation;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use wire::{DroneStateMsg, StateBatchMsg};
 
@@ -105,91 +104,30 @@ pub fn fresh_states(
         .collect()
 }
 
-/// Builds one drone's observations over an episode (it keeps the delay line).
-#[derive(Debug, Clone)]
-pub struct Observer {
-    me: u32,
-    comm: CommModel,
-    corridor: Corridor,
-    goal: Vector3<f64>,
-    rays: usize,
-    d_scan_m: f64,
-    delay_ticks: usize,
-    /// The heard states of the last `delay_ticks + 1` decisions, oldest first.
-    history: VecDeque<Vec<DroneStateMsg>>,
-    known: Vec<KnownState>,
-    cands: Vec<(f64, usize)>,
-}
-
-impl Observer {
-    /// The observer of drone `me` in the episode of `scenario` with seed `episode_seed`
-    /// (the packet-loss stream derives from it, as in the environment).
-    pub fn new(me: u32, scenario: &Scenario, episode_seed: u64) -> Self {
-        let se = &scenario.config.sensing;
-        Self {
-            me,
-            comm: CommModel::new(se, episode_seed),
-            corridor: Corridor::of(scenario),
-            goal: Vector3::from(scenario.config.goal.position_enu_m),
-            rays: se.rays,
-            d_scan_m: se.d_scan_m,
-            delay_ticks: se.delay_ticks,
-            history: VecDeque::new(),
-            known: Vec::new(),
-            cands: Vec::new(),
-        }
-    }
-
-    /// The observation at `tick` of drone `me`, whose own state is `own`, from the
-    /// states heard this tick (`current`, own included or not) and its scan (`None`:
-    /// missing or not of this tick). With a delay of d ticks the neighbours' states
-    /// are those of d decisions ago (fewer at the start), heard only if flying now.
-    pub fn observe(
-        &mut self,
-        tick: u64,
-        own: &DroneStateMsg,
-        current: &[&DroneStateMsg],
-        scan: Option<&[f64]>,
-    ) -> Observation {
-        let d = self.delay_ticks;
-        if d > 0 {
-            self.history
-                .push_back(current.iter().map(|s| (*s).clone()).collect());
-            while self.history.len() > d + 1 {
-                self.history.pop_front();
-            }
-        }
-        let flying_now = |id: u32| current.iter().any(|s| s.id == id && s.flying);
-        self.known.clear();
-        let mut add = |s: &DroneStateMsg| KnownState {
+/// What drone `me` knows of the states heard this tick, for
+/// [`HeardObserver::observe`]: each drone's position, velocity and flying status.
+pub fn known_of(current: &[&DroneStateMsg]) -> Vec<KnownState> {
+    current
+        .iter()
+        .map(|s| KnownState {
             id: s.id as usize,
             position_enu: Vector3::from(s.position_enu_m),
             velocity_enu: Vector3::from(s.velocity_enu_m_s),
-            flying: flying_now(s.id),
-        };
-        match self.history.front() {
-            Some(snap) if d > 0 => self.known.extend(snap.iter().map(&mut add)),
-            _ => self.known.extend(current.iter().map(|s| add(s))),
-        }
-        let st = state_of(own);
-        let mut o = Observation::default();
-        o.reset_from_state(self.me as usize, true, &st, &self.corridor, &self.goal);
-        nearest_heard(
-            self.me as usize,
-            &st.position_enu,
-            &st.velocity_enu,
-            &self.comm,
-            tick,
-            &StateList(&self.known),
-            &mut self.cands,
-            &mut o.neighbours,
-        );
-        match scan {
-            Some(rays) => o.rays_m.extend_from_slice(rays),
-            None => o.rays_m.resize(self.rays, self.d_scan_m),
-        }
-        o
-    }
+            flying: s.flying,
+        })
+        .collect()
+}
+
+/// The observation of the drone whose own state is `own` at `tick`, from the states
+/// heard this tick and its scan (see [`HeardObserver::observe`]).
+pub fn observe(
+    observer: &mut HeardObserver,
+    tick: u64,
+    own: &DroneStateMsg,
+    current: &[&DroneStateMsg],
+    scan: Option<&[f64]>,
+) -> Observation {
+    observer.observe(tick, &state_of(own), &known_of(current), scan)
 }
 
 #[cfg(test)]
@@ -197,6 +135,7 @@ mod tests {
     use super::*;
     use flock::controllers::{self, Action};
     use flock::env::{Env, Status};
+    use flock::scenario::Scenario;
     use std::path::Path;
 
     fn scenario(name: &str) -> Scenario {
@@ -228,8 +167,8 @@ mod tests {
     fn assert_matches_env(s: &Scenario, seed: u64, ticks: usize) -> usize {
         let mut env = Env::new(s, seed);
         let n = s.config.agents;
-        let mut observers: Vec<Observer> =
-            (0..n).map(|i| Observer::new(i as u32, s, seed)).collect();
+        let mut observers: Vec<HeardObserver> =
+            (0..n).map(|i| HeardObserver::new(i, s, seed)).collect();
         let mut ctl = controllers::by_name("reynolds", s).expect("reynolds");
         let mut actions = vec![Action::default(); n];
         let mut compared = 0;
@@ -248,7 +187,13 @@ mod tests {
                 if !want.active {
                     continue;
                 }
-                let got = observers[i].observe(env.tick(), &msgs[i], &current, Some(&want.rays_m));
+                let got = observe(
+                    &mut observers[i],
+                    env.tick(),
+                    &msgs[i],
+                    &current,
+                    Some(&want.rays_m),
+                );
                 assert_eq!(&got, want, "drone {i} at tick {}", env.tick());
                 compared += got.neighbours.len();
             }
@@ -305,13 +250,13 @@ mod tests {
     fn missing_scan_reads_as_nothing_seen_and_a_scan_is_copied() {
         let s = lossless(0);
         let se = &s.config.sensing;
-        let mut obs = Observer::new(0, &s, 1);
+        let mut obs = HeardObserver::new(0, &s, 1);
         let me = at(0, 0.0, true);
-        let o = obs.observe(0, &me, &[&me], None);
+        let o = observe(&mut obs, 0, &me, &[&me], None);
         assert_eq!(o.rays_m, vec![se.d_scan_m; se.rays]);
         assert!(o.neighbours.is_empty());
         let rays: Vec<f64> = (0..se.rays).map(|k| k as f64 * 0.5).collect();
-        let o = obs.observe(1, &me, &[&me], Some(&rays));
+        let o = observe(&mut obs, 1, &me, &[&me], Some(&rays));
         assert_eq!(o.rays_m, rays);
         assert!(o.active && o.id == 0);
     }
@@ -320,14 +265,14 @@ mod tests {
     fn neighbours_not_flying_out_of_range_or_unheard_are_left_out() {
         let s = lossless(0);
         let d_com = s.config.sensing.d_com_m;
-        let mut obs = Observer::new(0, &s, 1);
+        let mut obs = HeardObserver::new(0, &s, 1);
         let me = at(0, 0.0, true);
         let (near, landed, far) = (
             at(1, 2.0, true),
             at(2, 1.0, false),
             at(3, d_com + 0.5, true),
         );
-        let o = obs.observe(0, &me, &[&far, &landed, &near, &me], None);
+        let o = observe(&mut obs, 0, &me, &[&far, &landed, &near, &me], None);
         let ids: Vec<usize> = o.neighbours.iter().map(|n| n.id).collect();
         assert_eq!(ids, vec![1]);
         assert_eq!(
@@ -344,7 +289,7 @@ mod tests {
         // old snapshot after it stopped flying, and drone 3 after it went unheard:
         // neither counts.
         let s = lossless(2);
-        let mut obs = Observer::new(0, &s, 1);
+        let mut obs = HeardObserver::new(0, &s, 1);
         let me = at(0, 0.0, true);
         let seen = |o: &Observation| -> Vec<(usize, f64)> {
             o.neighbours
@@ -353,16 +298,16 @@ mod tests {
                 .collect()
         };
         let (a0, b0, c0) = (at(1, 1.0, true), at(2, 2.0, true), at(3, 3.0, true));
-        let o = obs.observe(10, &me, &[&me, &a0, &b0, &c0], None);
+        let o = observe(&mut obs, 10, &me, &[&me, &a0, &b0, &c0], None);
         assert_eq!(seen(&o), vec![(1, 1.0), (2, 2.0), (3, 3.0)]);
         let (a1, b1) = (at(1, 1.5, true), at(2, 2.5, false));
-        let o = obs.observe(11, &me, &[&me, &a1, &b1], None);
+        let o = observe(&mut obs, 11, &me, &[&me, &a1, &b1], None);
         assert_eq!(seen(&o), vec![(1, 1.0)]);
         let a2 = at(1, 1.75, true);
-        let o = obs.observe(12, &me, &[&me, &a2], None);
+        let o = observe(&mut obs, 12, &me, &[&me, &a2], None);
         assert_eq!(seen(&o), vec![(1, 1.0)]);
         let a3 = at(1, 1.875, true);
-        let o = obs.observe(13, &me, &[&me, &a3], None);
+        let o = observe(&mut obs, 13, &me, &[&me, &a3], None);
         assert_eq!(seen(&o), vec![(1, 1.5)]);
     }
 

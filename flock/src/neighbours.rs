@@ -1,7 +1,8 @@
 //! Neighbour selection (thesis 3.2): which drones one drone hears this tick, in the
 //! observation's order. One function, [`nearest_heard`], used by the in-process
 //! environment (`Env`, over its spatial grid) and by the distributed agent (over the
-//! states it received), so the two cannot drift apart.
+//! states it received, through [`HeardObserver`], which builds its whole observation),
+//! so the two cannot drift apart.
 //!
 //! Drone `me` at `p` hears drone `j` if j is flying, j ≠ me, ‖p_j − p‖ ≤ d_com on the
 //! positions `me` knows (delayed ones, where the communication is delayed) and the
@@ -28,10 +29,15 @@
 //! assert_eq!((out[0].id, out[0].distance_m), (2, 3.0)); // K = 1: the nearest
 //! ```
 
+use std::collections::VecDeque;
+
 use nalgebra::Vector3;
 
+use crate::dynamics::QuadState;
 use crate::grid::PointGrid;
-use crate::obs::{CommModel, NeighbourObs};
+use crate::obs::{CommModel, NeighbourObs, Observation};
+use crate::scenario::Scenario;
+use crate::world::Corridor;
 
 /// What one drone knows of the others, for [`nearest_heard`].
 pub trait KnownStates {
@@ -158,6 +164,94 @@ impl KnownStates for StateList<'_> {
             .iter()
             .find(|s| s.id == j)
             .map_or_else(Default::default, |s| (s.position_enu, s.velocity_enu))
+    }
+}
+
+/// One drone's observations over an episode from the states it receives (the
+/// distributed agent's path; it keeps the delay line): the same
+/// [`Observation::reset_from_state`] and [`nearest_heard`] as `Env`, so the
+/// observation equals the environment's for the same states.
+#[derive(Debug, Clone)]
+pub struct HeardObserver {
+    me: usize,
+    comm: CommModel,
+    corridor: Corridor,
+    goal: Vector3<f64>,
+    rays: usize,
+    d_scan_m: f64,
+    delay_ticks: usize,
+    /// The heard states of the last `delay_ticks + 1` observations, oldest first.
+    history: VecDeque<Vec<KnownState>>,
+    known: Vec<KnownState>,
+    cands: Vec<(f64, usize)>,
+}
+
+impl HeardObserver {
+    /// The observer of drone `me` in the episode of `scenario` with seed `episode_seed`
+    /// (the packet-loss stream derives from it, as in the environment).
+    pub fn new(me: usize, scenario: &Scenario, episode_seed: u64) -> Self {
+        let se = &scenario.config.sensing;
+        Self {
+            me,
+            comm: CommModel::new(se, episode_seed),
+            corridor: Corridor::of(scenario),
+            goal: Vector3::from(scenario.config.goal.position_enu_m),
+            rays: se.rays,
+            d_scan_m: se.d_scan_m,
+            delay_ticks: se.delay_ticks,
+            history: VecDeque::new(),
+            known: Vec::new(),
+            cands: Vec::new(),
+        }
+    }
+
+    /// The observation at `tick` of drone `me`, whose own state is `own`, from the
+    /// states heard this tick (`current`, ids unique, `me` included or not) and its
+    /// scan (`None`: missing or not of this tick, read as every ray at d_scan, nothing
+    /// seen). With a delay of d ticks the neighbours' positions and velocities are
+    /// those of d observations ago (fewer at the start), and a neighbour counts only
+    /// if it is in `current` and flying now, as in the environment.
+    pub fn observe(
+        &mut self,
+        tick: u64,
+        own: &QuadState,
+        current: &[KnownState],
+        scan: Option<&[f64]>,
+    ) -> Observation {
+        let d = self.delay_ticks;
+        let known: &[KnownState] = if d == 0 {
+            current
+        } else {
+            self.history.push_back(current.to_vec());
+            while self.history.len() > d + 1 {
+                self.history.pop_front();
+            }
+            self.known.clear();
+            if let Some(snap) = self.history.front() {
+                self.known.extend(snap.iter().map(|s| KnownState {
+                    flying: current.iter().any(|c| c.id == s.id && c.flying),
+                    ..*s
+                }));
+            }
+            &self.known
+        };
+        let mut o = Observation::default();
+        o.reset_from_state(self.me, true, own, &self.corridor, &self.goal);
+        nearest_heard(
+            self.me,
+            &own.position_enu,
+            &own.velocity_enu,
+            &self.comm,
+            tick,
+            &StateList(known),
+            &mut self.cands,
+            &mut o.neighbours,
+        );
+        match scan {
+            Some(rays) => o.rays_m.extend_from_slice(rays),
+            None => o.rays_m.resize(self.rays, self.d_scan_m),
+        }
+        o
     }
 }
 

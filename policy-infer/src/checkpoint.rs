@@ -140,27 +140,34 @@ pub fn read_metadata(path: &Path) -> Result<(PathBuf, Metadata)> {
     Ok((json_path, meta))
 }
 
+/// Reads `path`, checking that it has `bytes` bytes and FNV-1a 64 checksum `fnv`
+/// (a truncated, torn or corrupt file is an error naming it).
+pub fn read_checked(path: &Path, bytes: u64, fnv: &str) -> Result<Vec<u8>> {
+    let data = std::fs::read(path).map_err(io(path))?;
+    if data.len() as u64 != bytes {
+        return Err(CheckpointError::Truncated {
+            path: path.to_path_buf(),
+            expected: bytes,
+            actual: data.len() as u64,
+        });
+    }
+    let sum = fnv64(&data);
+    if sum != fnv {
+        return Err(CheckpointError::Checksum {
+            path: path.to_path_buf(),
+            expected: fnv.to_string(),
+            actual: sum,
+        });
+    }
+    Ok(data)
+}
+
 /// Reads the weights file of `meta` (beside `json_path`), checking the size and
 /// checksum recorded for it. Returns the file's path and bytes.
 pub fn read_weights(json_path: &Path, meta: &Metadata) -> Result<(PathBuf, Vec<u8>)> {
     let base = json_path.parent().unwrap_or(Path::new("."));
     let path = base.join(&meta.weights_file);
-    let data = std::fs::read(&path).map_err(io(&path))?;
-    if data.len() as u64 != meta.weights_bytes {
-        return Err(CheckpointError::Truncated {
-            path,
-            expected: meta.weights_bytes,
-            actual: data.len() as u64,
-        });
-    }
-    let sum = fnv64(&data);
-    if sum != meta.weights_fnv64 {
-        return Err(CheckpointError::Checksum {
-            path,
-            expected: meta.weights_fnv64.clone(),
-            actual: sum,
-        });
-    }
+    let data = read_checked(&path, meta.weights_bytes, &meta.weights_fnv64)?;
     Ok((path, data))
 }
 
@@ -317,5 +324,171 @@ impl ActorCheckpoint {
     /// on (`path` names the checkpoint in the error).
     pub fn check_scenario(&self, path: &Path, scenario: &Scenario) -> Result<()> {
         check_obs_len(path, self.meta.net.obs_dim, scenario)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use safetensors::tensor::TensorView;
+
+    fn f32_bytes(v: &[f32]) -> Vec<u8> {
+        v.iter().flat_map(|x| x.to_le_bytes()).collect()
+    }
+
+    fn f64_bytes(v: &[f64]) -> Vec<u8> {
+        v.iter().flat_map(|x| x.to_le_bytes()).collect()
+    }
+
+    /// Writes a checkpoint by hand (no candle): obs 2 → 2 → 2 → 3, the tensors of
+    /// `tensors` (name, dtype, shape, bytes), and metadata recording their size and
+    /// checksum.
+    fn write(dir: &Path, tensors: &[(&str, Dtype, Vec<usize>, Vec<u8>)]) -> PathBuf {
+        let views: Vec<(&str, TensorView<'_>)> = tensors
+            .iter()
+            .map(|(n, d, s, b)| (*n, TensorView::new(*d, s.clone(), b).expect("view")))
+            .collect();
+        let bytes = safetensors::tensor::serialize(views, None).expect("serialize");
+        std::fs::write(dir.join("p.safetensors"), &bytes).expect("write weights");
+        let mut net = NetConfig::new(2);
+        net.hidden = 2;
+        let meta = Metadata {
+            format: FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            obs_layout_version: OBS_LAYOUT_VERSION,
+            net,
+            v_max_m_s: 3.0,
+            action_repeat: 1,
+            action_smoothing: 0.0,
+            airframe: "sih-quadx".into(),
+            scenario: "hand".into(),
+            scenario_file: String::new(),
+            hyperparameters: serde_json::json!({}),
+            seed: 0,
+            env_steps: 0,
+            updates: 0,
+            git_commit: None,
+            resumed_git_commits: Vec::new(),
+            obs_norm_count: 4.0,
+            weights_file: "p.safetensors".into(),
+            weights_bytes: bytes.len() as u64,
+            weights_fnv64: fnv64(&bytes),
+            eval: None,
+        };
+        let json = dir.join("p.json");
+        std::fs::write(&json, serde_json::to_vec(&meta).expect("json")).expect("write json");
+        json
+    }
+
+    fn good() -> Vec<(&'static str, Dtype, Vec<usize>, Vec<u8>)> {
+        vec![
+            (
+                "actor.l0.weight",
+                Dtype::F32,
+                vec![2, 2],
+                f32_bytes(&[1.0, 2.0, 3.0, 4.0]),
+            ),
+            (
+                "actor.l0.bias",
+                Dtype::F32,
+                vec![2],
+                f32_bytes(&[0.5, -0.5]),
+            ),
+            (
+                "actor.l1.weight",
+                Dtype::F32,
+                vec![2, 2],
+                f32_bytes(&[0.0, 1.0, 1.0, 0.0]),
+            ),
+            (
+                "actor.l1.bias",
+                Dtype::F32,
+                vec![2],
+                f32_bytes(&[0.0, 0.25]),
+            ),
+            (
+                "actor.mu.weight",
+                Dtype::F32,
+                vec![3, 2],
+                f32_bytes(&[1.0; 6]),
+            ),
+            (
+                "actor.mu.bias",
+                Dtype::F32,
+                vec![3],
+                f32_bytes(&[0.0, 0.1, 0.2]),
+            ),
+            (
+                "actor.log_std",
+                Dtype::F32,
+                vec![3],
+                f32_bytes(&[-1.0, -1.0, -2.0]),
+            ),
+            (
+                "obs_norm.mean",
+                Dtype::F64,
+                vec![2],
+                f64_bytes(&[0.125, -3.0]),
+            ),
+            ("obs_norm.var", Dtype::F64, vec![2], f64_bytes(&[2.0, 0.5])),
+        ]
+    }
+
+    #[test]
+    fn hand_written_checkpoint_reads_back_exactly_and_bad_tensors_are_named() {
+        let dir = std::env::temp_dir().join(format!("policy-infer-ck-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let json = write(&dir, &good());
+        let ck = ActorCheckpoint::load(&json).expect("load");
+        let l = &ck.actor.layers;
+        assert_eq!((l[0].inputs, l[0].outputs, l[2].outputs), (2, 2, 3));
+        assert_eq!(l[0].weight, vec![1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(l[1].bias, vec![0.0, 0.25]);
+        assert_eq!(l[2].bias, vec![0.0, 0.1, 0.2]);
+        assert_eq!(ck.actor.log_std, vec![-1.0, -1.0, -2.0]);
+        assert_eq!(ck.obs_norm.mean, vec![0.125, -3.0]);
+        assert_eq!(ck.obs_norm.var, vec![2.0, 0.5]);
+        assert_eq!(ck.obs_norm.count, 4.0);
+        // The .safetensors name finds the same checkpoint.
+        assert_eq!(
+            ActorCheckpoint::load(&dir.join("p.safetensors")).expect("st"),
+            ck
+        );
+
+        let mut t = good();
+        t[3] = ("actor.l1.bias", Dtype::I32, vec![2], vec![0; 8]);
+        write(&dir, &t);
+        let e = ActorCheckpoint::load(&json).expect_err("dtype").to_string();
+        assert!(
+            e.contains("actor.l1.bias") && e.contains("element type I32"),
+            "{e}"
+        );
+
+        let mut t = good();
+        t[4] = (
+            "actor.mu.weight",
+            Dtype::F32,
+            vec![2, 3],
+            f32_bytes(&[1.0; 6]),
+        );
+        write(&dir, &t);
+        let e = ActorCheckpoint::load(&json).expect_err("shape").to_string();
+        assert!(
+            e.contains("actor.mu.weight") && e.contains("expected [3, 2]"),
+            "{e}"
+        );
+
+        let mut t = good();
+        t.remove(8);
+        write(&dir, &t);
+        let e = ActorCheckpoint::load(&json)
+            .expect_err("missing")
+            .to_string();
+        assert!(
+            e.contains("obs_norm.var") && e.contains("missing") && e.contains("p.safetensors"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -10,15 +10,15 @@
 //! The safetensors file holds every network parameter (names from
 //! [`crate::net::NetConfig::shapes`]) plus `obs_norm.mean` and `obs_norm.var` (F64).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use flock::scenario::Scenario;
 use policy_infer::checkpoint::io;
 pub use policy_infer::checkpoint::{
-    check_obs_len, fnv64, metadata_path, read_metadata, read_weights, tensor_err, ActorCheckpoint,
-    Metadata, FORMAT, FORMAT_VERSION,
+    check_obs_len, fnv64, metadata_path, read_checked, read_metadata, read_weights, tensor_err,
+    ActorCheckpoint, Metadata, FORMAT, FORMAT_VERSION,
 };
 use policy_infer::CheckpointError;
 
@@ -55,6 +55,19 @@ pub fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<
     let bytes = tensors_to_bytes(tensors)?;
     write_atomic(path, &bytes)?;
     Ok((bytes.len() as u64, fnv64(&bytes)))
+}
+
+/// Reads named tensors (candle, on the CPU), checking the size and checksum recorded
+/// for them.
+pub fn read_tensors(path: &Path, bytes: u64, fnv: &str) -> Result<HashMap<String, Tensor>> {
+    let data = read_checked(path, bytes, fnv)?;
+    candle_core::safetensors::load_buffer(&data, &Device::Cpu).map_err(|e| {
+        CheckpointError::Weights {
+            path: path.to_path_buf(),
+            msg: e.to_string(),
+        }
+        .into()
+    })
 }
 
 impl Checkpoint {
@@ -94,13 +107,11 @@ impl Checkpoint {
     /// checking format, layout version, weights size, checksum and every shape.
     pub fn load(path: &Path) -> Result<Self> {
         let (json_path, meta) = read_metadata(path)?;
-        let (weights, data) = read_weights(&json_path, &meta)?;
-        let tensors = candle_core::safetensors::load_buffer(&data, &Device::Cpu).map_err(|e| {
-            CheckpointError::Weights {
-                path: weights.clone(),
-                msg: e.to_string(),
-            }
-        })?;
+        let weights = json_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(&meta.weights_file);
+        let tensors = read_tensors(&weights, meta.weights_bytes, &meta.weights_fnv64)?;
         let net = ActorCritic::from_tensors(meta.net, &tensors)
             .map_err(|(n, m)| tensor_err(&weights, &n, m))?;
         let d = meta.net.obs_dim;
@@ -152,11 +163,10 @@ impl Checkpoint {
 mod tests {
     use super::*;
     use crate::controller::PolicyController;
+    use crate::net::NetConfig;
     use flock::controllers::{Action, Controller};
     use flock::env::Env;
-    use crate::net::NetConfig;
     use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
-    use std::collections::HashMap;
     use std::path::PathBuf;
 
     fn scenario() -> Scenario {

@@ -290,7 +290,10 @@ pub(crate) mod tests {
             }
         }
         eprintln!("largest relative difference plain vs candle (|μ| > 0.1): {worst:e}");
-        assert!(worst > 0.0, "different summation orders should differ somewhere");
+        assert!(
+            worst > 0.0,
+            "different summation orders should differ somewhere"
+        );
         Ok(())
     }
 

@@ -78,6 +78,12 @@ pub struct BenchArgs {
     /// Control steps to time.
     #[arg(long, default_value_t = 500)]
     pub steps: u64,
+    /// Also time one agent's decision with this checkpoint (a folder, `.json` or
+    /// `.safetensors`): the observation from the heard states (the agent's path,
+    /// `flock::neighbours::HeardObserver`) plus the policy's forward pass, per drone
+    /// and tick, single-threaded, over `--steps` ticks of the policy's own flight.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
