@@ -187,8 +187,8 @@ const INV_FACT: [f64; 14] = {
 };
 /// ln 2 split for Cody–Waite range reduction (fdlibm's constants: `LN2_HI` has its
 /// low 21 bits zero, so `k · LN2_HI` is exact for |k| < 2²¹).
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000); // 6.93147180369123816490e-01
+const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76); // 1.90821492927058770002e-10
 
 /// eʸ for 0 ≤ y ≤ 42 from basic IEEE operations only: y = k ln 2 + r with
 /// |r| ≤ ½ ln 2 + ε, eʳ by its Taylor series to degree 13 (truncation < 5e-18
