@@ -5,26 +5,41 @@
 # estimate) and HIL_STATE_QUATERNION (SIH's ground truth) and prints the largest deviation
 # from the hold point over 30 s.
 #   PX4_DIR=/path/to/PX4-Autopilot scripts/px4-hold-drift.sh [--profile release|debug]
+#     [--px4-params FILE]
+# --px4-params FILE sets PX4 parameters after PX4's startup script, as px4-sitl-swarm.sh does
+# (configs/px4/sih-quadx-model.params: the model's gains and an EKF tuned to SIH's noise).
 # Needs a Python with pymavlink ($STARLING_PYTHON or .venv/bin/python, as the tests). Runs
 # itself in a loopback-only network namespace as root.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
-profile=release
-[ "${1:-}" = --profile ] && profile=$2
+. "$root/scripts/lib/px4-params.sh"
+profile=release px4_params=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --profile) profile=$2; shift 2 ;;
+    --px4-params) px4_params=$(realpath "$2"); px4_params_check "$px4_params"; shift 2 ;;
+    *) echo "unknown argument $1 (see the header of $0)" >&2; exit 2 ;;
+  esac
+done
 : "${PX4_DIR:?set PX4_DIR to a PX4-Autopilot tree built with make px4_sitl_default}"
 py=${STARLING_PYTHON:-$root/.venv/bin/python}
 "$py" -c 'import pymavlink' || { echo "$py cannot import pymavlink (see tests/python/requirements.txt)" >&2; exit 2; }
 if [ "$(id -u)" = 0 ] && [ -z "${STARLING_IN_NETNS:-}" ]; then
   exec env STARLING_IN_NETNS=1 STARLING_PYTHON="$py" unshare --net --pid --fork --kill-child --mount-proc \
-    bash -c 'ip link set lo up && exec "$0" "$@"' "$0" --profile "$profile"
+    bash -c 'ip link set lo up && exec "$0" "$@"' "$0" --profile "$profile" ${px4_params:+--px4-params "$px4_params"}
 fi
 if [ "$profile" = release ]; then cargo build --release -q -p bridge-mavlink >&2; else cargo build -q -p bridge-mavlink >&2; fi
 out=$(mktemp -d)
 trap 'kill $(jobs -p) 2>/dev/null || true' EXIT
 (cd "$PX4_DIR" && PX4_SYS_AUTOSTART=10040 PX4_SIMULATOR=sihsim PX4_SIM_MODEL=sihsim_quadx \
   exec build/px4_sitl_default/bin/px4 -d -i 0 -w "$out/px4" "$PX4_DIR/build/px4_sitl_default/etc" >"$out/px4.log" 2>&1) &
-sleep 3
+if [ -n "$px4_params" ]; then
+  px4_params_set "$PX4_DIR/build/px4_sitl_default/bin" 0 "$out/px4.log" "$px4_params"
+  echo "PX4 parameters from $px4_params set" >&2
+else
+  sleep 3
+fi
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 "$root/target/$profile/bridge-mavlink" --uav 0 --mavlink udpin:127.0.0.1:14540 --arm --takeoff-alt 5 \
   --agent-land-s 60 --listen "tcp/127.0.0.1:$port" >"$out/bridge.stdout" 2>"$out/bridge.log" &

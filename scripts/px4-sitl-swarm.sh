@@ -30,6 +30,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
+. "$root/scripts/lib/px4-params.sh"
 
 scenario=configs/scenarios/obstacles-5.toml agents="" episodes=3 seed=0 controller=vasarhelyi
 out="" json=0 autopilot=px4 spawn_seed="" profile=release netns=1 px4_params=""
@@ -62,10 +63,8 @@ if [ "$autopilot" = px4 ]; then
 fi
 if [ -n "$px4_params" ]; then
   [ "$autopilot" = px4 ] || { echo "--px4-params needs --autopilot px4" >&2; exit 2; }
-  [ -f "$px4_params" ] || { echo "--px4-params $px4_params: no such file" >&2; exit 2; }
+  px4_params_check "$px4_params"
   px4_params=$(realpath "$px4_params")
-  bad=$(grep -vnE '^[[:space:]]*(#.*)?$|^[[:space:]]*[A-Z][A-Z0-9_]{0,15}[[:space:]]+-?[0-9.]+([eE][-+]?[0-9]+)?[[:space:]]*(#.*)?$' "$px4_params" | head -1 || true)
-  [ -z "$bad" ] || { echo "--px4-params $px4_params: line ${bad%%:*} is not 'NAME VALUE': ${bad#*:}" >&2; exit 2; }
 fi
 if [ "$autopilot" = ardupilot ]; then
   : "${ARDUPILOT_DIR:?set ARDUPILOT_DIR to an ArduPilot tree built with ./waf copter}"
@@ -141,21 +140,7 @@ case "$autopilot" in
     if [ -n "$px4_params" ]; then
       p4=$PX4_DIR/build/px4_sitl_default/bin
       for ((i = 0; i < agents; i++)); do
-        # After PX4's startup script (a first boot resets every parameter in it).
-        for ((t = 0; t < 120; t++)); do
-          grep -q "Startup script returned successfully" "$logs/px4-$i.log" 2>/dev/null && break
-          sleep 0.5
-        done
-        grep -q "Startup script returned successfully" "$logs/px4-$i.log" ||
-          { echo "px4 instance $i did not finish its startup script in 60 s (see $logs/px4-$i.log)" >&2; exit 1; }
-        while read -r name value _; do
-          case "$name" in ''|'#'*) continue ;; esac
-          "$p4/px4-param" --instance "$i" set "$name" "$value" >/dev/null 2>&1 ||
-            { echo "px4 instance $i: param set $name $value failed" >&2; exit 1; }
-          got=$("$p4/px4-param" --instance "$i" show -q "$name" 2>/dev/null | tr -d '[:space:]')
-          python3 -c 'import sys; a, b = float(sys.argv[1]), float(sys.argv[2]); sys.exit(abs(a - b) > 1e-4 * max(1.0, abs(b)))' "$got" "$value" ||
-            { echo "px4 instance $i: $name reads back '$got', not $value" >&2; exit 1; }
-        done < "$px4_params"
+        px4_params_set "$p4" "$i" "$logs/px4-$i.log" "$px4_params"
       done
       log "PX4 parameters from $px4_params set on $agents instance(s)"
     fi
