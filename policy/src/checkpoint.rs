@@ -159,6 +159,56 @@ impl Checkpoint {
         )?)
     }
 
+    /// Upgrades a checkpoint trained with observation layout version 2 to the current
+    /// version 3, for warm-starting training from it (`trainer train --init-from`).
+    /// Version 3 appends the next corridor segment's direction (2 entries) to the self
+    /// slice; the upgraded networks give those inputs zero weight, so the policy and the
+    /// critic compute exactly what they computed before on every observation, and
+    /// training then learns what the new inputs are worth. Their normaliser statistics
+    /// start as those of the nearest segment's direction (what the next segment's is on
+    /// a straight corridor). A version-3 checkpoint is returned unchanged; `path` names
+    /// the checkpoint in the error for any other version.
+    pub fn upgraded(mut self, path: &Path) -> Result<Self> {
+        match self.meta.obs_layout_version {
+            3 => return Ok(self),
+            2 => {}
+            found => {
+                return Err(CheckpointError::Metadata {
+                    path: path.to_path_buf(),
+                    msg: format!(
+                        "observation layout version {found} cannot be upgraded (only 2 → 3)"
+                    ),
+                }
+                .into())
+            }
+        }
+        let at = ObsLayout::SELF_V2;
+        let extra = ObsLayout::SELF - ObsLayout::SELF_V2;
+        let mut cfg = self.meta.net;
+        cfg.obs_dim += extra;
+        let mut t: HashMap<String, Tensor> = self.net.tensors()?.into_iter().collect();
+        for name in ["actor.l0.weight", "critic.phi.weight", "critic.l0.weight"] {
+            let w = &t[name];
+            let rows = w.dim(0)?;
+            let zeros = Tensor::zeros((rows, extra), w.dtype(), w.device())?;
+            let cols = w.dim(1)?;
+            let grown = Tensor::cat(
+                &[&w.narrow(1, 0, at)?, &zeros, &w.narrow(1, at, cols - at)?],
+                1,
+            )?;
+            t.insert(name.to_string(), grown);
+        }
+        self.net = ActorCritic::from_tensors(cfg, &t).map_err(|(n, m)| tensor_err(path, &n, m))?;
+        // The nearest segment's direction (f, l) is the last two entries of the v2 self slice.
+        for v in [&mut self.obs_norm.mean, &mut self.obs_norm.var] {
+            let copy: Vec<f64> = v[at - extra..at].to_vec();
+            v.splice(at..at, copy);
+        }
+        self.meta.net = cfg;
+        self.meta.obs_layout_version = 3;
+        Ok(self)
+    }
+
     /// What inference needs of this checkpoint (the actor on plain numbers, the
     /// normaliser, the metadata): the same values `ActorCheckpoint::load` reads from
     /// the saved files.
@@ -321,6 +371,73 @@ mod tests {
             .to_string();
         assert!(e.contains("nope"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_v2_checkpoint_upgraded_to_v3_acts_and_values_as_before() {
+        // The shipped layout-2 policy, upgraded, on bent-20 (where the next segment's
+        // direction differs from the nearest one's around the bends): on the version-3
+        // observation it gives the actions and critic values the original gives on the
+        // version-2 observation of the same state.
+        let dir = Path::new("../policies/flock-mappo");
+        let old = Checkpoint::load(dir).expect("load");
+        assert_eq!(old.meta.obs_layout_version, 2);
+        let new = old.clone().upgraded(dir).expect("upgrade");
+        assert_eq!(new.meta.obs_layout_version, 3);
+        let s = Scenario::load(Path::new("../configs/scenarios/bent-20.toml")).expect("s");
+        let (l2, l3) = (
+            old.layout(dir, &s).expect("v2"),
+            new.layout(dir, &s).expect("v3"),
+        );
+        assert_eq!(l3, ObsLayout::of(&s));
+        assert_eq!(new.meta.net.obs_dim, l3.len());
+        assert_eq!(new.obs_norm.mean.len(), l3.len());
+        let mut env = Env::new(&s, 4);
+        let mut c = PolicyController::load(dir, &s).expect("controller");
+        let mut a = vec![Action::default(); s.config.agents];
+        let (mut x2, mut x3, mut ids) = (Vec::new(), Vec::new(), Vec::new());
+        let mut bends = 0;
+        for _ in 0..1500 {
+            for o in env.observations().iter().filter(|o| o.active).step_by(4) {
+                let (mut r2, mut r3) = (vec![0.0f32; l2.len()], vec![0.0f32; l3.len()]);
+                l2.write(o, &mut r2);
+                l3.write(o, &mut r3);
+                bends += usize::from(r3[10..12] != r3[8..10]);
+                let (mut n2, mut n3) = (vec![0.0f32; l2.len()], vec![0.0f32; l3.len()]);
+                old.obs_norm.normalize(&r2, &mut n2);
+                new.obs_norm.normalize(&r3, &mut n3);
+                x2.extend_from_slice(&n2);
+                x3.extend_from_slice(&n3);
+                ids.push(0u64);
+            }
+            c.act(env.observations(), &mut a);
+            env.step(&a);
+        }
+        assert!(bends > 100, "only {bends} observations saw a bend");
+        let b = ids.len();
+        let t2 = Tensor::from_slice(&x2, (b, l2.len()), &Device::Cpu).expect("x2");
+        let t3 = Tensor::from_slice(&x3, (b, l3.len()), &Device::Cpu).expect("x3");
+        let g = crate::net::Groups::from_ids(&ids);
+        let pairs = [
+            (old.net.actor_mean(&t2), new.net.actor_mean(&t3)),
+            (
+                old.net.values(&t2, &g).and_then(|v| Ok(v.unsqueeze(1)?)),
+                new.net.values(&t3, &g).and_then(|v| Ok(v.unsqueeze(1)?)),
+            ),
+        ];
+        for (want, got) in pairs {
+            let want: Vec<Vec<f32>> = want.expect("old").to_vec2().expect("v");
+            let got: Vec<Vec<f32>> = got.expect("new").to_vec2().expect("v");
+            for (w, g) in want.iter().zip(&got) {
+                for (w, g) in w.iter().zip(g) {
+                    assert!(crate::net::tests::close(*g, *w), "{g} vs {w}");
+                }
+            }
+        }
+        let mut v1 = old.clone();
+        v1.meta.obs_layout_version = 1;
+        let e = v1.upgraded(dir).expect_err("v1").to_string();
+        assert!(e.contains("version 1 cannot be upgraded"), "{e}");
     }
 
     #[test]

@@ -28,6 +28,11 @@
 //! checkpoints. The hyperparameters of the resumed run are the stored ones (only
 //! `--steps` may change).
 //!
+//! `--init-from CHECKPOINT` is not a resume: it starts a fresh run (its own seed,
+//! counters, optimiser and value normaliser) from a trained policy's weights and
+//! observation normaliser, upgraded to the current observation layout
+//! ([`Checkpoint::upgraded`]); the train state records where it started.
+//!
 //! # Threads
 //! `RAYON_NUM_THREADS` is set to 1 for candle (its CPU matmul would otherwise use
 //! a rayon pool for tiny per-decision matrices, 20× slower here); environments
@@ -101,6 +106,13 @@ pub struct TrainArgs {
     /// normalisers, optimiser, counters and RNG streams carry on).
     #[arg(long, requires = "resume")]
     pub new_stage: bool,
+    /// Start a fresh run (new optimiser, counters and value normaliser) from the weights
+    /// and observation normaliser of a trained MAPPO checkpoint (its `policy.json` or its
+    /// folder): fine-tuning on new scenarios. A layout-2 checkpoint is upgraded to the
+    /// current layout with zero weights on the new inputs, so it starts acting exactly
+    /// as it did. The hidden width, action repeat and smoothing are the checkpoint's.
+    #[arg(long, conflicts_with = "resume")]
+    pub init_from: Option<PathBuf>,
     /// Drone counts to train on, `MIN..MAX` (inclusive; one drawn per episode):
     /// once for every scenario, or once per `--scenario` in the same order
     /// (default: each scenario's own count).
@@ -191,6 +203,9 @@ struct TrainState {
     max_time_s: Option<f64>,
     seed: u64,
     scenario_files: Vec<String>,
+    /// The checkpoint the run started from (`--init-from`), if any.
+    #[serde(default)]
+    init_from: Option<String>,
     /// (agent steps, mean return, success, collision) per update.
     curve: Vec<[f64; 4]>,
     state_bytes: u64,
@@ -277,6 +292,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
                 ("lr-decay", a.lr_decay),
                 ("stop-after-updates", a.stop_after_updates.is_some()),
             ]);
+            let wrong = [wrong, given(&[("init-from", a.init_from.is_some())])].concat();
             if !wrong.is_empty() {
                 bail!("{}: MAPPO only; not with --algo maddpg", wrong.join(", "));
             }
@@ -455,12 +471,42 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         h.hidden = v;
     }
     let d = ObsLayout::of(s).len();
-    let mut cfg = NetConfig::new(d);
-    cfg.hidden = h.hidden;
-    cfg.embed = h.hidden;
-    cfg.log_std_init = h.log_std_init;
-    cfg.log_std_init_z = h.log_std_init_z;
-    let net = ActorCritic::new(cfg, derive_seed(a.seed, &[INIT_STREAM]))?;
+    let (cfg, net, obs_norm) = match &a.init_from {
+        None => {
+            let mut cfg = NetConfig::new(d);
+            cfg.hidden = h.hidden;
+            cfg.embed = h.hidden;
+            cfg.log_std_init = h.log_std_init;
+            cfg.log_std_init_z = h.log_std_init_z;
+            let net = ActorCritic::new(cfg, derive_seed(a.seed, &[INIT_STREAM]))?;
+            (cfg, net, RunningMeanStd::new(d))
+        }
+        Some(path) => {
+            let ck = Checkpoint::load(path)
+                .and_then(|c| c.upgraded(path))
+                .with_context(|| format!("--init-from {}", path.display()))?;
+            if let Some(v) = a.hidden.filter(|v| *v != ck.meta.net.hidden) {
+                bail!(
+                    "--hidden {v}: --init-from {} has hidden width {}",
+                    path.display(),
+                    ck.meta.net.hidden
+                );
+            }
+            if ck.meta.net.obs_dim != d {
+                bail!(
+                    "--init-from {}: its observation has {} entries, the scenario's {d} (other sensing.max_neighbours or sensing.rays)",
+                    path.display(),
+                    ck.meta.net.obs_dim
+                );
+            }
+            h.hidden = ck.meta.net.hidden;
+            h.log_std_init = ck.meta.net.log_std_init;
+            h.log_std_init_z = ck.meta.net.log_std_init_z;
+            h.action_repeat = a.action_repeat.unwrap_or(ck.meta.action_repeat).max(1);
+            h.action_smoothing = a.action_smoothing.unwrap_or(ck.meta.action_smoothing);
+            (ck.meta.net, ck.net, ck.obs_norm)
+        }
+    };
     let meta = common::metadata(
         &loaded,
         &files,
@@ -473,7 +519,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
     let ck = Checkpoint {
         meta,
         net,
-        obs_norm: RunningMeanStd::new(d),
+        obs_norm,
     };
     let opt = Adam::new(h.lr, h.adam_eps);
     let st = TrainState {
@@ -488,6 +534,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         max_time_s: a.max_time_s,
         seed: a.seed,
         scenario_files: files,
+        init_from: a.init_from.as_ref().map(|p| p.display().to_string()),
         curve: Vec::new(),
         state_bytes: 0,
         state_fnv64: String::new(),

@@ -11,6 +11,7 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         seed: 3,
         resume: false,
         new_stage: false,
+        init_from: None,
         agents_range: vec!["3..3".into()],
         max_time_s: Some(6.0),
         threads: 2,
@@ -61,6 +62,53 @@ fn smoke_run_on_a_tiny_scenario_improves_the_return() {
     ] {
         assert!(out.join(f).exists(), "{f}");
     }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn init_from_starts_from_the_upgraded_checkpoint() {
+    // With a learning rate of 0, one update leaves the weights as they started: the
+    // shipped layout-2 policy upgraded to layout 3, with its observation normaliser
+    // (updated by one batch) carried over rather than a fresh one.
+    let out = tmp("init-from");
+    let shipped = PathBuf::from("../policies/flock-mappo");
+    let mut a = args(&out, 3600);
+    a.init_from = Some(shipped.clone());
+    a.hidden = None;
+    a.lr = Some(0.0);
+    run(&a).expect("train");
+    let got = Checkpoint::load(&out).expect("trained");
+    let want = Checkpoint::load(&shipped)
+        .expect("shipped")
+        .upgraded(&shipped)
+        .expect("up");
+    assert_eq!(got.meta.obs_layout_version, 3);
+    assert_eq!(got.meta.net, want.meta.net);
+    for (name, t) in want.net.tensors().expect("t") {
+        let g: Vec<f32> = got.net.tensors().expect("t")[&name]
+            .flatten_all()
+            .expect("f")
+            .to_vec1()
+            .expect("v");
+        let w: Vec<f32> = t.flatten_all().expect("f").to_vec1().expect("v");
+        assert!(g == w, "{name} changed");
+    }
+    assert!(
+        got.obs_norm.count > want.obs_norm.count,
+        "the shipped normaliser was not carried on"
+    );
+    let mut b = args(&out, 3600);
+    b.init_from = Some(shipped.clone());
+    b.hidden = Some(32);
+    let e = format!("{:#}", run(&b).expect_err("hidden"));
+    assert!(
+        e.contains("--hidden 32: --init-from ../policies/flock-mappo has hidden width 64"),
+        "{e}"
+    );
+    b.hidden = None;
+    b.algo = "maddpg".into();
+    let e = format!("{:#}", run(&b).expect_err("maddpg"));
+    assert!(e.contains("--init-from: MAPPO only"), "{e}");
     let _ = std::fs::remove_dir_all(&out);
 }
 
