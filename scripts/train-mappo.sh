@@ -21,7 +21,7 @@
 # weights on the next segment's direction) for 40 M agent steps on the corridor-true
 # task with domain randomization (configs/training/corridor/: corridor-true-5/20/50 and
 # bent-5/20, obstacles outside the corridor too, w_corridor 4, realism drawn per
-# episode), at learning rate 2e-4 decaying to 0. Its cost is this stage on top of the
+# episode), at learning rate 3e-4 decaying to 0. Its cost is this stage on top of the
 # full recipe's.
 #
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
@@ -44,8 +44,13 @@ case "$recipe" in
   corridor) plan=() ;;
   *) echo "the recipe must be 'full', 'fast' or 'corridor', got '$recipe'" >&2; exit 2 ;;
 esac
-cargo build --release -p trainer
-trainer=./target/release/trainer
+# STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.
+if [[ -n "${STARLING_TRAINER:-}" ]]; then
+  trainer=$STARLING_TRAINER
+else
+  cargo build --release -p trainer
+  trainer=./target/release/trainer
+fi
 ranges=(3..8 10..30 40..100)
 
 at_steps() { # agent steps the run in $out has reached (0 if none)
@@ -93,7 +98,7 @@ if [[ "$recipe" == corridor ]]; then
         --scenario "$c/bent-5.toml" --agents-range 3..8
         --scenario "$c/bent-20.toml" --agents-range 10..30)
     if (( done_steps > 0 )); then from=(--resume); else
-      from=(--init-from policies/flock-mappo --seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr 0.0002 --lr-decay --eval-episodes 0)
+      from=(--init-from policies/flock-mappo --seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr 0.0003 --lr-decay --eval-episodes 0)
     fi
     echo "corridor: fine-tuning policies/flock-mappo to $to agent steps"
     "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${from[@]}"

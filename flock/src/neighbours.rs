@@ -18,7 +18,8 @@
 //! use nalgebra::Vector3;
 //! let s = Scenario::load(std::path::Path::new("../configs/scenarios/open-5.toml")).unwrap();
 //! let mut sensing = s.config.sensing.clone();
-//! (sensing.d_com_m, sensing.max_neighbours, sensing.packet_loss) = (10.0, 1, 0.0);
+//! (sensing.d_com_m, sensing.max_neighbours) = (10.0, 1);
+//! sensing.packet_loss = flock::realism::Param::Fixed(0.0);
 //! let comm = CommModel::new(&sensing, 7);
 //! let at = |id, x| KnownState { id, position_enu: Vector3::new(x, 0.0, 5.0), velocity_enu: Vector3::zeros(), flying: true };
 //! let heard = [at(0, 0.0), at(1, 6.0), at(2, 3.0), at(3, 30.0)];

@@ -214,6 +214,8 @@ mod tests {
             half_width_m: 10.0,
             half_height_m: 2.0,
             waypoints_enu_m: Vec::new(),
+            guard_margin_m: None,
+            guard_gain_per_s: 1.0,
         }
     }
     fn base<'a>(n: &'a [NeighbourObs]) -> RewardInputs<'a> {

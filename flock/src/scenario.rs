@@ -127,6 +127,21 @@ pub struct CorridorConfig {
     /// corridor from the start centre to the goal.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub waypoints_enu_m: Vec<[f64; 3]>,
+    /// The corridor guard ([`crate::controllers::CorridorGuard`]): every controller's
+    /// velocity setpoint is limited so that a drone slows to a stop this far inside
+    /// each wall (m, below both half-sizes) and is sent back in from outside. Absent
+    /// (the default): off. It applies to every controller alike (baselines and
+    /// policies, in evaluation, training and the distributed agents).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guard_margin_m: Option<f64>,
+    /// How fast the guard lets a drone approach its margin: the outward speed allowed
+    /// is this gain times the distance left to the margin (1/s).
+    #[serde(default = "default_guard_gain")]
+    pub guard_gain_per_s: f64,
+}
+
+fn default_guard_gain() -> f64 {
+    1.0
 }
 
 /// Obstacles: vertical, full-height cylinders and axis-aligned boxes.
@@ -619,6 +634,22 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     }
     ck.positive("corridor.half_width_m", c.corridor.half_width_m)?;
     ck.positive("corridor.half_height_m", c.corridor.half_height_m)?;
+    if let Some(m) = c.corridor.guard_margin_m {
+        let most = c.corridor.half_width_m.min(c.corridor.half_height_m);
+        if !(0.0..most).contains(&m) {
+            return Err(ConfigError::invalid(
+                file,
+                "corridor.guard_margin_m",
+                format!("{m}: must be in [0, {most}) (the smaller of corridor.half_width_m and corridor.half_height_m)"),
+            ));
+        }
+    }
+    ck.range(
+        "corridor.guard_gain_per_s",
+        c.corridor.guard_gain_per_s,
+        0.01,
+        100.0,
+    )?;
     let horizontal = validate_waypoints(c, &ck, file)?.unwrap_or(horizontal);
     for (i, o) in c.obstacles.fixed.iter().enumerate() {
         let key = format!("obstacles.fixed[{i}]");

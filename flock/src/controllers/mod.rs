@@ -31,10 +31,12 @@ use nalgebra::Vector3;
 use crate::obs::Observation;
 use crate::scenario::Scenario;
 
+mod guard;
 mod olfati_saber;
 mod reynolds;
 mod vasarhelyi;
 
+pub use guard::{CorridorGuard, Guarded};
 pub use olfati_saber::OlfatiSaber;
 pub use reynolds::Reynolds;
 pub use vasarhelyi::Vasarhelyi;
@@ -142,15 +144,17 @@ pub const NAMES: [&str; 3] = ["reynolds", "olfati-saber", "vasarhelyi"];
 #[error("unknown controller `{0}`: expected one of reynolds, olfati-saber, vasarhelyi")]
 pub struct UnknownController(pub String);
 
-/// Builds a rule-based controller by name for a scenario.
+/// Builds a rule-based controller by name for a scenario (behind the scenario's
+/// [`CorridorGuard`] when it has one).
 pub fn by_name(name: &str, scenario: &Scenario) -> Result<Box<dyn Controller>, UnknownController> {
     let m = Mission::of(scenario);
-    Ok(match name {
+    let c: Box<dyn Controller> = match name {
         "reynolds" => Box::new(Reynolds::new(m)),
         "olfati-saber" => Box::new(OlfatiSaber::new(m)),
         "vasarhelyi" => Box::new(Vasarhelyi::new(m)),
         other => return Err(UnknownController(other.to_string())),
-    })
+    };
+    Ok(Guarded::wrap(c, scenario))
 }
 
 /// Clips the norm of `v` to `max`.

@@ -197,6 +197,9 @@ pub(crate) struct Held {
     pub(crate) terms: Vec<[f64; 7]>,
     /// Agent control steps taken.
     pub(crate) steps: u64,
+    /// The scenario's corridor guard and the guarded setpoints flown each tick (the
+    /// held ones pass through it every tick, as in `PolicyController`).
+    guard: Option<(flock::controllers::CorridorGuard, Vec<Action>)>,
 }
 
 impl Held {
@@ -209,6 +212,8 @@ impl Held {
             acc: vec![0.0; n],
             terms: vec![[0.0; 7]; n],
             steps: 0,
+            guard: flock::controllers::CorridorGuard::of(scenario)
+                .map(|g| (g, vec![Action::default(); n])),
         }
     }
 
@@ -230,7 +235,14 @@ impl Held {
                 break;
             }
             self.steps += self.env.flying() as u64;
-            self.env.step(&self.actions);
+            match &mut self.guard {
+                None => self.env.step(&self.actions),
+                Some((g, flown)) => {
+                    flown.copy_from_slice(&self.actions);
+                    g.apply_all(self.env.observations(), flown);
+                    self.env.step(flown);
+                }
+            }
             for (i, r) in self.env.rewards().iter().enumerate() {
                 self.acc[i] += r.total;
                 for (t, v) in self.terms[i].iter_mut().zip(r.as_array()) {

@@ -1,0 +1,186 @@
+//! The corridor guard: a safety filter between any controller and its drone that
+//! keeps the drone inside the virtual corridor (`[corridor] guard_margin_m`).
+//!
+//! With margin m, gain k, half-width W and the drone's lateral offset s from the
+//! nearest segment (positive to its left, unit vector l), the setpoint's lateral
+//! component v·l is limited to
+//!
+//! ```text
+//!     −k·(W − m + s)  ≤  v·l  ≤  k·(W − m − s)
+//! ```
+//!
+//! so the drone slows to a stop at m inside either wall, and from beyond it is sent
+//! back at k times its overshoot; the vertical component likewise with the
+//! half-height H and the vertical offset. The other components are untouched, and a
+//! setpoint already inside the bounds passes unchanged. The guard works from what
+//! the drone observes of itself (its own offsets, with the state-estimate noise of
+//! `[realism]`), so a real drone runs exactly the same filter. The norm is clipped to
+//! v_max afterwards, as for every setpoint. At the outer side of a bend the corridor
+//! is round while the guard pushes along the nearest segment's normal: still inward.
+
+use nalgebra::Vector3;
+
+use super::{Action, Controller};
+use crate::obs::Observation;
+use crate::scenario::Scenario;
+
+/// The corridor guard of a scenario (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CorridorGuard {
+    /// Lateral half-width W (m).
+    pub half_width_m: f64,
+    /// Vertical half-height H (m).
+    pub half_height_m: f64,
+    /// Margin m (m).
+    pub margin_m: f64,
+    /// Gain k (1/s).
+    pub gain_per_s: f64,
+}
+
+impl CorridorGuard {
+    /// The scenario's guard: `None` unless the corridor is enabled and
+    /// `corridor.guard_margin_m` is set.
+    pub fn of(s: &Scenario) -> Option<Self> {
+        let c = &s.config.corridor;
+        match (c.enabled, c.guard_margin_m) {
+            (true, Some(margin_m)) => Some(Self {
+                half_width_m: c.half_width_m,
+                half_height_m: c.half_height_m,
+                margin_m,
+                gain_per_s: c.guard_gain_per_s,
+            }),
+            _ => None,
+        }
+    }
+
+    /// The guarded velocity setpoint of a drone that observes `o` and is commanded `v`.
+    pub fn apply(&self, o: &Observation, v: Vector3<f64>) -> Vector3<f64> {
+        if !v.iter().all(|x| x.is_finite()) {
+            return v; // the environment turns it into a hover
+        }
+        let k = self.gain_per_s;
+        let bound = |vel: f64, offset: f64, half: f64| {
+            let room = half - self.margin_m;
+            vel.clamp(-k * (room + offset), k * (room - offset))
+        };
+        let [ax, ay] = o.corridor_axis_xy;
+        let l = Vector3::new(-ay, ax, 0.0);
+        let vl = v.dot(&l);
+        let mut out = v + l * (bound(vl, o.corridor_lateral_m, self.half_width_m) - vl);
+        out.z = bound(v.z, o.corridor_vertical_m, self.half_height_m);
+        out
+    }
+
+    /// Guards every active drone's action in place.
+    pub fn apply_all(&self, obs: &[Observation], actions: &mut [Action]) {
+        for (o, a) in obs.iter().zip(actions.iter_mut()) {
+            if o.active {
+                a.velocity_enu = self.apply(o, a.velocity_enu);
+            }
+        }
+    }
+}
+
+/// A controller whose actions pass through a [`CorridorGuard`].
+pub struct Guarded {
+    inner: Box<dyn Controller>,
+    guard: CorridorGuard,
+}
+
+impl Guarded {
+    /// `inner` guarded by `guard`.
+    pub fn new(inner: Box<dyn Controller>, guard: CorridorGuard) -> Self {
+        Self { inner, guard }
+    }
+
+    /// `inner` guarded when the scenario has a guard, else `inner` itself.
+    pub fn wrap(inner: Box<dyn Controller>, s: &Scenario) -> Box<dyn Controller> {
+        match CorridorGuard::of(s) {
+            Some(g) => Box::new(Self::new(inner, g)),
+            None => inner,
+        }
+    }
+}
+
+impl Controller for Guarded {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn act(&mut self, obs: &[Observation], actions: &mut [Action]) {
+        self.inner.act(obs, actions);
+        self.guard.apply_all(obs, actions);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn guard() -> CorridorGuard {
+        CorridorGuard {
+            half_width_m: 8.0,
+            half_height_m: 3.0,
+            margin_m: 1.0,
+            gain_per_s: 1.0,
+        }
+    }
+
+    fn at(lateral: f64, vertical: f64, axis: [f64; 2]) -> Observation {
+        Observation {
+            active: true,
+            corridor_lateral_m: lateral,
+            corridor_vertical_m: vertical,
+            corridor_axis_xy: axis,
+            ..Observation::default()
+        }
+    }
+
+    fn close(a: Vector3<f64>, b: Vector3<f64>) {
+        assert!((a - b).norm() < 1e-12, "{a:?} vs {b:?}");
+    }
+
+    #[test]
+    fn inside_the_margin_a_setpoint_passes_unchanged() {
+        // Axis east (l = north). At 2 m left of the axis, 5 m of room to the margin:
+        // up to 5 m/s outward and 9 m/s inward pass; vertically 1 m up: 1 and 3 m/s.
+        let g = guard();
+        for v in [Vector3::new(3.0, 2.0, 0.5), Vector3::new(-1.0, -3.0, -2.5)] {
+            close(g.apply(&at(2.0, 1.0, [1.0, 0.0]), v), v);
+        }
+    }
+
+    #[test]
+    fn outward_speed_is_limited_to_gain_times_room_left() {
+        let g = guard();
+        // 6.5 m left (0.5 m to the margin at 7 m): north 3 → 0.5, east untouched;
+        // 2.5 m up (margin at 2 m, 0.5 m beyond it): up 1 → −0.5 (sent back down).
+        close(
+            g.apply(&at(6.5, 2.5, [1.0, 0.0]), Vector3::new(2.0, 3.0, 1.0)),
+            Vector3::new(2.0, 0.5, -0.5),
+        );
+        // Right side, axis north (l = west, so +x is to the right): lateral −7.5 m,
+        // 0.5 m beyond the margin: any eastward speed becomes 0.5 m/s westward.
+        close(
+            g.apply(&at(-7.5, 0.0, [0.0, 1.0]), Vector3::new(3.0, 1.0, 0.0)),
+            Vector3::new(-0.5, 1.0, 0.0),
+        );
+    }
+
+    #[test]
+    fn a_diagonal_axis_limits_only_the_normal_component() {
+        // Axis north-east: l = (−1, 1)/√2. At 7 m left (at the margin) a setpoint of
+        // (0, 2) has normal component √2 → 0; its along-axis part (1, 1) stays.
+        let r = std::f64::consts::FRAC_1_SQRT_2;
+        close(
+            guard().apply(&at(7.0, 0.0, [r, r]), Vector3::new(0.0, 2.0, 0.0)),
+            Vector3::new(1.0, 1.0, 0.0),
+        );
+    }
+
+    #[test]
+    fn non_finite_setpoints_are_left_to_the_environment() {
+        let v = guard().apply(&at(7.5, 0.0, [1.0, 0.0]), Vector3::new(f64::NAN, 0.0, 0.0));
+        assert!(v.x.is_nan());
+    }
+}
