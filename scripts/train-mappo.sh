@@ -16,19 +16,12 @@
 #   7. mappo-stage7: obstacle_approach_penalty 3                     to 500 M
 # Recipe `fast` (policies/flock-mappo-fast, about 52 min here): stage 1, then
 # mappo-stage7 directly to 240 M.
-# Recipe `corridor` (policies/flock-mappo-corridor): fine-tunes the shipped
-# policies/flock-mappo (`--init-from`, upgraded to observation layout 3 with zero
-# weights on the next segment's direction) for 40 M agent steps on the corridor-true
-# task with domain randomization (configs/training/corridor/: corridor-true-5/20/50 and
-# bent-5/20, obstacles outside the corridor too, w_corridor 4, realism drawn per
-# episode), at learning rate 3e-4 decaying to 0. Its cost is this stage on top of the
-# full recipe's.
 #
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
 # counters and RNG streams carry on, and the learning-rate decay follows the new
 # `--steps`.
 #
-#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor]
+#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast]
 #
 # OUT_DIR defaults to out/train-mappo, SEED to 0, the recipe to full. A step whose step
 # count the run has already reached is skipped, so an interrupted run is continued by
@@ -41,8 +34,7 @@ recipe=${3:-full}
 case "$recipe" in
   full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000 7:500000000) ;;
   fast) plan=(1:180000000 7:240000000) ;;
-  corridor) plan=() ;;
-  *) echo "the recipe must be 'full', 'fast' or 'corridor', got '$recipe'" >&2; exit 2 ;;
+  *) echo "the recipe must be 'full' or 'fast', got '$recipe'" >&2; exit 2 ;;
 esac
 # STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.
 if [[ -n "${STARLING_TRAINER:-}" ]]; then
@@ -85,22 +77,3 @@ for step in "${plan[@]}"; do
   echo "stage $stage: to $to agent steps"
   "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${extra[@]}"
 done
-
-if [[ "$recipe" == corridor ]]; then
-  to=40000000 c=configs/training/corridor
-  done_steps=$(at_steps)
-  if (( done_steps >= to )); then
-    echo "corridor: already at $done_steps steps"
-  else
-    sc=(--scenario "$c/corridor-true-5.toml" --agents-range 3..8
-        --scenario "$c/corridor-true-20.toml" --agents-range 10..30
-        --scenario "$c/corridor-true-50.toml" --agents-range 40..100
-        --scenario "$c/bent-5.toml" --agents-range 3..8
-        --scenario "$c/bent-20.toml" --agents-range 10..30)
-    if (( done_steps > 0 )); then from=(--resume); else
-      from=(--init-from policies/flock-mappo --seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr 0.0003 --lr-decay --eval-episodes 0)
-    fi
-    echo "corridor: fine-tuning policies/flock-mappo to $to agent steps"
-    "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${from[@]}"
-  fi
-fi

@@ -148,6 +148,17 @@ fn bends_over_90_degrees_and_degenerate_segments_are_rejected_naming_the_key() {
     bend();
     load("bent-5");
     load("bent-20");
+    // The corridor guard: straight corridors only.
+    let e = err("[corridor]\nwaypoints_enu_m = [[40.0, 0.0, 6.0]]\nguard_margin_m = 1.0\n");
+    assert!(
+        e.contains("corridor.guard_margin_m") && e.contains("straight corridors only"),
+        "{e}"
+    );
+    let e = err("[corridor]\nguard_margin_m = 2.5\nhalf_height_m = 2.0\n");
+    assert!(
+        e.contains("corridor.guard_margin_m") && e.contains("[0, 2)"),
+        "{e}"
+    );
 }
 
 /// Points on an obstacle's outline (and its centre), to test where it lies.

@@ -165,6 +165,27 @@ fn lockstep_shipped_policy_matches_trainer_eval() {
 }
 
 #[test]
+fn lockstep_with_the_corridor_guard_matches_trainer_eval() {
+    // corridor-true-5 has the corridor guard on: each agent process must limit its
+    // policy's setpoints exactly as the in-process evaluation does (the shipped policy
+    // presses against the walls, so the guard acts on many ticks).
+    assert_parity(
+        "guard",
+        &[
+            "--scenario",
+            "configs/scenarios/corridor-true-5.toml",
+            "--controller",
+            "policy:policies/flock-mappo",
+            "--episodes",
+            "1",
+            "--seed",
+            "3",
+        ],
+        5,
+    );
+}
+
+#[test]
 fn lockstep_with_realism_matches_trainer_eval() {
     // Wind, gusts and airframe variation live in the sim-server's physics; the agents
     // apply the same own-state and neighbour noise as the in-process env (pure functions
