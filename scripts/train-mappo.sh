@@ -16,12 +16,17 @@
 #   7. mappo-stage7: obstacle_approach_penalty 3                     to 500 M
 # Recipe `fast` (policies/flock-mappo-fast, about 52 min here): stage 1, then
 # mappo-stage7 directly to 240 M.
+# Recipe `corridor` (policies/flock-mappo-corridor): the fast recipe on the corridor-true
+# task, where the corridor guard holds every controller inside the corridor and obstacles
+# stand outside it too: stage 1 on configs/scenarios/corridor-true-{5,20,50} to 180 M,
+# then configs/training/corridor-stage2 (the stage-7 reward with domain randomization)
+# to 240 M.
 #
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
 # counters and RNG streams carry on, and the learning-rate decay follows the new
 # `--steps`.
 #
-#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast]
+#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor]
 #
 # OUT_DIR defaults to out/train-mappo, SEED to 0, the recipe to full. A step whose step
 # count the run has already reached is skipped, so an interrupted run is continued by
@@ -34,7 +39,8 @@ recipe=${3:-full}
 case "$recipe" in
   full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000 7:500000000) ;;
   fast) plan=(1:180000000 7:240000000) ;;
-  *) echo "the recipe must be 'full' or 'fast', got '$recipe'" >&2; exit 2 ;;
+  corridor) plan=(c1:180000000 c2:240000000) ;;
+  *) echo "the recipe must be 'full', 'fast' or 'corridor', got '$recipe'" >&2; exit 2 ;;
 esac
 # STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.
 if [[ -n "${STARLING_TRAINER:-}" ]]; then
@@ -52,12 +58,17 @@ at_steps() { # agent steps the run in $out has reached (0 if none)
     echo 0
   fi
 }
-scenario_args() { # --scenario/--agents-range pairs of stage $1
-  local dir=configs/scenarios
-  (( $1 > 1 )) && dir=configs/training/mappo-stage$1
+scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, or c1/c2 of `corridor`)
+  local dir file=obstacles
+  case "$1" in
+    1) dir=configs/scenarios ;;
+    c1) dir=configs/scenarios file=corridor-true ;;
+    c2) dir=configs/training/corridor-stage2 file=corridor-true ;;
+    *) dir=configs/training/mappo-stage$1 ;;
+  esac
   local i=0
   for n in 5 20 50; do
-    printf -- '--scenario\n%s/obstacles-%s.toml\n--agents-range\n%s\n' "$dir" "$n" "${ranges[$i]}"
+    printf -- '--scenario\n%s/%s-%s.toml\n--agents-range\n%s\n' "$dir" "$file" "$n" "${ranges[$i]}"
     i=$((i + 1))
   done
 }
@@ -67,12 +78,14 @@ for step in "${plan[@]}"; do
   done_steps=$(at_steps)
   (( done_steps >= to )) && { echo "stage $stage to $to: already at $done_steps steps"; continue; }
   mapfile -t sc < <(scenario_args "$stage")
-  if (( stage == 1 )); then
+  if [[ "$stage" == 1 || "$stage" == c1 ]]; then
     extra=(--seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr-decay --eval-episodes 0)
     (( done_steps > 0 )) && extra+=(--resume)
   else
     # A stage already under way (its files recorded in the train state) resumes as is.
-    if grep -q "mappo-stage$stage/" "$out/train_state.json"; then extra=(--resume); else extra=(--resume --new-stage); fi
+    marker=mappo-stage$stage/
+    [[ "$stage" == c2 ]] && marker=corridor-stage2/
+    if grep -q "$marker" "$out/train_state.json"; then extra=(--resume); else extra=(--resume --new-stage); fi
   fi
   echo "stage $stage: to $to agent steps"
   "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${extra[@]}"

@@ -140,6 +140,29 @@ fn every_config_file_loads() {
                     f.display()
                 );
             }
+            "corridor-stage2" => {
+                // The corridor recipe's stage 2: the randomized file of the same drone
+                // count in corridor-true's world (its band and guard), nothing else.
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let stem = f.file_stem().and_then(|n| n.to_str()).expect("file name");
+                let n = stem
+                    .strip_prefix("corridor-true-")
+                    .expect("corridor-true-N.toml");
+                let r = configs_dir().join(format!("training/randomized/obstacles-{n}.toml"));
+                let r = Scenario::load(&r).unwrap_or_else(|e| panic!("{}: {e}", r.display()));
+                let t = configs_dir().join(format!("scenarios/{stem}.toml"));
+                let t = Scenario::load(&t).unwrap_or_else(|e| panic!("{}: {e}", t.display()));
+                let mut c = r.config.clone();
+                c.name = t.config.name.clone();
+                c.obstacles = t.config.obstacles.clone();
+                c.corridor = t.config.corridor.clone();
+                assert_eq!(s.config, c, "{}", f.display());
+                assert!(
+                    s.config.corridor.guard_margin_m.is_some(),
+                    "{}",
+                    f.display()
+                );
+            }
             other => panic!(
                 "config {} in unknown folder {other}: add a loader to this test",
                 f.display()
