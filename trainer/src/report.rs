@@ -114,12 +114,10 @@ pub fn seed_group(spec: &str) -> anyhow::Result<SeedGroup> {
     if label.is_empty() {
         bail!("--seeds {spec}: the label is empty");
     }
-    let mut seeds: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("--seeds {spec}: reading {dir}"))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("policy.safetensors").is_file())
-        .collect();
-    seeds.sort();
+    let seeds = sorted_entries(std::path::Path::new(dir), |p| {
+        p.join("policy.safetensors").is_file()
+    })
+    .with_context(|| format!("--seeds {spec}: reading {dir}"))?;
     if seeds.is_empty() {
         bail!("--seeds {spec}: no subdirectory of {dir} holds a policy.safetensors");
     }
@@ -132,14 +130,23 @@ pub fn seed_group(spec: &str) -> anyhow::Result<SeedGroup> {
     })
 }
 
-/// The scenario files of a suite directory (every `*.toml`, by name).
-pub fn suite_files(dir: &std::path::Path) -> anyhow::Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("--suite {}: reading the directory", dir.display()))?
+/// The entries of `dir` that pass `keep`, sorted by path.
+fn sorted_entries(
+    dir: &std::path::Path,
+    keep: impl Fn(&std::path::Path) -> bool,
+) -> std::io::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .filter(|p| keep(p))
         .collect();
     v.sort();
+    Ok(v)
+}
+
+/// The scenario files of a suite directory (every `*.toml`, by name).
+pub fn suite_files(dir: &std::path::Path) -> anyhow::Result<Vec<PathBuf>> {
+    let v = sorted_entries(dir, |p| p.extension().is_some_and(|x| x == "toml"))
+        .with_context(|| format!("--suite {}: reading the directory", dir.display()))?;
     if v.is_empty() {
         bail!("--suite {}: no .toml scenario files in it", dir.display());
     }
