@@ -87,6 +87,8 @@ struct Core {
     /// (armed, custom_mode) of the previous autopilot heartbeat since the link-up.
     prev_heartbeat: Option<(bool, u32)>,
     attitude: Option<AttitudeNed>,
+    /// The heading reference of `FollowVelocity` setpoints.
+    follow_yaw: convert::FollowYaw,
     have_quaternion: bool,
     /// When the last ODOMETRY that gave a state arrived.
     last_odometry: Option<Instant>,
@@ -302,6 +304,7 @@ impl Bridge {
             last_heartbeat: None,
             prev_heartbeat: None,
             attitude: None,
+            follow_yaw: convert::FollowYaw::default(),
             have_quaternion: false,
             last_odometry: None,
             odometry_frames_refused: 0,
@@ -868,11 +871,14 @@ fn stream_loop(sh: &Shared) {
                 time_boot_ms: (now * 1000.0) as u32,
             };
             let msg = match sp {
-                Stream::Setpoint(sp) => convert::setpoint_message(&sp, yaw, to),
+                Stream::Setpoint(sp) => {
+                    convert::setpoint_message(&sp, &mut lock(&sh.core).follow_yaw, yaw, to)
+                }
                 Stream::Position {
                     position_enu_m,
                     yaw_enu_rad,
                 } => {
+                    lock(&sh.core).follow_yaw.reset();
                     convert::position_message(position_enu_m, yaw_enu_rad, sh.cfg.origin_enu_m, to)
                 }
             };

@@ -16,12 +16,15 @@
 //! Yaw of a velocity setpoint:
 //! - [`YawMsg::Rate`]: type_mask 0x05C7, `yaw_rate_ned = −rate_enu`.
 //! - [`YawMsg::Angle`]: type_mask 0x09C7, `yaw_ned = π/2 − yaw_enu`.
-//! - [`YawMsg::FollowVelocity`]: type_mask 0x05C7 with a yaw rate that turns the nose towards
-//!   the horizontal velocity: `rate_enu = clamp(K · wrap(atan2(v_n, v_e) − ψ_enu), ±R)` with
-//!   [`FOLLOW_GAIN_PER_S`] and [`FOLLOW_MAX_RATE_RAD_S`], and 0 while the horizontal speed is
-//!   below [`FOLLOW_MIN_SPEED_M_S`] or the current yaw is unknown (PX4 then keeps its heading).
-//!   A rate rather than an absolute yaw keeps one type_mask for every velocity setpoint and
-//!   lets PX4 smooth the turn.
+//! - [`YawMsg::FollowVelocity`]: type_mask 0x09C7 with the absolute yaw of the model's heading
+//!   rule (`flock::env`, `sim-server`'s vehicles): the nose follows the *commanded* horizontal
+//!   velocity, `ψ_ref = atan2(v_n, v_e)` whenever its speed exceeds [`FOLLOW_MIN_SPEED_M_S`],
+//!   and keeps its last value below it ([`FollowYaw`]; it starts from the vehicle's own yaw,
+//!   and is 0x05C7 with a zero rate while neither is known). The autopilot's attitude loop
+//!   then turns the nose as the model's does (PX4: `MC_YAW_P`, `MC_YAWRATE_MAX`; the model:
+//!   3 s⁻¹ up to 3 rad/s). A learned policy observes and acts in its heading frame, so a nose
+//!   that lags the velocity puts it in states it never saw: a rate-limited turn (1 rad/s)
+//!   cost PX4 SITL runs drones that left the swarm and never came back.
 
 use mav::frames;
 use mav::masks;
@@ -32,12 +35,9 @@ use mav::mavlink::dialects::common::{
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use wire::{DecodeError, DroneStateMsg, SetpointKindMsg, SetpointMsg, WireMsg, YawMsg, READY_TICK};
 
-/// Yaw-rate gain of [`YawMsg::FollowVelocity`], 1/s.
-pub const FOLLOW_GAIN_PER_S: f64 = 1.0;
-/// Largest yaw rate of [`YawMsg::FollowVelocity`], rad/s.
-pub const FOLLOW_MAX_RATE_RAD_S: f64 = 1.0;
-/// Below this horizontal speed [`YawMsg::FollowVelocity`] commands no turn, m/s.
-pub const FOLLOW_MIN_SPEED_M_S: f64 = 0.5;
+/// At or below this commanded horizontal speed [`YawMsg::FollowVelocity`] keeps its heading,
+/// m/s (the model's threshold: `|v_xy|² > 0.09`).
+pub const FOLLOW_MIN_SPEED_M_S: f64 = 0.3;
 
 /// The vehicle's attitude as MAVLink reports it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -235,21 +235,42 @@ pub struct Target {
     pub time_boot_ms: u32,
 }
 
-/// The yaw rate (ENU, rad/s) that turns the nose towards the horizontal velocity.
-pub fn follow_velocity_rate(velocity_enu: [f64; 3], yaw_enu: Option<f64>) -> f64 {
-    let speed = velocity_enu[0].hypot(velocity_enu[1]);
-    match yaw_enu {
-        Some(yaw) if speed >= FOLLOW_MIN_SPEED_M_S => {
-            let err = frames::wrap_pi(velocity_enu[1].atan2(velocity_enu[0]) - yaw);
-            (FOLLOW_GAIN_PER_S * err).clamp(-FOLLOW_MAX_RATE_RAD_S, FOLLOW_MAX_RATE_RAD_S)
+/// The heading reference of [`YawMsg::FollowVelocity`]: the model's rule, kept between
+/// setpoints (one per vehicle).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FollowYaw {
+    reference_enu_rad: Option<f64>,
+}
+
+impl FollowYaw {
+    /// The yaw (ENU, rad) to command with this commanded velocity: along its horizontal
+    /// part when faster than [`FOLLOW_MIN_SPEED_M_S`], else the last reference (the
+    /// vehicle's own `yaw_enu` before there was one); `None` while neither is known.
+    pub fn angle(&mut self, velocity_enu: [f64; 3], yaw_enu: Option<f64>) -> Option<f64> {
+        let [vx, vy, _] = velocity_enu;
+        if vx * vx + vy * vy > FOLLOW_MIN_SPEED_M_S * FOLLOW_MIN_SPEED_M_S {
+            self.reference_enu_rad = Some(vy.atan2(vx));
+        } else if self.reference_enu_rad.is_none() {
+            self.reference_enu_rad = yaw_enu.filter(|y| y.is_finite());
         }
-        _ => 0.0,
+        self.reference_enu_rad
+    }
+
+    /// Forgets the reference (after a position hold, which commands its own yaw): the next
+    /// slow setpoint keeps the vehicle's heading.
+    pub fn reset(&mut self) {
+        self.reference_enu_rad = None;
     }
 }
 
-/// A setpoint (world ENU) → the MAVLink message streamed to the autopilot. `yaw_enu` is the
-/// vehicle's current yaw (for [`YawMsg::FollowVelocity`]).
-pub fn setpoint_message(sp: &SetpointKindMsg, yaw_enu: Option<f64>, to: Target) -> MavMessage {
+/// A setpoint (world ENU) → the MAVLink message streamed to the autopilot. `follow` holds the
+/// heading reference of [`YawMsg::FollowVelocity`], `yaw_enu` is the vehicle's current yaw.
+pub fn setpoint_message(
+    sp: &SetpointKindMsg,
+    follow: &mut FollowYaw,
+    yaw_enu: Option<f64>,
+    to: Target,
+) -> MavMessage {
     match *sp {
         SetpointKindMsg::Velocity {
             velocity_enu_m_s,
@@ -259,11 +280,10 @@ pub fn setpoint_message(sp: &SetpointKindMsg, yaw_enu: Option<f64>, to: Target) 
             let (mask, yaw_ned, rate_ned) = match yaw {
                 YawMsg::Angle(a) => (masks::VELOCITY_YAW, frames::yaw_enu_to_ned(a), 0.0),
                 YawMsg::Rate(r) => (masks::VELOCITY_YAW_RATE, 0.0, -r),
-                YawMsg::FollowVelocity => (
-                    masks::VELOCITY_YAW_RATE,
-                    0.0,
-                    -follow_velocity_rate(velocity_enu_m_s, yaw_enu),
-                ),
+                YawMsg::FollowVelocity => match follow.angle(velocity_enu_m_s, yaw_enu) {
+                    Some(a) => (masks::VELOCITY_YAW, frames::yaw_enu_to_ned(a), 0.0),
+                    None => (masks::VELOCITY_YAW_RATE, 0.0, 0.0),
+                },
             };
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
                 time_boot_ms: to.time_boot_ms,
@@ -398,7 +418,7 @@ pub fn validate_setpoint(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+    use std::f64::consts::{FRAC_1_SQRT_2, FRAC_PI_2, FRAC_PI_4};
 
     const TO: Target = Target {
         system: 3,
@@ -650,7 +670,7 @@ mod tests {
             velocity_enu_m_s: [1.0, 2.0, 0.5],
             yaw: YawMsg::Rate(0.3),
         };
-        let d = sptln(setpoint_message(&sp, None, TO));
+        let d = sptln(setpoint_message(&sp, &mut FollowYaw::default(), None, TO));
         assert_eq!((d.vx, d.vy, d.vz), (2.0, 1.0, -0.5));
         assert_eq!(d.yaw_rate, -0.3);
         assert_eq!(d.type_mask.bits(), 0x05C7);
@@ -668,36 +688,48 @@ mod tests {
             velocity_enu_m_s: [0.0; 3],
             yaw: YawMsg::Angle(0.0),
         };
-        let d = sptln(setpoint_message(&sp, None, TO));
+        let d = sptln(setpoint_message(&sp, &mut FollowYaw::default(), None, TO));
         assert_eq!(d.type_mask.bits(), 0x09C7);
         assert!((f64::from(d.yaw) - FRAC_PI_2).abs() < 1e-6);
     }
 
     #[test]
-    fn follow_velocity_turns_towards_the_velocity() {
-        // Nose north (ENU yaw 90°), flying east: the heading error is −90°, so turn clockwise
-        // (negative ENU rate) at the limit; in NED a positive yaw rate.
+    fn follow_velocity_points_the_nose_along_the_commanded_velocity() {
+        // Flying east with the nose north: yaw ENU 0 = NED π/2, an absolute yaw (0x09C7),
+        // whatever the current heading (the model's rule, not a rate towards it).
+        let mut f = FollowYaw::default();
         let sp = SetpointKindMsg::Velocity {
             velocity_enu_m_s: [3.0, 0.0, 0.0],
             yaw: YawMsg::FollowVelocity,
         };
-        let d = sptln(setpoint_message(&sp, Some(FRAC_PI_2), TO));
-        assert_eq!(d.type_mask.bits(), 0x05C7);
-        assert_eq!(d.yaw_rate, 1.0);
-        // Small error: proportional. Nose at 45°, flying at 45° + 0.2 rad: 0.2 rad/s CCW.
-        let r = follow_velocity_rate(
-            [(FRAC_PI_4 + 0.2).cos(), (FRAC_PI_4 + 0.2).sin(), 0.0],
-            Some(FRAC_PI_4),
-        );
-        assert!((r - 0.2).abs() < 1e-12, "{r}");
-        // Slow or unknown yaw: no turn.
-        assert_eq!(follow_velocity_rate([0.3, 0.0, 0.0], Some(0.0)), 0.0);
-        assert_eq!(follow_velocity_rate([3.0, 0.0, 0.0], None), 0.0);
-        // Across ±π: nose at 170° (ENU), velocity at −170°: turn +20° the short way.
-        let a = 170f64.to_radians();
+        let d = sptln(setpoint_message(&sp, &mut f, Some(FRAC_PI_2), TO));
+        assert_eq!(d.type_mask.bits(), 0x09C7);
+        assert!((f64::from(d.yaw) - FRAC_PI_2).abs() < 1e-6, "{}", d.yaw);
+        assert_eq!(d.yaw_rate, 0.0);
+        // North-west at 1 m/s: ENU 135°, NED 90° − 135° = −45°.
+        let a = f.angle([-FRAC_1_SQRT_2, FRAC_1_SQRT_2, 0.0], Some(0.0));
+        assert!((a.unwrap() - 3.0 * FRAC_PI_4).abs() < 1e-12, "{a:?}");
+        // At or below 0.3 m/s horizontally (climbing fast): the last reference stays.
+        assert_eq!(f.angle([0.3, 0.0, 2.0], Some(0.0)), a);
+        assert_eq!(f.angle([0.0, 0.0, 0.0], None), a);
+        // After a reset, a slow setpoint keeps the vehicle's own heading …
+        f.reset();
+        assert_eq!(f.angle([0.1, 0.1, 0.0], Some(1.0)), Some(1.0));
+        // … and while none is known, a zero yaw rate (the autopilot keeps its heading).
+        let mut g = FollowYaw::default();
+        let slow = SetpointKindMsg::Velocity {
+            velocity_enu_m_s: [0.0, 0.2, 0.0],
+            yaw: YawMsg::FollowVelocity,
+        };
+        let d = sptln(setpoint_message(&slow, &mut g, None, TO));
+        assert_eq!((d.type_mask.bits(), d.yaw_rate), (0x05C7, 0.0));
+        // Across ±π: −170° stays −170° (the autopilot turns the short way).
         let b = (-170f64).to_radians();
-        let r = follow_velocity_rate([b.cos() * 2.0, b.sin() * 2.0, 0.0], Some(a));
-        assert!((r - 20f64.to_radians()).abs() < 1e-9, "{r}");
+        let r = g.angle(
+            [b.cos() * 2.0, b.sin() * 2.0, 0.0],
+            Some(170f64.to_radians()),
+        );
+        assert!((r.unwrap() - b).abs() < 1e-12, "{r:?}");
     }
 
     #[test]
@@ -708,7 +740,7 @@ mod tests {
             attitude_wxyz: [h, 0.0, 0.0, h],
             thrust_normalised: 0.6,
         };
-        match setpoint_message(&sp, None, TO) {
+        match setpoint_message(&sp, &mut FollowYaw::default(), None, TO) {
             MavMessage::SET_ATTITUDE_TARGET(d) => {
                 for (g, w) in d.q.iter().zip([1.0f32, 0.0, 0.0, 0.0]) {
                     assert!((g - w).abs() < 1e-6, "{:?}", d.q);

@@ -21,13 +21,13 @@
 //! | [`stats`] | counters and the exit summary |
 //!
 //! ```
-//! use bridge_mavlink::convert::{setpoint_message, Target};
+//! use bridge_mavlink::convert::{setpoint_message, FollowYaw, Target};
 //! use mav::mavlink::dialects::common::MavMessage;
 //! use wire::{SetpointKindMsg, YawMsg};
 //! // 1 m/s east, 2 m/s north in ENU = vx 2 (north), vy 1 (east) in NED.
 //! let sp = SetpointKindMsg::Velocity { velocity_enu_m_s: [1.0, 2.0, 0.0], yaw: YawMsg::Rate(0.0) };
 //! let to = Target { system: 1, component: 1, time_boot_ms: 0 };
-//! let MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) = setpoint_message(&sp, None, to) else { panic!() };
+//! let MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) = setpoint_message(&sp, &mut FollowYaw::default(), None, to) else { panic!() };
 //! assert_eq!((m.vx, m.vy, m.vz, m.type_mask.bits()), (2.0, 1.0, 0.0, 0x05C7));
 //! ```
 

@@ -316,12 +316,14 @@ fn px4_offboard_sequence_setpoints_and_states() {
             Some(1),
             "MAV_FRAME_LOCAL_NED"
         );
-        // Velocity + yaw rate (the agent's setpoints, the pre-stream and the climb), or a
-        // position hold (position + yaw: before the agent's first setpoint).
+        // Velocity + yaw rate (the agent's setpoints), velocity + the followed yaw (the
+        // pre-stream and the climb, which follow the velocity), or a position hold (position +
+        // yaw: before the agent's first setpoint).
         match s["type_mask"].as_u64() {
-            Some(0x05C7) => {
+            Some(0x05C7) | Some(0x09C7) => {
                 let v = (f(s, "vx").powi(2) + f(s, "vy").powi(2) + f(s, "vz").powi(2)).sqrt();
                 assert!(v <= 15.0, "a rejected setpoint was sent: {s}");
+                assert!(f(s, "yaw").is_finite(), "{s}");
             }
             Some(0x09F8) => assert!(f(s, "z") < -0.5, "a hold in the air: {s}"),
             m => panic!("type_mask {m:?}: {s}"),
