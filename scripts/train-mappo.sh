@@ -17,10 +17,12 @@
 # Recipe `fast` (policies/flock-mappo-fast, about 52 min here): stage 1, then
 # mappo-stage7 directly to 240 M.
 # Recipe `corridor` (policies/flock-mappo-corridor): the fast recipe on the corridor-true
-# task, where the corridor guard holds every controller inside the corridor and obstacles
-# stand outside it too: stage 1 on configs/scenarios/corridor-true-{5,20,50} to 120 M,
-# then configs/training/corridor-stage2 (the stage-7 reward with domain randomization)
-# to 160 M (two thirds of the fast recipe's budget).
+# task, where the corridor guard and the shield act on every controller's setpoints and
+# obstacles stand outside the corridor too: stage 1 on
+# configs/scenarios/corridor-true-{5,20,50} to 120 M, then configs/training/corridor-stage2
+# (the stage-7 reward with domain randomization) to 180 M (three quarters of the fast
+# recipe's budget). The shipped seeds ran to 160 M before the shield existed and were
+# resumed from there with it (their READMEs say so).
 #
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
 # counters and RNG streams carry on, and the learning-rate decay follows the new
@@ -39,7 +41,7 @@ recipe=${3:-full}
 case "$recipe" in
   full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000 7:500000000) ;;
   fast) plan=(1:180000000 7:240000000) ;;
-  corridor) plan=(c1:120000000 c2:160000000) ;;
+  corridor) plan=(c1:120000000 c2:180000000) ;;
   *) echo "the recipe must be 'full', 'fast' or 'corridor', got '$recipe'" >&2; exit 2 ;;
 esac
 # STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.

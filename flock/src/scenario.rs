@@ -72,6 +72,30 @@ pub struct ScenarioConfig {
     /// [`crate::realism`]).
     #[serde(default)]
     pub realism: RealismConfig,
+    /// The safety shield on every controller's setpoints (absent: off; see
+    /// [`crate::controllers::Shield`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield: Option<ShieldConfig>,
+}
+
+/// `[shield]`: bounds on every controller's velocity setpoint from what the drone
+/// observes, so that it slows to a stop short of obstacles and neighbours
+/// ([`crate::controllers::Shield`]). Like the corridor guard it applies to every
+/// controller alike (baselines and policies; evaluation, training, distributed agents).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShieldConfig {
+    /// Stop this far (m) beyond the collision radius from what a ray of the scan hit
+    /// (absent: no obstacle bound).
+    #[serde(default)]
+    pub obstacle_margin_m: Option<f64>,
+    /// Stop this far (m) beyond `reward.d_min_separation_m` from a heard neighbour
+    /// (absent: no neighbour bound).
+    #[serde(default)]
+    pub neighbour_margin_m: Option<f64>,
+    /// The approach speed allowed is this gain times the room left to the margin (1/s).
+    #[serde(default = "default_guard_gain")]
+    pub gain_per_s: f64,
 }
 
 fn default_physics_hz() -> u32 {
@@ -660,6 +684,18 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         100.0,
     )?;
     let horizontal = validate_waypoints(c, &ck, file)?.unwrap_or(horizontal);
+    if let Some(sh) = &c.shield {
+        for (key, m) in [
+            ("shield.obstacle_margin_m", sh.obstacle_margin_m),
+            ("shield.neighbour_margin_m", sh.neighbour_margin_m),
+        ] {
+            if let Some(m) = m {
+                ck.range(key, m, 0.0, 10.0)?;
+            }
+        }
+        ck.range("shield.gain_per_s", sh.gain_per_s, 0.01, 100.0)?;
+    }
+
     for (i, o) in c.obstacles.fixed.iter().enumerate() {
         let key = format!("obstacles.fixed[{i}]");
         match o {

@@ -9,12 +9,13 @@
 //! control ticks (as in training), counted per drone from its first call. Inference runs
 //! on plain numbers ([`ActorWeights::mean`], in a fixed order: bit-reproducible on every
 //! x86-64 CPU), a few µs per decision on one core with no thread pool and no candle.
-//! With the scenario's corridor guard (`[corridor] guard_margin_m`) the held setpoint
-//! passes through [`CorridorGuard`] every tick, as a baseline's does.
+//! With the scenario's corridor guard (`[corridor] guard_margin_m`) or obstacle shield
+//! (`[obstacles] shield_margin_m`) the held setpoint passes through [`SafetyFilter`]
+//! every tick, as a baseline's does.
 
 use std::path::Path;
 
-use flock::controllers::{Action, Controller, CorridorGuard};
+use flock::controllers::{Action, Controller, SafetyFilter};
 use flock::obs::{ObsLayout, Observation};
 use flock::scenario::Scenario;
 use nalgebra::Vector3;
@@ -34,8 +35,9 @@ pub struct PolicyController {
     v_max_m_s: f64,
     repeat: u32,
     smoothing: f64,
-    /// The scenario's corridor guard, applied to every tick's setpoint.
-    guard: Option<CorridorGuard>,
+    /// The scenario's safety filter (corridor guard, obstacle shield), applied to every
+    /// tick's setpoint.
+    guard: Option<SafetyFilter>,
     /// Per drone id: ticks left on the held decision, and the decision.
     held: Vec<(u32, Action)>,
     raw: Vec<f32>,
@@ -73,7 +75,7 @@ impl PolicyController {
             v_max_m_s: ck.meta.v_max_m_s,
             repeat: ck.meta.action_repeat.max(1),
             smoothing: ck.meta.action_smoothing.clamp(0.0, 0.99),
-            guard: CorridorGuard::of(scenario),
+            guard: SafetyFilter::of(scenario),
             held: Vec::new(),
             raw: vec![0.0; layout.len()],
             norm: vec![0.0; layout.len()],

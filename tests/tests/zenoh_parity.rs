@@ -166,9 +166,10 @@ fn lockstep_shipped_policy_matches_trainer_eval() {
 
 #[test]
 fn lockstep_with_the_corridor_guard_matches_trainer_eval() {
-    // corridor-true-5 has the corridor guard on: each agent process must limit its
-    // policy's setpoints exactly as the in-process evaluation does (the shipped policy
-    // presses against the walls, so the guard acts on many ticks).
+    // corridor-true-5 has the corridor guard and the shield on: each agent process must
+    // limit its policy's setpoints exactly as the in-process evaluation does, from its own
+    // rays and the neighbours it heard (the shipped policy presses against the walls and
+    // flies close to obstacles, so both act on many ticks).
     assert_parity(
         "guard",
         &[

@@ -20,7 +20,7 @@
 
 use nalgebra::Vector3;
 
-use super::{Action, Controller};
+use super::Action;
 use crate::obs::Observation;
 use crate::scenario::Scenario;
 
@@ -78,38 +78,6 @@ impl CorridorGuard {
                 a.velocity_enu = self.apply(o, a.velocity_enu);
             }
         }
-    }
-}
-
-/// A controller whose actions pass through a [`CorridorGuard`].
-pub struct Guarded {
-    inner: Box<dyn Controller>,
-    guard: CorridorGuard,
-}
-
-impl Guarded {
-    /// `inner` guarded by `guard`.
-    pub fn new(inner: Box<dyn Controller>, guard: CorridorGuard) -> Self {
-        Self { inner, guard }
-    }
-
-    /// `inner` guarded when the scenario has a guard, else `inner` itself.
-    pub fn wrap(inner: Box<dyn Controller>, s: &Scenario) -> Box<dyn Controller> {
-        match CorridorGuard::of(s) {
-            Some(g) => Box::new(Self::new(inner, g)),
-            None => inner,
-        }
-    }
-}
-
-impl Controller for Guarded {
-    fn name(&self) -> &str {
-        self.inner.name()
-    }
-
-    fn act(&mut self, obs: &[Observation], actions: &mut [Action]) {
-        self.inner.act(obs, actions);
-        self.guard.apply_all(obs, actions);
     }
 }
 

@@ -34,11 +34,13 @@ use crate::scenario::Scenario;
 mod guard;
 mod olfati_saber;
 mod reynolds;
+mod shield;
 mod vasarhelyi;
 
-pub use guard::{CorridorGuard, Guarded};
+pub use guard::CorridorGuard;
 pub use olfati_saber::OlfatiSaber;
 pub use reynolds::Reynolds;
+pub use shield::{Guarded, SafetyFilter, Shield};
 pub use vasarhelyi::Vasarhelyi;
 
 /// One drone's decision: a velocity setpoint (ENU, m/s); the environment clips its
@@ -145,7 +147,7 @@ pub const NAMES: [&str; 3] = ["reynolds", "olfati-saber", "vasarhelyi"];
 pub struct UnknownController(pub String);
 
 /// Builds a rule-based controller by name for a scenario (behind the scenario's
-/// [`CorridorGuard`] when it has one).
+/// [`SafetyFilter`]: its corridor guard and obstacle shield, when it has them).
 pub fn by_name(name: &str, scenario: &Scenario) -> Result<Box<dyn Controller>, UnknownController> {
     let m = Mission::of(scenario);
     let c: Box<dyn Controller> = match name {

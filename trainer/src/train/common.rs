@@ -197,9 +197,10 @@ pub(crate) struct Held {
     pub(crate) terms: Vec<[f64; 7]>,
     /// Agent control steps taken.
     pub(crate) steps: u64,
-    /// The scenario's corridor guard and the guarded setpoints flown each tick (the
-    /// held ones pass through it every tick, as in `PolicyController`).
-    guard: Option<(flock::controllers::CorridorGuard, Vec<Action>)>,
+    /// The scenario's safety filter (corridor guard, obstacle shield) and the filtered
+    /// setpoints flown each tick (the held ones pass through it every tick, as in
+    /// `PolicyController`).
+    guard: Option<(flock::controllers::SafetyFilter, Vec<Action>)>,
 }
 
 impl Held {
@@ -212,7 +213,7 @@ impl Held {
             acc: vec![0.0; n],
             terms: vec![[0.0; 7]; n],
             steps: 0,
-            guard: flock::controllers::CorridorGuard::of(scenario)
+            guard: flock::controllers::SafetyFilter::of(scenario)
                 .map(|g| (g, vec![Action::default(); n])),
         }
     }

@@ -1,0 +1,118 @@
+//! The shield (`[shield]`) in the model: drones flown straight at an obstacle wall
+//! and head-on at each other collide without it and stop short with it; its keys are
+//! validated, name themselves in errors, and travel in the mission text.
+
+use std::path::{Path, PathBuf};
+
+use flock::controllers::{Action, Controller, Guarded};
+use flock::env::Env;
+use flock::obs::Observation;
+use flock::scenario::Scenario;
+
+fn scenarios_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios")
+}
+
+/// `extra` overlaid on open-5 (5 drones, goal 80 m east, 3 m/s).
+fn open5(extra: &str) -> Result<Scenario, flock::ConfigError> {
+    let text = format!("base = \"open-5.toml\"\n{extra}");
+    Scenario::parse(&text, &scenarios_dir().join("test-overlay.toml"))
+}
+
+/// Flies straight at the goal at full speed, whatever is in the way.
+struct Straight(f64);
+
+impl Controller for Straight {
+    fn name(&self) -> &str {
+        "straight"
+    }
+    fn act(&mut self, obs: &[Observation], actions: &mut [Action]) {
+        for (o, a) in obs.iter().zip(actions.iter_mut()) {
+            a.velocity_enu = o.goal_direction_enu * self.0;
+        }
+    }
+}
+
+/// A row of boxes across the whole corridor 20 m ahead (x 20–22 m, y ±12 m).
+const WALL: &str =
+    "[[obstacles.fixed]]\nkind = \"box\"\ncenter_m = [21.0, 0.0]\nhalf_extents_m = [1.0, 12.0]\n";
+
+/// Flies `s` for `seconds` with `Straight` behind the scenario's safety filter; returns
+/// the number of collisions and the largest x any drone reached.
+fn fly(s: &Scenario, seconds: f64) -> (usize, f64) {
+    let mut env = Env::new(s, 11);
+    let mut c = Guarded::wrap(Box::new(Straight(s.config.v_max_m_s)), s);
+    let mut a = vec![Action::default(); s.config.agents];
+    let ticks = (seconds * f64::from(s.config.control_hz)) as usize;
+    let mut max_x = f64::MIN;
+    for _ in 0..ticks {
+        if env.done() {
+            break;
+        }
+        c.act(env.observations(), &mut a);
+        env.step(&a);
+        for st in env.states() {
+            max_x = max_x.max(st.position_enu.x);
+        }
+    }
+    let m = env.metrics();
+    let collided = (m.collision_rate * s.config.agents as f64).round() as usize;
+    (collided, max_x)
+}
+
+#[test]
+fn the_shield_stops_drones_short_of_a_wall_they_fly_straight_at() {
+    // Without the shield every drone hits the wall.
+    let plain = open5(WALL).expect("wall");
+    let (hit, _) = fly(&plain, 20.0);
+    assert_eq!(hit, 5, "without a shield every drone hits the wall");
+    // With it (margin 0.5 m beyond the 0.3 m radius, gain 1/s) none does, and none
+    // gets closer to the face (x = 20) than the collision radius: the drones stop
+    // about 0.8 m short of it (a first-order approach of the setpoint bound). The
+    // corridor guard keeps them from sliding round the wall's ends (a corner that
+    // points between two rays is seen late: the shield is as fine as the scan), and
+    // the neighbour bound keeps them from piling up where wall and guard meet.
+    let shielded = open5(&format!(
+        "{WALL}[corridor]\nguard_margin_m = 1.0\n[shield]\nobstacle_margin_m = 0.5\nneighbour_margin_m = 0.3\ngain_per_s = 1.0\n"
+    ))
+    .expect("s");
+    let (hit, max_x) = fly(&shielded, 30.0);
+    assert_eq!(hit, 0, "no drone hits the wall behind the shield");
+    assert!(max_x < 20.0 - 0.3, "closest approach x = {max_x}");
+    assert!(max_x > 20.0 - 2.0, "stopped too early: x = {max_x}");
+}
+
+#[test]
+fn the_shield_keeps_neighbours_apart() {
+    // Goal behind the start, on the lattice's axis: drones flying straight at it
+    // converge on one point; without a neighbour bound they collide, with one none do.
+    let converge = "[goal]\nposition_enu_m = [40.0, 0.0, 6.0]\nradius_m = 0.5\n";
+    let (hit, _) = fly(&open5(converge).expect("converge"), 30.0);
+    assert!(
+        hit >= 2,
+        "converging drones collide without a shield ({hit})"
+    );
+    let (hit, _) = fly(
+        &open5(&format!("{converge}[shield]\nneighbour_margin_m = 0.3\n")).expect("s"),
+        30.0,
+    );
+    assert_eq!(hit, 0, "no collision with the neighbour bound");
+}
+
+#[test]
+fn shield_keys_are_checked_and_travel_in_the_mission_text() {
+    let err = |extra: &str| open5(extra).expect_err("must fail").to_string();
+    let e = err("[shield]\nobstacle_margin = 0.5\n");
+    assert!(e.contains("obstacle_margin"), "{e}");
+    let e = err("[shield]\nobstacle_margin_m = -0.5\n");
+    assert!(e.contains("shield.obstacle_margin_m"), "{e}");
+    let e = err("[shield]\nneighbour_margin_m = 0.3\ngain_per_s = 0.0\n");
+    assert!(e.contains("shield.gain_per_s"), "{e}");
+    // Mission text: the agents rebuild the same filter from it.
+    let s = open5("[shield]\nobstacle_margin_m = 0.4\nneighbour_margin_m = 0.2\n").expect("ok");
+    let (text, af) = s.to_toml();
+    let back = Scenario::parse_with_airframe(&text, &af, Path::new("<mission>")).expect("parses");
+    assert_eq!(back.config.shield, s.config.shield);
+    let (t, _) = open5("").expect("plain").to_toml();
+    assert!(!t.contains("shield"), "{t}");
+}
