@@ -283,6 +283,24 @@ mod tests {
     }
 
     #[test]
+    fn a_neighbour_holding_inside_the_goal_sphere_has_arrived() {
+        // open-5: goal (80, 0, 6), radius 4. We are at x = 74 (z 5); a vehicle holding
+        // at x = 77 (distance √(9 + 1) ≈ 3.16 m from the goal: inside) still reports
+        // itself flying, as a real arrived vehicle's bridge does, and is not seen; one
+        // at x = 75.5 (4.61 m: outside) is.
+        for delay in [0, 2] {
+            let s = lossless(delay);
+            let mut obs = HeardObserver::new(0, &s, 1);
+            let (me, held, coming) = (at(0, 74.0, true), at(1, 77.0, true), at(2, 75.5, true));
+            for tick in 0..3 {
+                let o = observe(&mut obs, tick, &me, &[&me, &held, &coming], None);
+                let ids: Vec<usize> = o.neighbours.iter().map(|n| n.id).collect();
+                assert_eq!(ids, vec![2], "delay {delay}, tick {tick}");
+            }
+        }
+    }
+
+    #[test]
     fn delayed_neighbours_are_as_old_as_the_delay_and_must_fly_now() {
         // Delay 2: at the k-th decision the neighbours are where they were at the
         // (k − 2)-th (the first ones: the oldest heard); drone 2 still appears in the

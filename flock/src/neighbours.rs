@@ -179,6 +179,8 @@ pub struct HeardObserver {
     comm: CommModel,
     corridor: Corridor,
     goal: Vector3<f64>,
+    /// Goal radius d_max^g (m): a drone heard inside it has arrived.
+    goal_radius_m: f64,
     rays: usize,
     d_scan_m: f64,
     delay_ticks: usize,
@@ -213,6 +215,7 @@ impl HeardObserver {
             comm,
             corridor: Corridor::of(scenario),
             goal: Vector3::from(scenario.config.goal.position_enu_m),
+            goal_radius_m: scenario.config.goal.radius_m,
             rays: se.rays,
             d_scan_m: se.d_scan_m,
             history: VecDeque::new(),
@@ -226,7 +229,11 @@ impl HeardObserver {
     /// scan (`None`: missing or not of this tick, read as every ray at d_scan, nothing
     /// seen). With a delay of d ticks the neighbours' positions and velocities are
     /// those of d observations ago (fewer at the start), and a neighbour counts only
-    /// if it is in `current` and flying now, as in the environment.
+    /// if it is in `current` and flying now, as in the environment. A drone heard inside
+    /// the goal sphere counts as arrived, not flying, whatever its flag: in the
+    /// environment every drone inside it has arrived and left the world, while a real
+    /// vehicle that arrived holds there in the air (its bridge reports it flying), and
+    /// its neighbours must not see what the model never shows them.
     pub fn observe(
         &mut self,
         tick: u64,
@@ -235,8 +242,15 @@ impl HeardObserver {
         scan: Option<&[f64]>,
     ) -> Observation {
         let d = self.delay_ticks;
+        let (goal, r2) = (self.goal, self.goal_radius_m * self.goal_radius_m);
+        let flying_now = |c: &KnownState| c.flying && (c.position_enu - goal).norm_squared() > r2;
         let known: &[KnownState] = if d == 0 {
-            current
+            self.known.clear();
+            self.known.extend(current.iter().map(|c| KnownState {
+                flying: flying_now(c),
+                ..*c
+            }));
+            &self.known
         } else {
             self.history.push_back(current.to_vec());
             while self.history.len() > d + 1 {
@@ -245,7 +259,7 @@ impl HeardObserver {
             self.known.clear();
             if let Some(snap) = self.history.front() {
                 self.known.extend(snap.iter().map(|s| KnownState {
-                    flying: current.iter().any(|c| c.id == s.id && c.flying),
+                    flying: current.iter().any(|c| c.id == s.id && flying_now(c)),
                     ..*s
                 }));
             }
