@@ -142,7 +142,7 @@ fn every_config_file_loads() {
             }
             "corridor-stage2" => {
                 // The corridor recipe's stage 2: the randomized file of the same drone
-                // count in corridor-true's world (its band and guard), nothing else.
+                // count in corridor-true's world (its band, guard and shield), nothing else.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|n| n.to_str()).expect("file name");
                 let n = stem
@@ -156,9 +156,10 @@ fn every_config_file_loads() {
                 c.name = t.config.name.clone();
                 c.obstacles = t.config.obstacles.clone();
                 c.corridor = t.config.corridor.clone();
+                c.shield = t.config.shield.clone();
                 assert_eq!(s.config, c, "{}", f.display());
                 assert!(
-                    s.config.corridor.guard_margin_m.is_some(),
+                    s.config.corridor.guard_margin_m.is_some() && s.config.shield.is_some(),
                     "{}",
                     f.display()
                 );
