@@ -851,8 +851,35 @@ fn stream_loop(sh: &Shared) {
         c.view.yaw_enu_rad = yaw;
         let view = c.view;
         actions.extend(c.hs.step(now, &view));
-        let sp = c.hs.stream(&view);
         let (t, et, p) = (c.target, c.episode_tick(), c.position_enu_m);
+        // The message to stream, built under the lock that holds the follow-yaw reference.
+        let msg = match (c.hs.stream(&view), t) {
+            (Some(sp), Some((system, component))) => {
+                let to = Target {
+                    system,
+                    component,
+                    time_boot_ms: (now * 1000.0) as u32,
+                };
+                Some(match sp {
+                    Stream::Setpoint(sp) => {
+                        convert::setpoint_message(&sp, &mut c.follow_yaw, yaw, to)
+                    }
+                    Stream::Position {
+                        position_enu_m,
+                        yaw_enu_rad,
+                    } => {
+                        c.follow_yaw.reset();
+                        convert::position_message(
+                            position_enu_m,
+                            yaw_enu_rad,
+                            sh.cfg.origin_enu_m,
+                            to,
+                        )
+                    }
+                })
+            }
+            _ => None,
+        };
         let landed_after_shutdown = c.exit_when_landed
             && (!c.view.armed
                 || c.target.is_none()
@@ -864,24 +891,7 @@ fn stream_loop(sh: &Shared) {
             sh.log("landed (or gave up waiting) after the shutdown clock: exiting");
             sh.stop.set();
         }
-        if let (Some(sp), Some((system, component))) = (sp, t) {
-            let to = Target {
-                system,
-                component,
-                time_boot_ms: (now * 1000.0) as u32,
-            };
-            let msg = match sp {
-                Stream::Setpoint(sp) => {
-                    convert::setpoint_message(&sp, &mut lock(&sh.core).follow_yaw, yaw, to)
-                }
-                Stream::Position {
-                    position_enu_m,
-                    yaw_enu_rad,
-                } => {
-                    lock(&sh.core).follow_yaw.reset();
-                    convert::position_message(position_enu_m, yaw_enu_rad, sh.cfg.origin_enu_m, to)
-                }
-            };
+        if let Some(msg) = msg {
             if sh.send(&msg) {
                 lock(&sh.stats).sent(sh.now(), period.as_secs_f64());
             }

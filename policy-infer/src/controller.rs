@@ -9,8 +9,8 @@
 //! control ticks (as in training), counted per drone from its first call. Inference runs
 //! on plain numbers ([`ActorWeights::mean`], in a fixed order: bit-reproducible on every
 //! x86-64 CPU), a few µs per decision on one core with no thread pool and no candle.
-//! With the scenario's corridor guard (`[corridor] guard_margin_m`) or obstacle shield
-//! (`[obstacles] shield_margin_m`) the held setpoint passes through [`SafetyFilter`]
+//! With the scenario's corridor guard (`[corridor] guard_margin_m`) or shield
+//! (`[shield]`) the held setpoint passes through [`SafetyFilter`]
 //! every tick, as a baseline's does.
 
 use std::path::Path;
@@ -35,9 +35,9 @@ pub struct PolicyController {
     v_max_m_s: f64,
     repeat: u32,
     smoothing: f64,
-    /// The scenario's safety filter (corridor guard, obstacle shield), applied to every
+    /// The scenario's safety filter (corridor guard, shield), applied to every
     /// tick's setpoint.
-    guard: Option<SafetyFilter>,
+    safety: Option<SafetyFilter>,
     /// Per drone id: ticks left on the held decision, and the decision.
     held: Vec<(u32, Action)>,
     raw: Vec<f32>,
@@ -75,7 +75,7 @@ impl PolicyController {
             v_max_m_s: ck.meta.v_max_m_s,
             repeat: ck.meta.action_repeat.max(1),
             smoothing: ck.meta.action_smoothing.clamp(0.0, 0.99),
-            guard: SafetyFilter::of(scenario),
+            safety: SafetyFilter::of(scenario),
             held: Vec::new(),
             raw: vec![0.0; layout.len()],
             norm: vec![0.0; layout.len()],
@@ -130,7 +130,7 @@ impl Controller for PolicyController {
             }
             self.held[o.id].0 -= 1;
             *a = self.held[o.id].1;
-            if let Some(g) = &self.guard {
+            if let Some(g) = &self.safety {
                 a.velocity_enu = g.apply(o, a.velocity_enu);
             }
         }

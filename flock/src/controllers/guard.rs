@@ -20,7 +20,6 @@
 
 use nalgebra::Vector3;
 
-use super::Action;
 use crate::obs::Observation;
 use crate::scenario::Scenario;
 
@@ -69,15 +68,6 @@ impl CorridorGuard {
         let mut out = v + l * (bound(vl, o.corridor_lateral_m, self.half_width_m) - vl);
         out.z = bound(v.z, o.corridor_vertical_m, self.half_height_m);
         out
-    }
-
-    /// Guards every active drone's action in place.
-    pub fn apply_all(&self, obs: &[Observation], actions: &mut [Action]) {
-        for (o, a) in obs.iter().zip(actions.iter_mut()) {
-            if o.active {
-                a.velocity_enu = self.apply(o, a.velocity_enu);
-            }
-        }
     }
 }
 

@@ -197,10 +197,10 @@ pub(crate) struct Held {
     pub(crate) terms: Vec<[f64; 7]>,
     /// Agent control steps taken.
     pub(crate) steps: u64,
-    /// The scenario's safety filter (corridor guard, obstacle shield) and the filtered
+    /// The scenario's safety filter (corridor guard, shield) and the filtered
     /// setpoints flown each tick (the held ones pass through it every tick, as in
     /// `PolicyController`).
-    guard: Option<(flock::controllers::SafetyFilter, Vec<Action>)>,
+    safety: Option<(flock::controllers::SafetyFilter, Vec<Action>)>,
 }
 
 impl Held {
@@ -213,7 +213,7 @@ impl Held {
             acc: vec![0.0; n],
             terms: vec![[0.0; 7]; n],
             steps: 0,
-            guard: flock::controllers::SafetyFilter::of(scenario)
+            safety: flock::controllers::SafetyFilter::of(scenario)
                 .map(|g| (g, vec![Action::default(); n])),
         }
     }
@@ -236,7 +236,7 @@ impl Held {
                 break;
             }
             self.steps += self.env.flying() as u64;
-            match &mut self.guard {
+            match &mut self.safety {
                 None => self.env.step(&self.actions),
                 Some((g, flown)) => {
                     flown.copy_from_slice(&self.actions);
