@@ -526,6 +526,10 @@ impl Env {
                 d_obs =
                     d_obs.min(self.world.obstacles[k as usize].distance(Vector2::new(p.x, p.y)));
             }
+            if d_obs.is_finite() {
+                self.stats.min_obstacle_clearance_m =
+                    self.stats.min_obstacle_clearance_m.min(d_obs - r_body);
+            }
             self.prev_nearest_obstacle[i] = self.nearest_obstacle[i];
             self.nearest_obstacle[i] = d_obs;
             if kinds[i].is_none() {

@@ -143,6 +143,9 @@ pub struct EpisodeStats {
     pub nn_count: u64,
     /// Smallest nearest-neighbour distance seen.
     pub min_separation_m: f64,
+    /// Smallest clearance seen between a flying drone's body (its collision radius) and
+    /// an obstacle's surface, within the scan range (negative: a collision).
+    pub min_obstacle_clearance_m: f64,
     /// Sum of the order parameter over ticks with ≥ 2 flying drones, and their count.
     pub order_sum: f64,
     /// Count for `order_sum`.
@@ -163,6 +166,7 @@ impl EpisodeStats {
                 })
                 .collect(),
             min_separation_m: f64::INFINITY,
+            min_obstacle_clearance_m: f64::INFINITY,
             ..Self::default()
         }
     }
@@ -220,6 +224,10 @@ impl EpisodeStats {
                 .min_separation_m
                 .is_finite()
                 .then_some(self.min_separation_m),
+            min_obstacle_clearance_m: self
+                .min_obstacle_clearance_m
+                .is_finite()
+                .then_some(self.min_obstacle_clearance_m),
             mean_separation_m: (self.nn_count > 0).then(|| self.nn_sum_m / self.nn_count as f64),
             order_parameter: (self.order_count > 0)
                 .then(|| self.order_sum / self.order_count as f64),
@@ -255,6 +263,9 @@ pub struct EpisodeMetrics {
     pub deconfliction_step_rate: f64,
     /// Smallest nearest-neighbour distance (m).
     pub min_separation_m: Option<f64>,
+    /// Smallest clearance between a drone's body and an obstacle (m; `None` if no
+    /// obstacle came within the scan range).
+    pub min_obstacle_clearance_m: Option<f64>,
     /// Mean nearest-neighbour distance (m).
     pub mean_separation_m: Option<f64>,
     /// Mean order parameter.
@@ -408,6 +419,9 @@ pub struct Summary {
     pub deconfliction_step_rate: f64,
     /// Mean of the episodes' minimum separations (m).
     pub min_separation_m: Option<f64>,
+    /// The smallest obstacle clearance of any episode (m): the worst case, the margin
+    /// the run had left.
+    pub min_obstacle_clearance_m: Option<f64>,
     /// Mean nearest-neighbour separation (m).
     pub mean_separation_m: Option<f64>,
     /// Mean order parameter.
@@ -469,6 +483,10 @@ impl Summary {
             collision_step_rate: m(|e| e.collision_step_rate),
             deconfliction_step_rate: m(|e| e.deconfliction_step_rate),
             min_separation_m: opt(|e| e.min_separation_m),
+            min_obstacle_clearance_m: eps
+                .iter()
+                .filter_map(|e| e.min_obstacle_clearance_m)
+                .reduce(f64::min),
             mean_separation_m: opt(|e| e.mean_separation_m),
             order_parameter: opt(|e| e.order_parameter),
             corridor_exits_per_agent: m(|e| e.corridor_exits_per_agent),
@@ -556,6 +574,17 @@ mod tests {
         );
     }
 
+    /// The summary's obstacle clearance is the worst episode's; episodes that saw no
+    /// obstacle do not count.
+    #[test]
+    fn summary_clearance_is_the_worst_episode() {
+        let mut eps = [episode(1.0, 5), episode(1.0, 5), episode(1.0, 5)];
+        assert_eq!(Summary::of(&eps).min_obstacle_clearance_m, None);
+        eps[0].min_obstacle_clearance_m = Some(0.4);
+        eps[2].min_obstacle_clearance_m = Some(0.25);
+        assert_eq!(Summary::of(&eps).min_obstacle_clearance_m, Some(0.25));
+    }
+
     fn episode(success: f64, agents: usize) -> EpisodeMetrics {
         EpisodeMetrics {
             success_rate: success,
@@ -564,6 +593,7 @@ mod tests {
             collision_step_rate: 0.0,
             deconfliction_step_rate: 0.0,
             min_separation_m: None,
+            min_obstacle_clearance_m: None,
             mean_separation_m: Some(2.0),
             order_parameter: None,
             corridor_conformance: 1.0,

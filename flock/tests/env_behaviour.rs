@@ -453,3 +453,50 @@ fn observed_states_detect_a_virtual_obstacle_hit() {
     assert_eq!(env.states()[1], before);
     assert_eq!(env.status()[1], Status::Flying);
 }
+
+/// The episode's minimum obstacle clearance is the brute-force minimum, over every tick
+/// and every drone flying into it, of the distance to the nearest obstacle surface
+/// (every obstacle, no grid) less the collision radius; a drone observed inside an
+/// obstacle makes it negative.
+#[test]
+fn the_minimum_obstacle_clearance_is_the_brute_force_minimum() {
+    let s = load("obstacles-5");
+    let r = s.airframe.collision_radius_m();
+    let mut env = Env::new(&s, 11);
+    let mut c = controllers::by_name("reynolds", &s).expect("controller");
+    let mut a = vec![Action::default(); s.config.agents];
+    let mut truth = f64::INFINITY;
+    while !env.done() {
+        let flying: Vec<bool> = env.status().iter().map(|x| *x == Status::Flying).collect();
+        c.act(env.observations(), &mut a);
+        env.step(&a);
+        for (i, st) in env.states().iter().enumerate() {
+            if !flying[i] {
+                continue;
+            }
+            let p = Vector2::new(st.position_enu.x, st.position_enu.y);
+            for o in &env.world().obstacles {
+                truth = truth.min(o.distance(p) - r);
+            }
+        }
+    }
+    let m = env.metrics();
+    let got = m.min_obstacle_clearance_m.expect("obstacles were in range");
+    assert!(truth.is_finite() && truth > 0.0, "{truth}");
+    assert!(
+        (got - truth).abs() < 1e-12,
+        "metric {got}, brute force {truth}"
+    );
+
+    let mut env = Env::new(&s, 3);
+    let (lo, hi) = env.world().obstacles[0].aabb();
+    let centre = (lo + hi) / 2.0;
+    let mut seen: Vec<_> = env.states().iter().map(|x| Some(*x)).collect();
+    let mut inside = env.states()[0];
+    inside.position_enu = Vector3::new(centre.x, centre.y, inside.position_enu.z);
+    seen[0] = Some(inside);
+    env.step_observed(&seen);
+    let o = env.world().obstacles[0].distance(Vector2::new(centre.x, centre.y));
+    assert!(o <= 0.0);
+    assert_eq!(env.metrics().min_obstacle_clearance_m, Some(o - r));
+}

@@ -31,6 +31,7 @@ pub fn summary_json(s: &Summary, scenario: &Scenario, a: &RunInfo) -> serde_json
         "collision_rate": s.collision_rate,
         "deconfliction_rate": s.deconfliction_rate,
         "min_separation_m": s.min_separation_m,
+        "min_obstacle_clearance_m": s.min_obstacle_clearance_m,
         "mean_separation_m": s.mean_separation_m,
         "order_parameter": s.order_parameter,
         "corridor_conformance": s.corridor_conformance,
@@ -81,6 +82,10 @@ pub fn print_table(s: &Summary, scenario: &Scenario, a: &RunInfo) {
             format!("{:.2e}", s.deconfliction_step_rate),
         ),
         ("min_separation_m", fmt_opt(s.min_separation_m, " m")),
+        (
+            "min_obstacle_clearance_m",
+            fmt_opt(s.min_obstacle_clearance_m, " m"),
+        ),
         ("mean_separation_m", fmt_opt(s.mean_separation_m, " m")),
         ("order_parameter", fmt_opt(s.order_parameter, "")),
         ("mean_time_to_goal_s", fmt_opt(s.mean_time_to_goal_s, " s")),
@@ -105,13 +110,13 @@ pub fn write_outputs(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // Per-episode CSV.
     let mut csv = String::from(
-        "episode,seed,agents,ticks,success_rate,collision_rate,deconfliction_rate,collision_step_rate,deconfliction_step_rate,min_separation_m,mean_separation_m,order_parameter,corridor_conformance,mean_time_to_goal_s,path_efficiency,mean_return,corridor_exits_per_agent\n",
+        "episode,seed,agents,ticks,success_rate,collision_rate,deconfliction_rate,collision_step_rate,deconfliction_step_rate,min_separation_m,mean_separation_m,order_parameter,corridor_conformance,mean_time_to_goal_s,path_efficiency,mean_return,corridor_exits_per_agent,min_obstacle_clearance_m\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
     for r in results {
         let m = &r.metrics;
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.index,
             r.seed,
             m.agents,
@@ -128,7 +133,8 @@ pub fn write_outputs(
             o(m.mean_time_to_goal_s),
             o(m.path_efficiency),
             m.mean_return,
-            m.corridor_exits_per_agent
+            m.corridor_exits_per_agent,
+            o(m.min_obstacle_clearance_m)
         ));
     }
     write_atomic(&dir.join("episodes.csv"), csv.as_bytes())?;

@@ -17,12 +17,24 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 use std::process::Command;
+use std::sync::Mutex;
 use std::time::Duration;
 
 use starling_tests::{bin, fresh_dir, Proc};
 
 const N: usize = 5;
-const SCENARIO: &str = "configs/scenarios/obstacles-5.toml";
+/// The rule-based flights' scenario.
+const OBSTACLES_5: &str = "configs/scenarios/obstacles-5.toml";
+/// The learned policy's: obstacles-5 with the shield on, as it flies on real autopilots
+/// (`scripts/px4-sitl-swarm.sh`). Without it the policy's closest passes, 0.38 m of
+/// clearance in the model, shrink to 0.11 m through bridges and PX4-style vehicles
+/// (`min_obstacle_clearance_m`, seed 6): a hit or not is then a matter of scheduling.
+const OBSTACLES_5_SHIELD: &str = "configs/scenarios/obstacles-5-shield.toml";
+
+/// One flight at a time: each is 12 real-time processes, and two at once on a 2-core
+/// machine measure the machine's load, not the flight stack.
+static ONE_FLIGHT: Mutex<()> = Mutex::new(());
+
 const GOAL: [f64; 3] = [80.0, 0.0, 6.0];
 const GOAL_RADIUS_M: f64 = 4.0;
 const D_COM_M: f64 = 8.0;
@@ -48,11 +60,13 @@ struct Flight {
 /// episode started) whose bridge is killed then (its vehicle's link drops).
 fn fly(
     name: &str,
+    scenario: &str,
     controller: &str,
     episodes: usize,
     seed: u64,
     cut: Option<(usize, f64)>,
 ) -> Flight {
+    let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
     let dir = fresh_dir("external-vehicles", name);
     let (sim_bin, agent_bin, bridge_bin) = (
         bin("sim-server", "sim-server"),
@@ -67,7 +81,7 @@ fn fly(
 
     let mut vehicles = Command::new(&sim_bin);
     vehicles
-        .args(["--vehicles", "sitl", "--scenario", SCENARIO])
+        .args(["--vehicles", "sitl", "--scenario", scenario])
         .args(["--mavlink-base-port", &base.to_string()])
         .arg("--truth")
         .arg(out.join("truth.csv"));
@@ -82,7 +96,7 @@ fn fly(
             "--vehicles",
             "external",
             "--scenario",
-            SCENARIO,
+            scenario,
             "--swarm",
             &swarm,
         ])
@@ -299,19 +313,26 @@ fn check_full_flight(f: &Flight, episodes: usize) {
 
 #[test]
 fn a_rule_based_swarm_flies_sitl_vehicles_from_scattered_spawns() {
-    let f = fly("vasarhelyi", "vasarhelyi", 3, 5, None);
+    let f = fly("vasarhelyi", OBSTACLES_5, "vasarhelyi", 3, 5, None);
     check_full_flight(&f, 3);
 }
 
 #[test]
 fn the_shipped_policy_flies_sitl_vehicles_from_scattered_spawns() {
-    let f = fly("policy", "policy:policies/flock-mappo", 3, 6, None);
+    let f = fly(
+        "policy",
+        OBSTACLES_5_SHIELD,
+        "policy:policies/flock-mappo",
+        3,
+        6,
+        None,
+    );
     check_full_flight(&f, 3);
 }
 
 #[test]
 fn a_vehicle_whose_link_drops_is_a_failsafe_and_the_others_arrive() {
-    let f = fly("link-drop", "vasarhelyi", 1, 7, Some((2, 5.0)));
+    let f = fly("link-drop", OBSTACLES_5, "vasarhelyi", 1, 7, Some((2, 5.0)));
     let j = &f.json;
     let num = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {j}"));
     assert_eq!(num("failsafe_events"), 1.0, "{j}\n{}", f.world_log);
