@@ -9,8 +9,10 @@
 #   PX4_DIR=/path/to/PX4-Autopilot scripts/px4-sitl-swarm.sh --scenario F --agents N \
 #     --episodes E --seed S --controller C [--out DIR] [--json] \
 #     [--autopilot px4|ardupilot|sim] [--spawn-seed K] [--profile release|debug] [--no-netns]
-#     [--px4-params FILE]
+#     [--px4-params FILE] [--record FILE.mcap]
 #
+# --record FILE.mcap records the flight (the world server's view: every tick's observed
+#   states, scans, events, the scene) for Foxglove and `trainer replay` (README, Recordings).
 # --autopilot px4 (default) needs PX4_DIR with `make px4_sitl_default` built; instance i runs
 #   SIH quadx (PX4_SIM_MODEL=sihsim_quadx, autostart 10040) with `-i i`, system id i + 1, and
 #   sends its offboard link to udp 127.0.0.1:14540+i, as PX4's own multi-vehicle scripts do.
@@ -33,7 +35,7 @@ root=$PWD
 . "$root/scripts/lib/px4-params.sh"
 
 scenario=configs/scenarios/obstacles-5.toml agents="" episodes=3 seed=0 controller=vasarhelyi
-out="" json=0 autopilot=px4 spawn_seed="" profile=release netns=1 px4_params=""
+out="" json=0 autopilot=px4 spawn_seed="" profile=release netns=1 px4_params="" record=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --scenario) scenario=$2; shift 2 ;;
@@ -48,7 +50,8 @@ while [ $# -gt 0 ]; do
     --profile) profile=$2; shift 2 ;;
     --no-netns) netns=0; shift ;;
     --px4-params) px4_params=$2; shift 2 ;;
-    -h|--help) sed -n '2,30p' "$0"; exit 0 ;;
+    --record) record=$(realpath -m "$2"); shift 2 ;;
+    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
     *) echo "px4-sitl-swarm.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -77,7 +80,8 @@ if [ "$netns" = 1 ] && [ "$autopilot" != sim ] && [ "$(id -u)" = 0 ] && [ -z "${
     bash -c 'ip link set lo up && exec "$0" "$@"' "$0" --scenario "$scenario" --agents "$agents" \
     --episodes "$episodes" --seed "$seed" --controller "$controller" --out "$out" \
     --autopilot "$autopilot" --spawn-seed "$spawn_seed" --profile "$profile" \
-    $([ "$json" = 1 ] && echo --json) ${px4_params:+--px4-params "$px4_params"}
+    $([ "$json" = 1 ] && echo --json) ${px4_params:+--px4-params "$px4_params"} \
+    ${record:+--record "$record"}
 fi
 
 log() { if [ "$json" = 1 ]; then echo "$*" >&2; else echo "$*"; fi; }
@@ -167,6 +171,7 @@ esac
 # The world server (the Zenoh router), then one bridge and one agent per vehicle.
 json_flag=()
 [ "$json" = 1 ] && json_flag=(--json)
+[ -n "$record" ] && json_flag+=(--record "$record")
 "$bin/sim-server" --vehicles external --scenario "$scenario" --agents "$agents" \
   --episodes "$episodes" --seed "$seed" --controller "$controller" --mode router --listen "$ep" \
   --out "$out" "${json_flag[@]}" >"$out/world.stdout" 2>"$logs/world.log" &

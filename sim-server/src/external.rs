@@ -233,6 +233,18 @@ pub fn serve(
     let mut windows = Vec::new();
     let mut not_ready_report = Vec::new();
     let t_run = Instant::now();
+    let mut recorder = match &args.record {
+        Some(path) => Some(record::Recorder::create(
+            path,
+            scenario,
+            &record::RunMeta {
+                source: "sim-server --vehicles external".to_string(),
+                controller: args.controller.clone().unwrap_or_else(|| "external".into()),
+                seed: args.seed,
+            },
+        )?),
+        None => None,
+    };
     for ep in 0..args.episodes {
         let episode = ep as u32;
         let seed = episode_seed(args.seed, ep as u64);
@@ -274,12 +286,16 @@ pub fn serve(
                 command(session, keys, i as u32, CommandKindMsg::Hold);
             }
         }
+        let sat_out: Vec<usize> = (0..n).filter(|&i| reasons[i].is_some()).collect();
         let ready = reasons.iter().filter(|r| r.is_none()).count();
         eprintln!("sim-server: episode {ep}: starting with {ready} of {n} vehicles");
 
         let mut traj =
             (args.out.is_some() && ep == 0).then(|| Trajectory::new(5, scenario.control_dt_s()));
         let t0 = wire::unix_now_s();
+        let mut rec = recorder.is_some().then(|| {
+            record::EpisodeRec::new(scenario, ep, (t0 * 1e9) as u64, true, args.record_every)
+        });
         // Tick 0: the observed start states, published with the first running clock.
         {
             let now_unix = wire::unix_now_s();
@@ -293,6 +309,9 @@ pub fn serve(
                 .collect();
             drop(ib);
             env.reset_observed(&seen);
+            if let Some(r) = rec.as_mut() {
+                r.start(&env, &sat_out, Some(&seen));
+            }
         }
         if let Some(t) = traj.as_mut() {
             t.observe(&env);
@@ -344,17 +363,25 @@ pub fn serve(
                     leave.push((i, "its bridge went to failsafe (agent silent)".to_string()));
                 }
             }
+            let left: Vec<usize> = leave.iter().map(|(i, _)| *i).collect();
             for (i, why) in leave {
                 if env.land(i) {
                     let p = env.states()[i].position_enu;
                     failsafes += 1;
                     eprintln!("sim-server: episode {ep}: drone {i} failsafe at tick {k}: {why}");
-                    runtime_events.push(runtime_event(k, i, EventKind::Failsafe, &p));
+                    let e = runtime_event(k, i, EventKind::Failsafe, &p);
+                    if let Some(r) = rec.as_mut() {
+                        r.runtime_event(&e, scenario.control_dt_s());
+                    }
+                    runtime_events.push(e);
                 }
             }
             let observed: Vec<Option<QuadState>> =
                 seen.into_iter().map(|s| s.map(|(q, _)| q)).collect();
             env.step_observed(&observed);
+            if let Some(r) = rec.as_mut() {
+                r.tick(&env, Some(&observed), &left, None);
+            }
             total_ticks += 1;
             if let Some(t) = traj.as_mut() {
                 t.observe(&env);
@@ -385,7 +412,16 @@ pub fn serve(
             false,
         )?;
         windows.push([t0, wire::unix_now_s()]);
-        results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
+        let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
+        if let (Some(mut r), Some(w)) = (rec, recorder.as_mut()) {
+            r.end(&env, &result.metrics);
+            w.write(r)?;
+        }
+        results.push(result);
+    }
+    if let Some(w) = recorder {
+        let path = w.finish()?;
+        eprintln!("sim-server: recorded {}", path.display());
     }
     publish_shutdown(session, keys, args.episodes)?;
     let mut extra = BTreeMap::new();

@@ -125,6 +125,14 @@ pub struct Args {
     /// Write per-episode CSV, the event log, final positions and plots here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// `--vehicles external`: record every episode, every tick, into this MCAP file
+    /// (Foxglove's schemas; `trainer replay` recomputes the metrics from it).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// With `--record`: the scene and transforms every this many ticks (and at each
+    /// episode's start and end); the exact inputs are recorded every tick.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    pub record_every: u64,
     /// An agent silent this long (s) hands its drone to the failsafe.
     #[arg(long, default_value_t = 1.0)]
     pub agent_timeout_s: f64,
@@ -213,6 +221,12 @@ fn main() -> anyhow::Result<()> {
         if !(args.wait_agents_s.is_finite() && args.wait_agents_s >= 0.0) {
             anyhow::bail!("--wait-agents-s must be ≥ 0, got {}", args.wait_agents_s);
         }
+    }
+    if args.record.is_some() && args.vehicles != Vehicles::External {
+        anyhow::bail!(
+            "--record records the world server of real vehicles (--vehicles external); \
+             for the model's own flights use `trainer eval --record`"
+        );
     }
     match args.vehicles {
         Vehicles::Model => {}

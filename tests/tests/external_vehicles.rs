@@ -115,7 +115,9 @@ fn fly(
             "120",
         ])
         .arg("--out")
-        .arg(&out);
+        .arg(&out)
+        .arg("--record")
+        .arg(out.join("flight.mcap"));
     let mut world = Proc::start(world, &dir, "world");
     let mut bridges: Vec<Proc> = spawns()
         .iter()
@@ -276,6 +278,25 @@ fn measured(f: &Flight) -> (BTreeSet<(usize, usize)>, Vec<f64>) {
     (arrivals, min_sep)
 }
 
+/// `trainer replay` of the world server's recording prints the metrics the world server
+/// printed: every field of its JSON equals the world's.
+fn check_replay(f: &Flight) {
+    let mut c = Command::new(bin("trainer", "trainer"));
+    c.arg("replay").arg(f.out.join("flight.mcap")).arg("--json");
+    let out = starling_tests::run_bounded(c, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "replay: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("replay JSON");
+    let r = r.as_object().expect("object");
+    assert!(r.len() > 10, "{r:?}");
+    for (k, v) in r {
+        assert_eq!(&f.json[k], v, "{k}: world {} vs replay {v}", f.json[k]);
+    }
+}
+
 fn check_full_flight(f: &Flight, episodes: usize) {
     let j = &f.json;
     let num = |k: &str| j[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {j}"));
@@ -309,6 +330,7 @@ fn check_full_flight(f: &Flight, episodes: usize) {
         );
     }
     assert!(f.out.join("trajectories.png").is_file());
+    check_replay(f);
 }
 
 #[test]
@@ -355,4 +377,5 @@ fn a_vehicle_whose_link_drops_is_a_failsafe_and_the_others_arrive() {
         .collect();
     assert_eq!(arrived, ["0", "1", "3", "4"].map(String::from).into());
     assert!(f.out.join("episodes.csv").is_file());
+    check_replay(&f);
 }

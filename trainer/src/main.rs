@@ -1,7 +1,8 @@
 //! `trainer`: Starling's evaluation, benchmark and (later) training binary.
 //!
 //! ```text
-//! trainer eval  --scenario FILE --controller NAME [--episodes N] [--seed S] [--agents N] [--json] [--out DIR]
+//! trainer eval  --scenario FILE --controller NAME [--episodes N] [--seed S] [--agents N] [--json] [--out DIR] [--record FILE.mcap]
+//! trainer replay FILE.mcap [--json] [--out DIR]
 //! trainer bench --scenario FILE [--agents N] [--steps K] [--json]
 //! trainer train --scenario FILE [--algo mappo|maddpg] --out DIR [--steps N] [--seed S] [--resume] [--agents-range MIN..MAX]
 //! trainer curves --run DIR [--run DIR ...] --out FILE.png
@@ -30,6 +31,9 @@ enum Command {
     Eval(EvalArgs),
     /// Measure the model step (single-threaded) and print agent-steps/s and physics steps/s.
     Bench(BenchArgs),
+    /// Recompute a recording's metrics from its recorded inputs (`--record`), check them
+    /// against those the run recorded, print them as `eval` does and redraw the outputs.
+    Replay(ReplayArgs),
     /// Train a flocking policy with MAPPO or MADDPG (see the `train` module docs for the outputs).
     Train(Box<train::TrainArgs>),
     /// Training curves of several runs on one plot (from each run's metrics.csv).
@@ -64,6 +68,27 @@ pub struct EvalArgs {
     /// Write per-episode CSV, the event log and plots into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Record every episode, every tick, into this MCAP file (Foxglove's schemas; see
+    /// the `record` crate).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// With `--record`: the scene and transforms every this many ticks (and at each
+    /// episode's start and end); the exact inputs are recorded every tick.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    pub record_every: u64,
+}
+
+/// Arguments of `trainer replay`.
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// The recording (`trainer eval --record` or `sim-server --record`).
+    pub file: PathBuf,
+    /// Print exactly one JSON object on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the run's per-episode CSV, event log and plots into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// Arguments of `trainer bench`.
@@ -94,6 +119,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Eval(a) => eval::run(&a),
         Command::Bench(a) => bench::run(&a),
+        Command::Replay(a) => eval::replay(&a),
         Command::Report(a) => {
             let path = report::run(&a)?;
             println!("wrote {}", path.display());

@@ -1,0 +1,889 @@
+//! Flight recordings: one MCAP file per run, in the formats the field's viewer reads.
+//!
+//! `trainer eval --record FILE.mcap` and `sim-server --record FILE.mcap` write every
+//! episode of a run into one [MCAP](https://mcap.dev) file (lz4 chunks, JSON messages).
+//! The visual channels use Foxglove's well-known schemas, frames ENU with `world` as
+//! the root, so Foxglove (or Lichtblick) shows the swarm among its obstacles with a 3D
+//! panel and nothing else (`configs/foxglove/starling-layout.json` is such a layout):
+//!
+//! | topic | schema | when |
+//! |---|---|---|
+//! | `/world` | `foxglove.SceneUpdate` | each episode's start: obstacles (cylinders, cubes, full height), corridor segments (translucent boxes), goal sphere, start points |
+//! | `/drones` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed), its velocity and its setpoint (arrows, 1 s long), its rays to what they hit and its heard neighbours (lines) |
+//! | `/tf` | `foxglove.FrameTransforms` | with `/drones`: `world` → `drone_i` |
+//! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
+//! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
+//! | `/starling/input` | `starling.TickInput` | every tick: the exact states the model's detection ran on, and the drones taken out by a failsafe before it |
+//! | `/starling/metrics` | `starling.EpisodeMetrics` | each episode's end: the metrics the run reported |
+//!
+//! A metadata record `starling` holds the scenario and airframe TOML, the controller,
+//! the root seed and which program wrote the file, so a recording is a complete record
+//! of its run: [`replay`] rebuilds each episode's environment from the metadata and
+//! feeds it the recorded inputs through [`Env::step_observed`] (the detection every run
+//! shares), which gives the metrics, events and final positions of the run exactly;
+//! it checks them against `/starling/metrics`. Numbers are written in Rust's shortest
+//! round-trip form, so the states read back are the states written, bit for bit.
+//!
+//! Message log times: in `trainer eval`, simulated time with episode k starting at
+//! k × (max_time_s + 10 s); in `sim-server`, UNIX time.
+//!
+//! The file is written as `FILE.mcap.partial` and renamed when finished: a run that
+//! dies leaves no truncated file under the name asked for.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context};
+use flock::dynamics::QuadState;
+use flock::env::{Env, Status};
+use flock::episode::{EpisodeResult, Trajectory};
+use flock::metrics::{EpisodeMetrics, Event, EventKind};
+use flock::obs::ray_angle;
+use flock::scenario::Scenario;
+use flock::world::{Obstacle, World};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde_json::{json, Value};
+
+mod schemas;
+
+/// What a recording says about its run (the `starling` metadata record).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunMeta {
+    /// Which program wrote it (`trainer eval`, `sim-server --vehicles external`, ...).
+    pub source: String,
+    /// Controller name.
+    pub controller: String,
+    /// Root seed.
+    pub seed: u64,
+}
+
+/// The channels of a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Topic {
+    World,
+    Drones,
+    Tf,
+    Events,
+    Episode,
+    Input,
+    Metrics,
+}
+
+const TOPICS: [(Topic, &str, &str); 7] = [
+    (Topic::World, "/world", "foxglove.SceneUpdate"),
+    (Topic::Drones, "/drones", "foxglove.SceneUpdate"),
+    (Topic::Tf, "/tf", "foxglove.FrameTransforms"),
+    (Topic::Events, "/events", "foxglove.Log"),
+    (Topic::Episode, "/starling/episode", "starling.Episode"),
+    (Topic::Input, "/starling/input", "starling.TickInput"),
+    (
+        Topic::Metrics,
+        "/starling/metrics",
+        "starling.EpisodeMetrics",
+    ),
+];
+
+/// One episode's messages, built where the episode runs (a worker thread in
+/// `trainer eval`) and written by the [`Recorder`] in episode order.
+#[derive(Debug, Default)]
+pub struct EpisodeRec {
+    episode: usize,
+    t0_ns: u64,
+    dt_ns: u64,
+    wall_clock: bool,
+    every: u64,
+    events_seen: usize,
+    msgs: Vec<(Topic, u64, Vec<u8>)>,
+}
+
+fn stamp(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+/// A number for the visual channels: to 0.1 mm (or 1e-4), which keeps the files small.
+fn mm(x: f64) -> f64 {
+    (x * 1e4).round() / 1e4
+}
+
+fn v3(v: &Vector3<f64>) -> Value {
+    json!({"x": mm(v.x), "y": mm(v.y), "z": mm(v.z)})
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> Value {
+    json!({"x": mm(q.i), "y": mm(q.j), "z": mm(q.k), "w": mm(q.w)})
+}
+
+fn pose(p: &Vector3<f64>, q: &UnitQuaternion<f64>) -> Value {
+    json!({"position": v3(p), "orientation": quat(q)})
+}
+
+fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
+    json!({"r": r, "g": g, "b": b, "a": a})
+}
+
+fn yaw_q(yaw: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+}
+
+/// An arrow from `p` along `v`, `v` metres per unit long (1 s for a velocity).
+fn arrow(p: &Vector3<f64>, v: &Vector3<f64>, c: Value) -> Option<Value> {
+    let n = v.norm();
+    if n.is_nan() || n <= 1e-6 {
+        return None;
+    }
+    let q = UnitQuaternion::rotation_between(&Vector3::x(), v).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+    });
+    Some(json!({
+        "pose": pose(p, &q),
+        "shaft_length": mm(0.75 * n),
+        "shaft_diameter": 0.08,
+        "head_length": mm(0.25 * n),
+        "head_diameter": 0.2,
+        "color": c,
+    }))
+}
+
+/// One drone's exact state in `/starling/input` and `/starling/episode`.
+#[derive(serde::Serialize)]
+struct StateRec {
+    p: [f64; 3],
+    v: [f64; 3],
+    q: [f64; 4],
+    w: [f64; 3],
+    r: [f64; 4],
+}
+
+fn state_rec(s: &QuadState) -> StateRec {
+    let q = s.attitude.quaternion();
+    StateRec {
+        p: s.position_enu.into(),
+        v: s.velocity_enu.into(),
+        q: [q.w, q.i, q.j, q.k],
+        w: s.angular_velocity_flu.into(),
+        r: s.rotor_speed_rad_s,
+    }
+}
+
+/// `/starling/input`.
+#[derive(serde::Serialize)]
+struct TickInput<'a> {
+    episode: usize,
+    tick: u64,
+    failsafe: &'a [usize],
+    states: Vec<Option<StateRec>>,
+}
+
+fn state_from_json(v: &Value, at: &str) -> anyhow::Result<QuadState> {
+    let arr = |k: &str, n: usize| -> anyhow::Result<Vec<f64>> {
+        let a = v[k]
+            .as_array()
+            .ok_or_else(|| anyhow!("{at}: state field `{k}` missing"))?;
+        if a.len() != n {
+            bail!(
+                "{at}: state field `{k}` has {} numbers, expected {n}",
+                a.len()
+            );
+        }
+        a.iter()
+            .map(|x| {
+                x.as_f64()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| anyhow!("{at}: state field `{k}` holds a non-number"))
+            })
+            .collect()
+    };
+    let (p, vel, q, w, r) = (
+        arr("p", 3)?,
+        arr("v", 3)?,
+        arr("q", 4)?,
+        arr("w", 3)?,
+        arr("r", 4)?,
+    );
+    Ok(QuadState {
+        position_enu: Vector3::new(p[0], p[1], p[2]),
+        velocity_enu: Vector3::new(vel[0], vel[1], vel[2]),
+        attitude: UnitQuaternion::new_unchecked(Quaternion::new(q[0], q[1], q[2], q[3])),
+        angular_velocity_flu: Vector3::new(w[0], w[1], w[2]),
+        rotor_speed_rad_s: [r[0], r[1], r[2], r[3]],
+    })
+}
+
+fn level(kind: &EventKind) -> u8 {
+    match kind {
+        EventKind::CollisionObstacle
+        | EventKind::CollisionDrone(_)
+        | EventKind::CollisionGround
+        | EventKind::CollisionCeiling => 4,
+        EventKind::LossOfSeparation(_) | EventKind::Failsafe | EventKind::Timeout => 3,
+        _ => 2,
+    }
+}
+
+/// The `/world` scene of an episode: everything static, replacing the last episode's.
+fn world_scene(w: &World, ts: &Value) -> Value {
+    let h = w.ceiling_m;
+    let grey = color(0.55, 0.55, 0.6, 1.0);
+    let mut cylinders = Vec::new();
+    let mut cubes = Vec::new();
+    for o in &w.obstacles {
+        match *o {
+            Obstacle::Cylinder { center, radius } => cylinders.push(json!({
+                "pose": pose(&Vector3::new(center.x, center.y, h / 2.0), &UnitQuaternion::identity()),
+                "size": {"x": 2.0 * radius, "y": 2.0 * radius, "z": h},
+                "bottom_scale": 1.0, "top_scale": 1.0, "color": grey,
+            })),
+            Obstacle::Box { center, half } => cubes.push(json!({
+                "pose": pose(&Vector3::new(center.x, center.y, h / 2.0), &UnitQuaternion::identity()),
+                "size": {"x": 2.0 * half.x, "y": 2.0 * half.y, "z": h},
+                "color": grey,
+            })),
+        }
+    }
+    let c = &w.corridor;
+    let corridor: Vec<Value> = if c.enabled {
+        c.segments
+            .iter()
+            .map(|s| {
+                let mid = (s.a + s.b) / 2.0;
+                json!({
+                    "pose": pose(&mid, &yaw_q(s.dir_xy.y.atan2(s.dir_xy.x))),
+                    "size": {"x": s.length_m, "y": 2.0 * c.half_width_m, "z": 2.0 * c.half_height_m},
+                    "color": color(0.2, 0.6, 1.0, 0.08),
+                })
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let d = 2.0 * w.goal_radius_m;
+    let mut spheres = vec![json!({
+        "pose": pose(&w.goal, &UnitQuaternion::identity()),
+        "size": {"x": d, "y": d, "z": d},
+        "color": color(0.1, 0.8, 0.2, 0.25),
+    })];
+    spheres.extend(w.starts.iter().map(|p| {
+        json!({
+            "pose": pose(p, &UnitQuaternion::identity()),
+            "size": {"x": 0.2, "y": 0.2, "z": 0.2},
+            "color": color(1.0, 0.8, 0.1, 1.0),
+        })
+    }));
+    let entity = |id: &str, key: &str, prims: Vec<Value>| {
+        let mut e = json!({
+            "timestamp": ts, "frame_id": "world", "id": id,
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
+        });
+        e[key] = Value::Array(prims);
+        e
+    };
+    let mut obstacles = entity("obstacles", "cylinders", cylinders);
+    obstacles["cubes"] = Value::Array(cubes);
+    json!({
+        "deletions": [{"timestamp": ts, "type": 1, "id": ""}],
+        "entities": [
+            obstacles,
+            entity("corridor", "cubes", corridor),
+            entity("goal_and_starts", "spheres", spheres),
+        ],
+    })
+}
+
+impl EpisodeRec {
+    /// An episode's recording. `t0_ns` is its start's log time; `wall_clock`: ticks are
+    /// stamped with the real time of [`EpisodeRec::tick`] calls (sim-server), not with
+    /// `t0_ns` + tick × control step (simulated time). The visual channels (`/drones`,
+    /// `/tf`) get the start, every `every`-th tick and the last one; the inputs every
+    /// tick.
+    pub fn new(
+        scenario: &Scenario,
+        episode: usize,
+        t0_ns: u64,
+        wall_clock: bool,
+        every: u64,
+    ) -> Self {
+        Self {
+            episode,
+            t0_ns,
+            dt_ns: (scenario.control_dt_s() * 1e9).round() as u64,
+            wall_clock,
+            every: every.max(1),
+            ..Self::default()
+        }
+    }
+
+    /// The log time of episode `k` of a simulated-time run (`trainer eval`).
+    pub fn sim_t0_ns(scenario: &Scenario, k: usize) -> u64 {
+        ((scenario.config.max_time_s + 10.0) * 1e9).round() as u64 * k as u64
+    }
+
+    fn now_ns(&self, tick: u64) -> u64 {
+        if self.wall_clock {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap_or_default();
+            t.as_nanos() as u64
+        } else {
+            self.t0_ns + tick * self.dt_ns
+        }
+    }
+
+    fn push(&mut self, topic: Topic, t: u64, v: &Value) {
+        // A Value always serialises.
+        let bytes = serde_json::to_vec(v).unwrap_or_default();
+        self.msgs.push((topic, t, bytes));
+    }
+
+    /// The episode's start, after the environment was made (and, for external
+    /// vehicles, after `sat_out` drones were landed and `reset` observed).
+    pub fn start(&mut self, env: &Env, sat_out: &[usize], reset: Option<&[Option<QuadState>]>) {
+        let t = self.now_ns(0);
+        let ts = stamp(t);
+        let scene = world_scene(env.world(), &ts);
+        self.push(Topic::World, t, &scene);
+        let reset = reset.map(|r| {
+            r.iter()
+                .map(|s| s.as_ref().map(state_rec))
+                .collect::<Vec<_>>()
+        });
+        let ep = json!({
+            "episode": self.episode, "seed": env.seed().to_string(),
+            "sat_out": sat_out, "reset": reset,
+        });
+        self.push(Topic::Episode, t, &ep);
+        self.visuals(env, None, t);
+    }
+
+    /// One tick, after the environment stepped: `observed` are the states it stepped
+    /// on (`None`: the model's own physics, all of `env.states()`), `failsafe` the
+    /// drones taken out before the step, `setpoints` the velocities commanded.
+    pub fn tick(
+        &mut self,
+        env: &Env,
+        observed: Option<&[Option<QuadState>]>,
+        failsafe: &[usize],
+        setpoints: Option<&[Vector3<f64>]>,
+    ) {
+        let k = env.tick();
+        let t = self.now_ns(k);
+        let states: Vec<Option<StateRec>> = match observed {
+            Some(o) => o.iter().map(|s| s.as_ref().map(state_rec)).collect(),
+            None => env.states().iter().map(|s| Some(state_rec(s))).collect(),
+        };
+        let input = TickInput {
+            episode: self.episode,
+            tick: k,
+            failsafe,
+            states,
+        };
+        // Plain data always serialises.
+        let bytes = serde_json::to_vec(&input).unwrap_or_default();
+        self.msgs.push((Topic::Input, t, bytes));
+        if k % self.every == 0 || env.done() {
+            self.visuals(env, setpoints, t);
+        } else {
+            self.events(env, t);
+        }
+    }
+
+    fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
+        let ts = stamp(t);
+        let sc = env.scenario();
+        let se = &sc.config.sensing;
+        let fov = se.theta_scan_deg.to_radians();
+        let r = sc.airframe.collision_radius_m();
+        let mut entities = Vec::with_capacity(env.states().len());
+        let mut transforms = Vec::with_capacity(env.states().len());
+        for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
+            let p = s.position_enu;
+            transforms.push(json!({
+                "timestamp": ts, "parent_frame_id": "world", "child_frame_id": format!("drone_{i}"),
+                "translation": v3(&p), "rotation": quat(&s.attitude),
+            }));
+            let c = match st {
+                Status::Flying => color(0.15, 0.45, 1.0, 1.0),
+                Status::Arrived(_) => color(0.1, 0.8, 0.2, 1.0),
+                Status::Crashed(_) => color(0.95, 0.1, 0.1, 1.0),
+                Status::Landed(_) => color(0.5, 0.5, 0.5, 1.0),
+            };
+            let mut arrows = Vec::new();
+            arrows.extend(arrow(&p, &s.velocity_enu, color(0.15, 0.45, 1.0, 0.8)));
+            if let Some(sp) = setpoints.and_then(|x| x.get(i)) {
+                arrows.extend(arrow(&p, sp, color(1.0, 0.55, 0.0, 0.8)));
+            }
+            let mut lines = Vec::new();
+            let o = &env.observations()[i];
+            if *st == Status::Flying && !o.rays_m.is_empty() {
+                let mut pts = Vec::with_capacity(2 * o.rays_m.len());
+                for (k, d) in o.rays_m.iter().enumerate() {
+                    let a = ray_angle(o.yaw_rad, fov, se.rays, k);
+                    let end = p + Vector3::new(a.cos(), a.sin(), 0.0) * *d;
+                    pts.push(v3(&p));
+                    pts.push(v3(&end));
+                }
+                lines.push(json!({
+                    "type": 2, "pose": pose(&Vector3::zeros(), &UnitQuaternion::identity()),
+                    "thickness": 0.02, "scale_invariant": false, "points": pts,
+                    "color": color(1.0, 0.2, 0.6, 0.5), "colors": [], "indices": [],
+                }));
+            }
+            if *st == Status::Flying && !o.neighbours.is_empty() {
+                let mut pts = Vec::with_capacity(2 * o.neighbours.len());
+                for nb in &o.neighbours {
+                    pts.push(v3(&p));
+                    pts.push(v3(&(p + nb.rel_position_enu)));
+                }
+                lines.push(json!({
+                    "type": 2, "pose": pose(&Vector3::zeros(), &UnitQuaternion::identity()),
+                    "thickness": 0.03, "scale_invariant": false, "points": pts,
+                    "color": color(0.2, 0.9, 0.9, 0.4), "colors": [], "indices": [],
+                }));
+            }
+            entities.push(json!({
+                "timestamp": ts, "frame_id": "world", "id": format!("drone_{i}"),
+                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
+                "metadata": [{"key": "status", "value": format!("{st:?}")}],
+                "spheres": [{
+                    "pose": pose(&p, &s.attitude),
+                    "size": {"x": 2.0 * r, "y": 2.0 * r, "z": 2.0 * r}, "color": c,
+                }],
+                "arrows": arrows, "lines": lines,
+            }));
+        }
+        self.push(Topic::Tf, t, &json!({ "transforms": transforms }));
+        self.push(
+            Topic::Drones,
+            t,
+            &json!({"deletions": [], "entities": entities}),
+        );
+        self.events(env, t);
+    }
+
+    fn events(&mut self, env: &Env, t: u64) {
+        let dt = env.scenario().control_dt_s();
+        let new: Vec<Event> = env.events()[self.events_seen..].to_vec();
+        self.events_seen = env.events().len();
+        for e in &new {
+            self.log_event(e, dt, t);
+        }
+    }
+
+    /// A runtime event (failsafe, agent rejoined) as a log message.
+    pub fn runtime_event(&mut self, e: &Event, dt_s: f64) {
+        let t = self.now_ns(e.tick);
+        self.log_event(e, dt_s, t);
+    }
+
+    fn log_event(&mut self, e: &Event, dt_s: f64, t: u64) {
+        let other = e
+            .kind
+            .other()
+            .map_or(String::new(), |j| format!(" (drone {j})"));
+        let msg = json!({
+            "timestamp": stamp(t), "level": level(&e.kind),
+            "message": format!(
+                "episode {} tick {} ({:.2} s): drone {} {}{} at ({:.2}, {:.2}, {:.2})",
+                self.episode, e.tick, e.tick as f64 * dt_s, e.agent, e.kind.name(), other,
+                e.position_enu[0], e.position_enu[1], e.position_enu[2]
+            ),
+            "name": format!("drone_{}", e.agent), "file": "", "line": 0,
+        });
+        self.push(Topic::Events, t, &msg);
+    }
+
+    /// The episode's end: the metrics the run reports for it.
+    pub fn end(&mut self, env: &Env, metrics: &EpisodeMetrics) {
+        let t = self.now_ns(env.tick());
+        let m = json!({"episode": self.episode, "metrics": metrics});
+        self.push(Topic::Metrics, t, &m);
+    }
+}
+
+/// Writes a recording: [`Recorder::create`], then each episode's [`EpisodeRec`] in
+/// order, then [`Recorder::finish`].
+pub struct Recorder {
+    w: mcap::Writer<BufWriter<File>>,
+    channels: BTreeMap<Topic, u16>,
+    seq: u32,
+    partial: PathBuf,
+    path: PathBuf,
+}
+
+impl Recorder {
+    /// Starts `path` (written as `path.partial` until finished) for a run of `scenario`.
+    pub fn create(path: &Path, scenario: &Scenario, meta: &RunMeta) -> anyhow::Result<Self> {
+        let mut partial = path.as_os_str().to_owned();
+        partial.push(".partial");
+        let partial = PathBuf::from(partial);
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("--record: creating {}", dir.display()))?;
+        }
+        let f = File::create(&partial)
+            .with_context(|| format!("--record: creating {}", partial.display()))?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Lz4))
+            .profile("")
+            .library(concat!("starling-record ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(f))
+            .map_err(|e| anyhow!("--record {}: {e}", partial.display()))?;
+        let mut channels = BTreeMap::new();
+        for (topic, name, schema) in TOPICS {
+            let text = schemas::json_schema(schema);
+            let sid = w
+                .add_schema(schema, "jsonschema", text.as_bytes())
+                .map_err(|e| anyhow!("--record: schema {schema}: {e}"))?;
+            let cid = w
+                .add_channel(sid, name, "json", &BTreeMap::new())
+                .map_err(|e| anyhow!("--record: channel {name}: {e}"))?;
+            channels.insert(topic, cid);
+        }
+        let (scenario_toml, airframe_toml) = scenario.to_toml();
+        let mut md = BTreeMap::new();
+        md.insert("source".to_string(), meta.source.clone());
+        md.insert("controller".to_string(), meta.controller.clone());
+        md.insert("seed".to_string(), meta.seed.to_string());
+        md.insert("scenario_toml".to_string(), scenario_toml);
+        md.insert("airframe_toml".to_string(), airframe_toml);
+        md.insert("format".to_string(), "starling-record 1".to_string());
+        w.write_metadata(&mcap::records::Metadata {
+            name: "starling".to_string(),
+            metadata: md,
+        })
+        .map_err(|e| anyhow!("--record: metadata: {e}"))?;
+        Ok(Self {
+            w,
+            channels,
+            seq: 0,
+            partial,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Writes one episode's messages.
+    pub fn write(&mut self, ep: EpisodeRec) -> anyhow::Result<()> {
+        for (topic, t, bytes) in ep.msgs {
+            self.seq = self.seq.wrapping_add(1);
+            let header = mcap::records::MessageHeader {
+                channel_id: self.channels[&topic],
+                sequence: self.seq,
+                log_time: t,
+                publish_time: t,
+            };
+            self.w
+                .write_to_known_channel(&header, &bytes)
+                .map_err(|e| anyhow!("--record {}: {e}", self.partial.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Finishes the file and moves it to its name.
+    pub fn finish(mut self) -> anyhow::Result<PathBuf> {
+        self.w
+            .finish()
+            .map_err(|e| anyhow!("--record {}: {e}", self.partial.display()))?;
+        drop(self.w);
+        std::fs::rename(&self.partial, &self.path).with_context(|| {
+            format!(
+                "--record: moving {} to {}",
+                self.partial.display(),
+                self.path.display()
+            )
+        })?;
+        Ok(self.path)
+    }
+}
+
+/// A recording read back: its run and every episode's inputs and reported metrics.
+#[derive(Debug)]
+pub struct Recording {
+    /// The run.
+    pub meta: RunMeta,
+    /// The scenario it flew (from the metadata).
+    pub scenario: Scenario,
+    /// The episodes, in order.
+    pub episodes: Vec<RecordedEpisode>,
+}
+
+/// One recorded episode.
+#[derive(Debug, Default)]
+pub struct RecordedEpisode {
+    /// Index within the run.
+    pub index: usize,
+    /// Episode seed.
+    pub seed: u64,
+    /// Drones landed before the episode started (not ready).
+    pub sat_out: Vec<usize>,
+    /// Observed start states (external vehicles).
+    pub reset: Option<Vec<Option<QuadState>>>,
+    /// Per tick: drones taken out by a failsafe, then the states stepped on.
+    pub ticks: Vec<(Vec<usize>, Vec<Option<QuadState>>)>,
+    /// The metrics the run reported (JSON).
+    pub metrics: Option<Value>,
+}
+
+fn ids(v: &Value, at: &str) -> anyhow::Result<Vec<usize>> {
+    v.as_array()
+        .ok_or_else(|| anyhow!("{at}: expected a list of drone ids"))?
+        .iter()
+        .map(|x| {
+            x.as_u64()
+                .map(|x| x as usize)
+                .ok_or_else(|| anyhow!("{at}: a drone id is not a number"))
+        })
+        .collect()
+}
+
+fn states(v: &Value, n: usize, at: &str) -> anyhow::Result<Vec<Option<QuadState>>> {
+    let a = v
+        .as_array()
+        .ok_or_else(|| anyhow!("{at}: `states` is not a list"))?;
+    if a.len() != n {
+        bail!("{at}: {} states for a {n}-drone scenario", a.len());
+    }
+    a.iter()
+        .map(|s| {
+            if s.is_null() {
+                Ok(None)
+            } else {
+                state_from_json(s, at).map(Some)
+            }
+        })
+        .collect()
+}
+
+impl Recording {
+    /// Reads `path`.
+    pub fn open(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let p = path.display();
+        let summary = mcap::Summary::read(&bytes)
+            .map_err(|e| anyhow!("{p}: not a readable MCAP file: {e}"))?
+            .ok_or_else(|| anyhow!("{p}: no summary section (an unfinished recording?)"))?;
+        let mut md = None;
+        for idx in &summary.metadata_indexes {
+            if idx.name == "starling" {
+                let m =
+                    mcap::read::metadata(&bytes, idx).map_err(|e| anyhow!("{p}: metadata: {e}"))?;
+                md = Some(m.metadata);
+            }
+        }
+        let md =
+            md.ok_or_else(|| anyhow!("{p}: no `starling` metadata: not a Starling recording"))?;
+        let get = |k: &str| {
+            md.get(k)
+                .cloned()
+                .ok_or_else(|| anyhow!("{p}: metadata `{k}` missing"))
+        };
+        let scenario = Scenario::parse_with_airframe(
+            &get("scenario_toml")?,
+            &get("airframe_toml")?,
+            Path::new("<recording>"),
+        )
+        .map_err(|e| anyhow!("{p}: the recorded scenario is invalid: {e}"))?;
+        let meta = RunMeta {
+            source: get("source")?,
+            controller: get("controller")?,
+            seed: get("seed")?
+                .parse()
+                .map_err(|e| anyhow!("{p}: metadata `seed`: {e}"))?,
+        };
+        let n = scenario.config.agents;
+        let mut episodes: Vec<RecordedEpisode> = Vec::new();
+        let stream = mcap::MessageStream::new(&bytes).map_err(|e| anyhow!("{p}: {e}"))?;
+        for m in stream {
+            let m = m.map_err(|e| anyhow!("{p}: {e}"))?;
+            let topic = m.channel.topic.as_str();
+            if !topic.starts_with("/starling/") {
+                continue;
+            }
+            let at = format!("{p}: {topic} message {}", m.sequence);
+            let v: Value = serde_json::from_slice(&m.data).map_err(|e| anyhow!("{at}: {e}"))?;
+            let index = v["episode"]
+                .as_u64()
+                .ok_or_else(|| anyhow!("{at}: `episode` missing"))?
+                as usize;
+            match topic {
+                "/starling/episode" => {
+                    if index != episodes.len() {
+                        bail!(
+                            "{at}: episode {index} starts after {} episodes",
+                            episodes.len()
+                        );
+                    }
+                    let seed = v["seed"]
+                        .as_str()
+                        .and_then(|s| s.parse().ok())
+                        .ok_or_else(|| anyhow!("{at}: `seed` missing"))?;
+                    let reset = if v["reset"].is_null() {
+                        None
+                    } else {
+                        Some(states(&v["reset"], n, &at)?)
+                    };
+                    episodes.push(RecordedEpisode {
+                        index,
+                        seed,
+                        sat_out: ids(&v["sat_out"], &at)?,
+                        reset,
+                        ..RecordedEpisode::default()
+                    });
+                }
+                "/starling/input" | "/starling/metrics" => {
+                    let ep = episodes
+                        .last_mut()
+                        .filter(|e| e.index == index)
+                        .ok_or_else(|| anyhow!("{at}: episode {index} was never started"))?;
+                    if topic == "/starling/input" {
+                        let k = v["tick"]
+                            .as_u64()
+                            .ok_or_else(|| anyhow!("{at}: `tick` missing"))?;
+                        if k != ep.ticks.len() as u64 + 1 {
+                            bail!("{at}: tick {k} follows tick {}", ep.ticks.len());
+                        }
+                        ep.ticks
+                            .push((ids(&v["failsafe"], &at)?, states(&v["states"], n, &at)?));
+                    } else {
+                        ep.metrics = Some(v["metrics"].clone());
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(Self {
+            meta,
+            scenario,
+            episodes,
+        })
+    }
+}
+
+/// Replays every episode of a recording through the model's detection: the results
+/// the run had (metrics, events, final positions; episode 0's trajectory sampled every
+/// 5 ticks, as runs record it for their plots). Fails if a replayed episode's metrics
+/// differ from those the run recorded.
+pub fn replay(rec: &Recording) -> anyhow::Result<Vec<EpisodeResult>> {
+    let sc = &rec.scenario;
+    let mut out = Vec::with_capacity(rec.episodes.len());
+    for e in &rec.episodes {
+        let mut env = Env::new(sc, e.seed);
+        for &i in &e.sat_out {
+            if i >= sc.config.agents {
+                bail!(
+                    "episode {}: drone {i} sat out of a {}-drone scenario",
+                    e.index,
+                    sc.config.agents
+                );
+            }
+            env.land(i);
+        }
+        if let Some(r) = &e.reset {
+            env.reset_observed(r);
+        }
+        let mut traj = (e.index == 0).then(|| Trajectory::new(5, sc.control_dt_s()));
+        if let Some(t) = traj.as_mut() {
+            t.observe(&env);
+        }
+        let mut runtime = Vec::new();
+        for (failsafe, observed) in &e.ticks {
+            if env.done() {
+                bail!(
+                    "episode {}: inputs recorded after the episode ended",
+                    e.index
+                );
+            }
+            let k = env.tick();
+            for &i in failsafe {
+                if i >= sc.config.agents {
+                    bail!("episode {}: failsafe of drone {i}", e.index);
+                }
+                if env.land(i) {
+                    let p = env.states()[i].position_enu;
+                    runtime.push(Event {
+                        tick: k,
+                        agent: i,
+                        kind: EventKind::Failsafe,
+                        position_enu: [p.x, p.y, p.z],
+                    });
+                }
+            }
+            env.step_observed(observed);
+            if let Some(t) = traj.as_mut() {
+                t.observe(&env);
+            }
+        }
+        let r = EpisodeResult::from_env(e.index, &env, traj, &runtime);
+        let got = serde_json::to_value(r.metrics)?;
+        match &e.metrics {
+            Some(m) if *m == got => {}
+            Some(m) => bail!(
+                "episode {}: the replayed metrics differ from the recorded ones:\nrecorded {m}\nreplayed {got}",
+                e.index
+            ),
+            None => bail!("episode {}: no metrics recorded (an unfinished episode)", e.index),
+        }
+        out.push(r);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// States written and read back are equal bit for bit, awkward decimals included
+    /// (this needs serde_json's exact float parsing).
+    #[test]
+    fn a_state_round_trips_bit_for_bit() {
+        let s = QuadState {
+            position_enu: Vector3::new(0.1 + 0.2, -1e-300, 76.644_796_437_849_62),
+            velocity_enu: Vector3::new(1.0 / 3.0, -0.0, 2.059_012_571_385_647_7),
+            attitude: UnitQuaternion::from_euler_angles(0.1, -0.2, 2.9),
+            angular_velocity_flu: Vector3::new(f64::MIN_POSITIVE, 1e17, -3.5),
+            rotor_speed_rad_s: [612.345_678_901_234_5, 0.0, 1e-7, 999.999_999_999_999_9],
+        };
+        let text = serde_json::to_string(&state_rec(&s)).expect("serialise");
+        let v: Value = serde_json::from_str(&text).expect("parse");
+        let back = state_from_json(&v, "test").expect("state");
+        let bits = |q: &QuadState| {
+            let a = q.attitude.quaternion();
+            [
+                q.position_enu.as_slice(),
+                q.velocity_enu.as_slice(),
+                &[a.w, a.i, a.j, a.k],
+                q.angular_velocity_flu.as_slice(),
+                &q.rotor_speed_rad_s,
+            ]
+            .concat()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&back), bits(&s), "{text}");
+    }
+
+    /// A state with a missing or non-finite field is refused, naming the field.
+    #[test]
+    fn a_bad_state_is_refused_with_its_field() {
+        let v: Value = serde_json::from_str(
+            r#"{"p":[0,0,1],"v":[0,0,0],"q":[1,0,0,0],"w":[0,0,0],"r":[0,0,0]}"#,
+        )
+        .expect("parse");
+        let e = state_from_json(&v, "here").expect_err("3 rotor speeds");
+        assert!(e.to_string().contains("`r`"), "{e}");
+        let v: Value = serde_json::from_str(r#"{"p":[0,0,"x"]}"#).expect("parse");
+        let e = state_from_json(&v, "here").expect_err("not a number");
+        assert!(e.to_string().contains("`p`"), "{e}");
+    }
+
+    /// Every schema is a JSON object titled with its name.
+    #[test]
+    fn schemas_are_json_titled_with_their_names() {
+        for (_, _, name) in TOPICS {
+            let v: Value = serde_json::from_str(&schemas::json_schema(name)).expect("JSON");
+            assert_eq!(v["title"], name);
+            assert_eq!(v["type"], "object");
+        }
+    }
+}
