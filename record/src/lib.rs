@@ -48,6 +48,201 @@ use serde_json::{json, Value};
 
 mod schemas;
 
+/// Foxglove's message types as plain structs: the per-tick channels serialise these
+/// straight to JSON (several times faster than building `serde_json::Value`s).
+mod fox {
+    use nalgebra::{UnitQuaternion, Vector3};
+    use serde::Serialize;
+
+    use super::mm;
+
+    #[derive(Serialize, Clone, Copy, Default)]
+    pub struct Time {
+        pub sec: u64,
+        pub nsec: u64,
+    }
+
+    impl Time {
+        pub fn of(ns: u64) -> Self {
+            Self {
+                sec: ns / 1_000_000_000,
+                nsec: ns % 1_000_000_000,
+            }
+        }
+    }
+
+    #[derive(Serialize, Clone, Copy)]
+    pub struct V3 {
+        pub x: f64,
+        pub y: f64,
+        pub z: f64,
+    }
+
+    impl V3 {
+        pub fn of(v: &Vector3<f64>) -> Self {
+            Self {
+                x: mm(v.x),
+                y: mm(v.y),
+                z: mm(v.z),
+            }
+        }
+    }
+
+    #[derive(Serialize, Clone, Copy)]
+    pub struct Q {
+        pub x: f64,
+        pub y: f64,
+        pub z: f64,
+        pub w: f64,
+    }
+
+    impl Q {
+        pub fn of(q: &UnitQuaternion<f64>) -> Self {
+            Self {
+                x: mm(q.i),
+                y: mm(q.j),
+                z: mm(q.k),
+                w: mm(q.w),
+            }
+        }
+    }
+
+    #[derive(Serialize, Clone, Copy)]
+    pub struct Pose {
+        pub position: V3,
+        pub orientation: Q,
+    }
+
+    impl Pose {
+        pub fn of(p: &Vector3<f64>, q: &UnitQuaternion<f64>) -> Self {
+            Self {
+                position: V3::of(p),
+                orientation: Q::of(q),
+            }
+        }
+    }
+
+    #[derive(Serialize, Clone, Copy)]
+    pub struct Color {
+        pub r: f64,
+        pub g: f64,
+        pub b: f64,
+        pub a: f64,
+    }
+
+    impl Color {
+        pub fn new(r: f64, g: f64, b: f64, a: f64) -> Self {
+            Self { r, g, b, a }
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct Sphere {
+        pub pose: Pose,
+        pub size: V3,
+        pub color: Color,
+    }
+
+    #[derive(Serialize)]
+    pub struct Arrow {
+        pub pose: Pose,
+        pub shaft_length: f64,
+        pub shaft_diameter: f64,
+        pub head_length: f64,
+        pub head_diameter: f64,
+        pub color: Color,
+    }
+
+    impl Arrow {
+        /// From `p` along `v`, `|v|` long (1 s of a velocity); none for a null `v`.
+        pub fn along(p: &Vector3<f64>, v: &Vector3<f64>, color: Color) -> Option<Self> {
+            let n = v.norm();
+            if n.is_nan() || n <= 1e-6 {
+                return None;
+            }
+            let q = UnitQuaternion::rotation_between(&Vector3::x(), v).unwrap_or_else(|| {
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+            });
+            Some(Self {
+                pose: Pose::of(p, &q),
+                shaft_length: mm(0.75 * n),
+                shaft_diameter: 0.08,
+                head_length: mm(0.25 * n),
+                head_diameter: 0.2,
+                color,
+            })
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct Line {
+        #[serde(rename = "type")]
+        pub kind: u8,
+        pub pose: Pose,
+        pub thickness: f64,
+        pub scale_invariant: bool,
+        pub points: Vec<V3>,
+        pub color: Color,
+        pub colors: [Color; 0],
+        pub indices: [u32; 0],
+    }
+
+    impl Line {
+        /// Segments between consecutive pairs of `points` (LINE_LIST), in `world`.
+        pub fn list(points: Vec<V3>, thickness: f64, color: Color) -> Self {
+            Self {
+                kind: 2,
+                pose: Pose::of(&Vector3::zeros(), &UnitQuaternion::identity()),
+                thickness,
+                scale_invariant: false,
+                points,
+                color,
+                colors: [],
+                indices: [],
+            }
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct KeyValue {
+        pub key: &'static str,
+        pub value: String,
+    }
+
+    #[derive(Serialize)]
+    pub struct Entity {
+        pub timestamp: Time,
+        pub frame_id: &'static str,
+        pub id: String,
+        pub lifetime: Time,
+        pub frame_locked: bool,
+        pub metadata: [KeyValue; 1],
+        pub spheres: [Sphere; 1],
+        pub arrows: Vec<Arrow>,
+        pub lines: Vec<Line>,
+    }
+
+    #[derive(Serialize)]
+    pub struct SceneUpdate {
+        pub deletions: [u8; 0],
+        pub entities: Vec<Entity>,
+    }
+
+    #[derive(Serialize)]
+    pub struct FrameTransform {
+        pub timestamp: Time,
+        pub parent_frame_id: &'static str,
+        pub child_frame_id: String,
+        pub translation: V3,
+        pub rotation: Q,
+    }
+
+    #[derive(Serialize)]
+    pub struct FrameTransforms {
+        pub transforms: Vec<FrameTransform>,
+    }
+}
+
 /// What a recording says about its run (the `starling` metadata record).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunMeta {
@@ -125,25 +320,6 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
 
 fn yaw_q(yaw: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
-}
-
-/// An arrow from `p` along `v`, `v` metres per unit long (1 s for a velocity).
-fn arrow(p: &Vector3<f64>, v: &Vector3<f64>, c: Value) -> Option<Value> {
-    let n = v.norm();
-    if n.is_nan() || n <= 1e-6 {
-        return None;
-    }
-    let q = UnitQuaternion::rotation_between(&Vector3::x(), v).unwrap_or_else(|| {
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
-    });
-    Some(json!({
-        "pose": pose(p, &q),
-        "shaft_length": mm(0.75 * n),
-        "shaft_diameter": 0.08,
-        "head_length": mm(0.25 * n),
-        "head_diameter": 0.2,
-        "color": c,
-    }))
 }
 
 /// One drone's exact state in `/starling/input` and `/starling/episode`.
@@ -389,75 +565,92 @@ impl EpisodeRec {
     }
 
     fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
-        let ts = stamp(t);
+        use fox::*;
+        let ts = Time::of(t);
         let sc = env.scenario();
         let se = &sc.config.sensing;
         let fov = se.theta_scan_deg.to_radians();
         let r = sc.airframe.collision_radius_m();
-        let mut entities = Vec::with_capacity(env.states().len());
-        let mut transforms = Vec::with_capacity(env.states().len());
+        let n = env.states().len();
+        let mut entities = Vec::with_capacity(n);
+        let mut transforms = Vec::with_capacity(n);
         for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
             let p = s.position_enu;
-            transforms.push(json!({
-                "timestamp": ts, "parent_frame_id": "world", "child_frame_id": format!("drone_{i}"),
-                "translation": v3(&p), "rotation": quat(&s.attitude),
-            }));
+            let id = format!("drone_{i}");
+            transforms.push(FrameTransform {
+                timestamp: ts,
+                parent_frame_id: "world",
+                child_frame_id: id.clone(),
+                translation: V3::of(&p),
+                rotation: Q::of(&s.attitude),
+            });
             let c = match st {
-                Status::Flying => color(0.15, 0.45, 1.0, 1.0),
-                Status::Arrived(_) => color(0.1, 0.8, 0.2, 1.0),
-                Status::Crashed(_) => color(0.95, 0.1, 0.1, 1.0),
-                Status::Landed(_) => color(0.5, 0.5, 0.5, 1.0),
+                Status::Flying => Color::new(0.15, 0.45, 1.0, 1.0),
+                Status::Arrived(_) => Color::new(0.1, 0.8, 0.2, 1.0),
+                Status::Crashed(_) => Color::new(0.95, 0.1, 0.1, 1.0),
+                Status::Landed(_) => Color::new(0.5, 0.5, 0.5, 1.0),
             };
-            let mut arrows = Vec::new();
-            arrows.extend(arrow(&p, &s.velocity_enu, color(0.15, 0.45, 1.0, 0.8)));
+            let mut arrows = Vec::with_capacity(2);
+            arrows.extend(Arrow::along(
+                &p,
+                &s.velocity_enu,
+                Color::new(0.15, 0.45, 1.0, 0.8),
+            ));
             if let Some(sp) = setpoints.and_then(|x| x.get(i)) {
-                arrows.extend(arrow(&p, sp, color(1.0, 0.55, 0.0, 0.8)));
+                arrows.extend(Arrow::along(&p, sp, Color::new(1.0, 0.55, 0.0, 0.8)));
             }
             let mut lines = Vec::new();
             let o = &env.observations()[i];
-            if *st == Status::Flying && !o.rays_m.is_empty() {
+            let flying = *st == Status::Flying;
+            if flying && !o.rays_m.is_empty() {
                 let mut pts = Vec::with_capacity(2 * o.rays_m.len());
                 for (k, d) in o.rays_m.iter().enumerate() {
                     let a = ray_angle(o.yaw_rad, fov, se.rays, k);
-                    let end = p + Vector3::new(a.cos(), a.sin(), 0.0) * *d;
-                    pts.push(v3(&p));
-                    pts.push(v3(&end));
+                    pts.push(V3::of(&p));
+                    pts.push(V3::of(&(p + Vector3::new(a.cos(), a.sin(), 0.0) * *d)));
                 }
-                lines.push(json!({
-                    "type": 2, "pose": pose(&Vector3::zeros(), &UnitQuaternion::identity()),
-                    "thickness": 0.02, "scale_invariant": false, "points": pts,
-                    "color": color(1.0, 0.2, 0.6, 0.5), "colors": [], "indices": [],
-                }));
+                lines.push(Line::list(pts, 0.02, Color::new(1.0, 0.2, 0.6, 0.5)));
             }
-            if *st == Status::Flying && !o.neighbours.is_empty() {
+            if flying && !o.neighbours.is_empty() {
                 let mut pts = Vec::with_capacity(2 * o.neighbours.len());
                 for nb in &o.neighbours {
-                    pts.push(v3(&p));
-                    pts.push(v3(&(p + nb.rel_position_enu)));
+                    pts.push(V3::of(&p));
+                    pts.push(V3::of(&(p + nb.rel_position_enu)));
                 }
-                lines.push(json!({
-                    "type": 2, "pose": pose(&Vector3::zeros(), &UnitQuaternion::identity()),
-                    "thickness": 0.03, "scale_invariant": false, "points": pts,
-                    "color": color(0.2, 0.9, 0.9, 0.4), "colors": [], "indices": [],
-                }));
+                lines.push(Line::list(pts, 0.03, Color::new(0.2, 0.9, 0.9, 0.4)));
             }
-            entities.push(json!({
-                "timestamp": ts, "frame_id": "world", "id": format!("drone_{i}"),
-                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
-                "metadata": [{"key": "status", "value": format!("{st:?}")}],
-                "spheres": [{
-                    "pose": pose(&p, &s.attitude),
-                    "size": {"x": 2.0 * r, "y": 2.0 * r, "z": 2.0 * r}, "color": c,
+            entities.push(Entity {
+                timestamp: ts,
+                frame_id: "world",
+                id,
+                lifetime: Time::default(),
+                frame_locked: false,
+                metadata: [KeyValue {
+                    key: "status",
+                    value: format!("{st:?}"),
                 }],
-                "arrows": arrows, "lines": lines,
-            }));
+                spheres: [Sphere {
+                    pose: Pose::of(&p, &s.attitude),
+                    size: V3 {
+                        x: 2.0 * r,
+                        y: 2.0 * r,
+                        z: 2.0 * r,
+                    },
+                    color: c,
+                }],
+                arrows,
+                lines,
+            });
         }
-        self.push(Topic::Tf, t, &json!({ "transforms": transforms }));
-        self.push(
-            Topic::Drones,
-            t,
-            &json!({"deletions": [], "entities": entities}),
-        );
+        // Plain data always serialises.
+        let tf = serde_json::to_vec(&FrameTransforms { transforms }).unwrap_or_default();
+        self.msgs.push((Topic::Tf, t, tf));
+        let scene = serde_json::to_vec(&SceneUpdate {
+            deletions: [],
+            entities,
+        })
+        .unwrap_or_default();
+        self.msgs.push((Topic::Drones, t, scene));
         self.events(env, t);
     }
 
