@@ -81,6 +81,19 @@ pub fn bin(package: &str, name: &str) -> PathBuf {
     path
 }
 
+/// The rows of a CSV file the binaries write (header skipped, fields split on commas).
+///
+/// # Panics
+/// If the file cannot be read.
+pub fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
 /// Runs `cmd` with a hard `limit`; kills it and panics if it runs past the limit.
 pub fn run_bounded(mut cmd: Command, limit: Duration) -> Output {
     cmd.stdout(Stdio::piped()).stderr(Stdio::piped());

@@ -15,12 +15,11 @@
 //! per episode exactly, the same minimum separation within 5 cm.
 
 use std::collections::BTreeSet;
-use std::path::Path;
 use std::process::Command;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use starling_tests::{bin, fresh_dir, Proc};
+use starling_tests::{bin, csv_rows as csv, fresh_dir, Proc};
 
 const N: usize = 5;
 /// The rule-based flights' scenario.
@@ -194,15 +193,6 @@ fn fly(
         out,
         world_log: world.stderr(),
     }
-}
-
-fn csv(path: &Path) -> Vec<Vec<String>> {
-    std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect()
 }
 
 /// Ground truth from the vehicle simulator: per episode window, which drones entered the

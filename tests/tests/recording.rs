@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use starling_tests::{bin, fresh_dir, python, root, run_bounded};
+use starling_tests::{bin, csv_rows, fresh_dir, python, root, run_bounded};
 
 const LIMIT: Duration = Duration::from_secs(300);
 
@@ -20,15 +20,6 @@ fn trainer(args: &[&str]) -> (bool, String, String) {
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
-}
-
-fn csv_rows(path: &Path) -> Vec<Vec<String>> {
-    std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect()
 }
 
 /// `trainer eval --record` of 2 episodes of obstacles-5 (Vásárhelyi, seed 3), with its
