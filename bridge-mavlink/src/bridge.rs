@@ -30,7 +30,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context};
 use mav::mavlink::dialects::common::{MavLandedState, MavMessage, COMMAND_LONG_DATA};
 use mav::mavlink::error::MessageReadError;
-use mav::mavlink::MavConnection;
+use mav::mavlink::{MAVLinkMessageRaw, MavConnection};
 use mav::px4::flags;
 use nalgebra::UnitQuaternion;
 use wire::{
@@ -44,8 +44,9 @@ use zenoh::Wait;
 use crate::config::{load_signing_key, BridgeConfig};
 use crate::convert::{self, AttitudeNed, ClockOffset, Refusal, Target};
 use crate::handshake::{Action, CommandSpec, Handshake, Stream, Timing, VehicleView};
-use crate::link::{self, Conn};
+use crate::link::{self, Conn, Framer};
 use crate::stats::Stats;
+use crate::tlog::Tlog;
 
 /// Set once to stop every bridge of the process; `notify` wakes the main thread.
 pub struct Stop {
@@ -119,6 +120,11 @@ struct Shared {
     session: zenoh::Session,
     start: Instant,
     conn: Mutex<Option<Arc<Conn>>>,
+    /// Frames what the bridge sends; held while framing and writing, so that sequence
+    /// numbers, wire order and the log's order agree.
+    framer: Mutex<Framer>,
+    /// `--record FILE.tlog`.
+    tlog: Option<Tlog>,
     core: Mutex<Core>,
     stats: Mutex<Stats>,
     stop: Arc<Stop>,
@@ -167,15 +173,23 @@ impl Shared {
     }
 
     fn send(&self, msg: &MavMessage) -> bool {
-        match self.conn() {
-            Some(c) => match c.send(&link::header(self.cfg.system_id), msg) {
-                Ok(n) => n > 0,
-                Err(e) => {
-                    self.log(&format!("send failed: {e}"));
-                    false
+        let Some(c) = self.conn() else {
+            return false;
+        };
+        let framer = lock(&self.framer);
+        let raw = MAVLinkMessageRaw::V2(framer.frame(msg));
+        match c.send_raw(&raw) {
+            Ok(0) => false, // udpin before the autopilot's first datagram
+            Ok(_) => {
+                if let Some(t) = &self.tlog {
+                    t.frame(link::raw_bytes(&raw));
                 }
-            },
-            None => false,
+                true
+            }
+            Err(e) => {
+                self.log(&format!("send failed: {e}"));
+                false
+            }
         }
     }
 
@@ -319,12 +333,19 @@ impl Bridge {
             exit_when_landed: false,
         };
         let uav = cfg.uav;
+        let tlog = match &cfg.record {
+            Some(p) => Some(Tlog::create(p).with_context(|| format!("--record {}", p.display()))?),
+            None => None,
+        };
+        let framer = Mutex::new(Framer::new(cfg.system_id, key));
         let shared = Arc::new(Shared {
             cfg,
             keys: keys.clone(),
             session: session.clone(),
             start: Instant::now(),
             conn: Mutex::new(None),
+            framer,
+            tlog,
             core: Mutex::new(core),
             stats: Mutex::new(Stats::default()),
             stop,
@@ -407,6 +428,8 @@ impl Bridge {
 
     /// Waits up to `limit` for the threads to notice the stop (the receiver of a silent serial
     /// port may not; it is left to the process exit).
+    /// Then closes the telemetry log (`FILE.partial` renamed to `FILE`) and says on
+    /// stderr how many frames it holds.
     pub fn join(self, limit: Duration) {
         let t = Instant::now();
         for th in self.threads {
@@ -415,6 +438,15 @@ impl Bridge {
             }
             if th.is_finished() {
                 let _ = th.join();
+            }
+        }
+        if let Some(tl) = &self.shared.tlog {
+            match tl.finish() {
+                Ok(n) => self.shared.log(&format!(
+                    "recorded {n} MAVLink frames in {}",
+                    tl.path().display()
+                )),
+                Err(e) => self.shared.log(&format!("--record: {e}")),
             }
         }
     }
@@ -599,8 +631,16 @@ fn receive_loop(sh: &Shared, key: Option<[u8; 32]>) {
         *lock(&sh.conn) = Some(Arc::clone(&conn));
         let udp = sh.cfg.mavlink.starts_with("udp");
         while !sh.stop.is_set() {
-            match conn.recv() {
-                Ok((h, m)) => handle(sh, h.system_id, h.component_id, m, Instant::now()),
+            match conn.recv_raw() {
+                Ok(raw) => {
+                    let received = Instant::now();
+                    if let Some(t) = &sh.tlog {
+                        t.frame(link::raw_bytes(&raw));
+                    }
+                    if let Some((h, m)) = link::parse(&raw) {
+                        handle(sh, h.system_id, h.component_id, m, received);
+                    }
+                }
                 Err(MessageReadError::Io(e)) if link::is_timeout(&e) => {}
                 Err(MessageReadError::Io(e)) => {
                     if udp {
@@ -826,6 +866,9 @@ fn stream_loop(sh: &Shared) {
         if last_heartbeat.is_none_or(|t| now_i.duration_since(t) >= Duration::from_secs(1)) {
             sh.send(&link::heartbeat());
             last_heartbeat = Some(now_i);
+            if let Some(t) = &sh.tlog {
+                t.flush();
+            }
         }
         let now = sh.now();
         let mut c = lock(&sh.core);

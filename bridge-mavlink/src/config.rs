@@ -18,7 +18,8 @@
 //! takeoff_alt_m = 5.0
 //! arm = true
 //! # signing_key = "keys/uav1.key", cell_side_m, agent_hold_s, agent_land_s, rate_hz,
-//! # max_speed_m_s, system_id, link_timeout_s
+//! # max_speed_m_s, system_id, link_timeout_s, record = "uav1.tlog" (its own: never
+//! # taken from the command line)
 //! ```
 //!
 //! Unknown keys are errors that name the file and the key; so are out-of-range values,
@@ -113,6 +114,9 @@ pub struct BridgeConfig {
     pub system_id: u8,
     /// No autopilot heartbeat for this long = link lost, s.
     pub link_timeout_s: f64,
+    /// Record the link's raw MAVLink traffic in this telemetry log (`.tlog`; see
+    /// [`crate::tlog`]).
+    pub record: Option<PathBuf>,
 }
 
 /// Default MAVLink system id of the bridge: 245, the companion-computer id MAVSDK uses
@@ -138,6 +142,7 @@ impl Default for BridgeConfig {
             max_speed_m_s: 15.0,
             system_id: DEFAULT_SYSTEM_ID,
             link_timeout_s: 3.0,
+            record: None,
         }
     }
 }
@@ -239,6 +244,16 @@ impl BridgeConfig {
                 "must be ≥ 1.5 s (heartbeats come at 1 Hz)",
             ));
         }
+        if let Some(r) = &self.record {
+            if r.extension().and_then(|e| e.to_str()) != Some("tlog") {
+                return Err(invalid(
+                    src,
+                    "record",
+                    r.display(),
+                    "the bridge records its MAVLink traffic as a telemetry log: give a FILE.tlog (the swarm's MCAP comes from sim-server --record)",
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -260,6 +275,7 @@ struct VehicleEntry {
     max_speed_m_s: Option<f64>,
     system_id: Option<u8>,
     link_timeout_s: Option<f64>,
+    record: Option<PathBuf>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -305,6 +321,8 @@ pub fn parse_vehicles(
             max_speed_m_s: e.max_speed_m_s.unwrap_or(d.max_speed_m_s),
             system_id: e.system_id.unwrap_or(d.system_id),
             link_timeout_s: e.link_timeout_s.unwrap_or(d.link_timeout_s),
+            // Each vehicle its own log: never the command line's.
+            record: e.record,
         };
         let src = format!("{path} (vehicle {i})");
         c.validate(&src)?;
@@ -313,6 +331,11 @@ pub fn parse_vehicles(
         }
         if out.iter().any(|o| o.mavlink == c.mavlink) {
             return Err(invalid(&src, "mavlink", &c.mavlink, "appears twice"));
+        }
+        if let Some(r) = &c.record {
+            if out.iter().any(|o| o.record.as_ref() == Some(r)) {
+                return Err(invalid(&src, "record", r.display(), "appears twice"));
+            }
         }
         out.push(c);
     }
@@ -377,6 +400,15 @@ arm = true
         assert_eq!(v[1].origin_enu_m, [4.0, -2.0, 0.5]);
         assert_eq!(v[1].autopilot, Autopilot::Ardupilot);
         assert_eq!((v[1].rate_hz, v[1].arm), (30.0, true));
+        // A log is per vehicle, never inherited from the command line.
+        let d = BridgeConfig {
+            record: Some("cli.tlog".into()),
+            ..BridgeConfig::default()
+        };
+        let text = TWO.replace("arm = true", "arm = true\nrecord = \"logs/uav1.tlog\"");
+        let v = parse_vehicles(&text, "v.toml", &d).unwrap();
+        assert_eq!(v[0].record, None);
+        assert_eq!(v[1].record, Some(PathBuf::from("logs/uav1.tlog")));
     }
 
     #[test]
@@ -398,6 +430,15 @@ arm = true
             (format!("{TWO}\n[extra]\nx = 1\n"), "extra"),
             ("vehicle = []".to_string(), "at least one"),
             (TWO.replace("uav = 1\n", ""), "uav"),
+            (
+                TWO.replace("arm = true", "arm = true\nrecord = \"uav1.mcap\""),
+                "FILE.tlog",
+            ),
+            (
+                TWO.replace("uav = 0\n", "uav = 0\nrecord = \"a.tlog\"\n")
+                    .replace("arm = true", "arm = true\nrecord = \"a.tlog\""),
+                "record",
+            ),
         ];
         for (text, needle) in cases {
             let e = parse_vehicles(&text, "cfg/v.toml", &d)

@@ -39,3 +39,4 @@ pub mod convert;
 pub mod handshake;
 pub mod link;
 pub mod stats;
+pub mod tlog;

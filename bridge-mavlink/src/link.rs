@@ -12,14 +12,16 @@
 //! unsigned or wrongly signed frames are dropped by the reader (`allow_unsigned = false`).
 
 use std::io;
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::Duration;
 
 use mav::mavlink::dialects::common::{
     MavAutopilot, MavComponent, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
 };
 use mav::mavlink::{
-    Connectable, Connection, ConnectionAddress, MavConnection, MavHeader, MavlinkVersion,
-    SigningConfig,
+    consts, write_v2_msg_signed, Connectable, Connection, ConnectionAddress, MAVLinkMessageRaw,
+    MAVLinkV2MessageRaw, MavConnection, MavHeader, MavlinkVersion, Message, SigningConfig,
+    SigningData,
 };
 
 /// Signing link id of the bridge's frames.
@@ -51,6 +53,76 @@ pub fn open(address: &str, key: Option<[u8; 32]>) -> io::Result<Conn> {
         conn.setup_signing(Some(SigningConfig::new(key, SIGNING_LINK_ID, true, false)));
     }
     Ok(conn)
+}
+
+/// The bridge's outgoing frames, built here rather than by the connection so that the
+/// exact bytes on the wire can also go to the telemetry log: MAVLink 2, the bridge's
+/// system id and component [`COMPONENT_ID`], one sequence counter for the link, signed
+/// with link id [`SIGNING_LINK_ID`] when a key is given (the connection's own signing
+/// then only checks what comes in).
+pub struct Framer {
+    system_id: u8,
+    sequence: AtomicU8,
+    signing: Option<SigningData>,
+}
+
+impl Framer {
+    /// Frames from `system_id`, signed with `key` if given.
+    pub fn new(system_id: u8, key: Option<[u8; 32]>) -> Framer {
+        Framer {
+            system_id,
+            sequence: AtomicU8::new(0),
+            signing: key.map(|k| {
+                SigningData::from_config(SigningConfig::new(k, SIGNING_LINK_ID, true, false))
+            }),
+        }
+    }
+
+    /// `msg` as the next frame.
+    pub fn frame(&self, msg: &MavMessage) -> MAVLinkV2MessageRaw {
+        let header = MavHeader {
+            sequence: self.sequence.fetch_add(1, Ordering::Relaxed),
+            ..header(self.system_id)
+        };
+        let mut buf = [0u8; consts::MAX_FRAME_SIZE];
+        let mut w = io::Cursor::new(&mut buf[..]);
+        // A frame always fits MAX_FRAME_SIZE, so writing into the buffer cannot fail.
+        let _ = write_v2_msg_signed(&mut w, header, msg, self.signing.as_ref());
+        MAVLinkV2MessageRaw::from_bytes_unparsed(buf)
+    }
+}
+
+/// A received raw frame's header and message (`None`: a message id or payload the common
+/// dialect does not parse).
+pub fn parse(raw: &MAVLinkMessageRaw) -> Option<(MavHeader, MavMessage)> {
+    let (version, header) = match raw {
+        MAVLinkMessageRaw::V1(r) => (
+            MavlinkVersion::V1,
+            MavHeader {
+                system_id: u32::from(r.system_id()),
+                component_id: r.component_id(),
+                sequence: r.sequence(),
+            },
+        ),
+        MAVLinkMessageRaw::V2(r) => (
+            MavlinkVersion::V2,
+            MavHeader {
+                system_id: r.system_id(),
+                component_id: r.component_id(),
+                sequence: r.sequence(),
+            },
+        ),
+    };
+    let m = MavMessage::parse(version, raw.message_id(), raw.payload()).ok()?;
+    Some((header, m))
+}
+
+/// A raw frame's bytes as on the wire.
+pub fn raw_bytes(raw: &MAVLinkMessageRaw) -> &[u8] {
+    match raw {
+        MAVLinkMessageRaw::V1(r) => r.raw_bytes(),
+        MAVLinkMessageRaw::V2(r) => r.raw_bytes(),
+    }
 }
 
 /// The header of every frame the bridge sends.
@@ -109,6 +181,41 @@ mod tests {
         };
         assert!(is_autopilot_heartbeat(1, &px4));
         assert!(!is_autopilot_heartbeat(191, &px4));
+    }
+
+    /// The framer's bytes are MAVLink 2 frames that rust-mavlink's reader takes back,
+    /// with one sequence per link; signed ones pass only the right key.
+    #[test]
+    fn framer_frames_read_back_with_sequence_and_signature() {
+        let port = wire::free_udp_ports(1);
+        let key = [9u8; 32];
+        let rx = open(&format!("udpin:127.0.0.1:{port}"), Some(key)).unwrap();
+        let tx = open(&format!("udpout:127.0.0.1:{port}"), None).unwrap();
+        let f = Framer::new(42, Some(key));
+        let hb = heartbeat();
+        let a = f.frame(&hb);
+        let b = f.frame(&hb);
+        assert_eq!((a.sequence(), b.sequence()), (0, 1));
+        assert_eq!((a.system_id(), a.component_id()), (42, COMPONENT_ID));
+        // 10 header + 9 payload + 2 checksum + 13 signature.
+        assert_eq!(a.raw_bytes().len(), 10 + 9 + 2 + 13);
+        assert_eq!(a.raw_bytes()[0], 0xFD);
+        tx.send_raw(&MAVLinkMessageRaw::V2(a)).unwrap();
+        let unsigned = Framer::new(43, None).frame(&hb);
+        assert_eq!(unsigned.raw_bytes().len(), 10 + 9 + 2);
+        tx.send_raw(&MAVLinkMessageRaw::V2(unsigned)).unwrap();
+        tx.send_raw(&MAVLinkMessageRaw::V2(b)).unwrap();
+        let got = rx.recv_raw().unwrap();
+        let (h, m) = parse(&got).unwrap();
+        assert_eq!((h.system_id, h.sequence), (42, 0));
+        assert_eq!(m, hb);
+        assert_eq!(raw_bytes(&got), a.raw_bytes());
+        let (h, _) = parse(&rx.recv_raw().unwrap()).unwrap();
+        assert_eq!(
+            (h.system_id, h.sequence),
+            (42, 1),
+            "the unsigned frame was dropped"
+        );
     }
 
     /// Two connections on loopback: V2 frames pass; with signing, only the right key passes.

@@ -6,6 +6,7 @@
 //!     [--takeoff-alt M] [--signing-key FILE] [--zenoh-config FILE | --connect EP ... | --listen EP ...]
 //!     [--arm] [--origin-enu X,Y,Z] [--cell-side M] [--agent-hold-s S] [--agent-land-s S]
 //!     [--rate-hz HZ] [--max-speed-m-s V] [--system-id N] [--link-timeout-s S]
+//!     [--record FILE.tlog]
 //! bridge-mavlink --vehicles FILE [same options as defaults for every vehicle]
 //! bridge-mavlink command arm|takeoff|start|hold|land --swarm NAME [--uav I] [--connect EP]
 //! bridge-mavlink bench [--duration-s S] [--state-hz HZ] [--rate-hz HZ]
@@ -135,6 +136,10 @@ struct RunArgs {
     /// No autopilot heartbeat for this long = link lost, s.
     #[arg(long, default_value_t = 3.0)]
     link_timeout_s: f64,
+    /// Record the link's raw MAVLink traffic, both directions, in this telemetry log
+    /// (FILE.tlog, as MAVProxy writes it; with --vehicles: each vehicle's `record` key).
+    #[arg(long, conflicts_with = "vehicles")]
+    record: Option<PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -192,6 +197,7 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
         max_speed_m_s: a.max_speed_m_s,
         system_id: a.system_id,
         link_timeout_s: a.link_timeout_s,
+        record: a.record.clone(),
     };
     let configs = match &a.vehicles {
         Some(path) => config::load_vehicles(path, &defaults)?,

@@ -96,6 +96,13 @@ pub struct ShieldConfig {
     /// The approach speed allowed is this gain times the room left to the margin (1/s).
     #[serde(default = "default_guard_gain")]
     pub gain_per_s: f64,
+    /// The vehicle's velocity response time τ (s): the room left is first reduced by the
+    /// distance the drone still covers at its current approach speed while its velocity
+    /// follows the setpoint (τ times that speed). 0 (the default): a vehicle that follows
+    /// its setpoint at once. Set it to the autopilot's velocity-loop time constant plus
+    /// the link's delay for real vehicles (see [`crate::controllers::Shield`]).
+    #[serde(default)]
+    pub response_time_s: f64,
 }
 
 fn default_physics_hz() -> u32 {
@@ -694,6 +701,7 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
             }
         }
         ck.range("shield.gain_per_s", sh.gain_per_s, 0.01, 100.0)?;
+        ck.range("shield.response_time_s", sh.response_time_s, 0.0, 5.0)?;
     }
 
     for (i, o) in c.obstacles.fixed.iter().enumerate() {

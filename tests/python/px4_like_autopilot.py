@@ -20,6 +20,8 @@ Independent of the Rust code: written from PX4's documented and observed behavio
   COMMAND_LONG also the result it answered. Frames failing signature checks are recorded as
   {"msg": "BAD_SIGNATURE"}.
 - --silent-at S --silent-for D: sends nothing from S to S + D seconds (link loss).
+- --sent-out FILE: also records every frame it sends, in order, as one JSON line
+  (`msg`, `seq`), to check the bridge's telemetry log against.
 - Prints READY on stderr once its socket is open.
 """
 
@@ -52,6 +54,7 @@ def main():
     ap.add_argument("--yaw-deg", type=float, default=0.0, help="yaw (NED, clockwise from north)")
     ap.add_argument("--silent-at", type=float, default=-1.0)
     ap.add_argument("--silent-for", type=float, default=0.0)
+    ap.add_argument("--sent-out", help="record every frame sent here (JSON lines)")
     a = ap.parse_args()
 
     conn = mavutil.mavlink_connection(
@@ -62,6 +65,11 @@ def main():
             key = f.read()
         conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None, link_id=7)
     out = open(a.out, "w", buffering=1)
+    if a.sent_out:
+        sent = open(a.sent_out, "w", buffering=1)
+        conn.mav.set_send_callback(
+            lambda m: sent.write(json.dumps({"msg": m.get_type(), "seq": m.get_seq()}) + "\n")
+        )
     print("READY", file=sys.stderr, flush=True)
 
     pos = [float(x) for x in a.start_ned.split(",")]
@@ -165,6 +173,7 @@ def main():
             d = m.to_dict()
             d["msg"] = kind
             d["src_sys"], d["src_comp"] = src_sys, src_comp
+            d["seq"] = m.get_seq()
             d["signed"] = bool(getattr(m, "_signed", False))
             if silent:
                 d["during_silence"] = True

@@ -619,11 +619,23 @@ fn signing_right_key_flies_wrong_key_is_ignored() {
     );
 
     let (p0, p1) = (wire::free_udp_ports(1), wire::free_udp_ports(1));
+    let (good_sent, tlog0, tlog1) = (
+        dir.join("ap-good-sent.jsonl"),
+        dir.join("uav0.tlog"),
+        dir.join("uav1.tlog"),
+    );
     let (_a0, good_log) = autopilot(
         &dir,
         "ap-good",
         p0,
-        &["--signing-key", &s(&k1), "--start-ned", "0,0,-6"],
+        &[
+            "--signing-key",
+            &s(&k1),
+            "--start-ned",
+            "0,0,-6",
+            "--sent-out",
+            &s(&good_sent),
+        ],
     );
     let (_a1, bad_log) = autopilot(
         &dir,
@@ -635,8 +647,10 @@ fn signing_right_key_flies_wrong_key_is_ignored() {
     std::fs::write(
         &vehicles,
         format!(
-            "[[vehicle]]\nuav = 0\nmavlink = \"udpin:127.0.0.1:{p0}\"\n\n\
-             [[vehicle]]\nuav = 1\nmavlink = \"udpin:127.0.0.1:{p1}\"\n"
+            "[[vehicle]]\nuav = 0\nmavlink = \"udpin:127.0.0.1:{p0}\"\nrecord = {:?}\n\n\
+             [[vehicle]]\nuav = 1\nmavlink = \"udpin:127.0.0.1:{p1}\"\nrecord = {:?}\n",
+            s(&tlog0),
+            s(&tlog1)
         ),
     )
     .expect("vehicles file");
@@ -721,6 +735,97 @@ fn signing_right_key_flies_wrong_key_is_ignored() {
         "{}",
         br.stderr()
     );
+
+    // The telemetry logs, read by pymavlink's own tlog reader, which verifies every
+    // signature with the right key.
+    let t_end = unix_now();
+    let log0 = read_tlog(&tlog0, Some(&k1));
+    assert!(!log0.is_empty() && of(&log0, "BAD_DATA").is_empty());
+    assert!(
+        log0.iter().all(|r| r["signed"] == true),
+        "an unsigned frame"
+    );
+    let stamps: Vec<f64> = log0.iter().map(|r| f(r, "t")).collect();
+    assert!(
+        stamps.windows(2).all(|w| w[0] <= w[1]),
+        "stamps out of order"
+    );
+    assert!(t_start - 1.0 <= stamps[0] && stamps[stamps.len() - 1] <= t_end);
+    let key = |r: &Value| {
+        (
+            r["msg"].as_str().unwrap_or("").to_owned(),
+            r["seq"].as_u64(),
+        )
+    };
+    // What the bridge sent is exactly what the autopilot received from it, in order.
+    let logged_sent: Vec<_> = log0
+        .iter()
+        .filter(|r| r["src_sys"].as_u64() == Some(245))
+        .map(key)
+        .collect();
+    // (Read again: the autopilot may have taken the last frames after the first read.)
+    let received: Vec<_> = records(&good_log)
+        .iter()
+        .filter(|r| r["src_sys"].as_u64() == Some(245))
+        .map(key)
+        .collect();
+    assert!(received.len() > 30);
+    assert_eq!(logged_sent, received, "the log's bridge frames");
+    // What the bridge received is a contiguous run of what the autopilot sent (it sent
+    // before the bridge listened and after it stopped).
+    let logged_received: Vec<_> = log0
+        .iter()
+        .filter(|r| r["src_sys"].as_u64() == Some(1))
+        .map(key)
+        .collect();
+    let sent: Vec<_> = records(&good_sent).iter().map(key).collect();
+    assert!(logged_received.len() > 100, "{}", logged_received.len());
+    assert!(
+        sent.windows(logged_received.len())
+            .any(|w| w == logged_received.as_slice()),
+        "the log's autopilot frames are not a run of the {} it sent",
+        sent.len()
+    );
+    for m in [
+        "HEARTBEAT",
+        "ATTITUDE_QUATERNION",
+        "LOCAL_POSITION_NED",
+        "COMMAND_ACK",
+    ] {
+        assert!(logged_received.iter().any(|(k, _)| k == m), "no {m} logged");
+    }
+    // Wrong key: every frame from that autopilot was dropped, so none is logged; what the
+    // bridge sent it (heartbeats) is, one for each bad signature it counted.
+    let log1 = read_tlog(&tlog1, None);
+    assert!(log1.iter().all(|r| r["src_sys"].as_u64() == Some(245)));
+    assert_eq!(of(&log1, "HEARTBEAT").len(), log1.len());
+    let n_bad = of(&records(&bad_log), "BAD_SIGNATURE").len();
+    assert_eq!(log1.len(), n_bad, "one logged heartbeat per bad signature");
+    assert!(br.stderr().contains(&format!(
+        "recorded {} MAVLink frames in {}",
+        log0.len(),
+        tlog0.display()
+    )));
+}
+
+/// A telemetry log as pymavlink reads it (`tests/python/read_tlog.py`): one record a frame.
+fn read_tlog(path: &Path, key: Option<&Path>) -> Vec<Value> {
+    assert!(path.exists(), "no {}", path.display());
+    let mut c = Command::new(python(&["pymavlink"]));
+    c.arg(root().join("tests/python/read_tlog.py")).arg(path);
+    if let Some(k) = key {
+        c.arg("--signing-key").arg(k);
+    }
+    let out = run_bounded(c, LIMIT);
+    assert!(
+        out.status.success(),
+        "read_tlog.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
 }
 
 /// Heartbeats stop: LinkLost, streaming stops; after the relink the old agent setpoint is

@@ -13,7 +13,18 @@
 //!   Each drone of a pair applies it, so the pair brakes from both sides.
 //!
 //! A drone may approach at γ times the room left, so it slows to a stop at the margin,
-//! and from inside it is sent back out. Motion across each direction (sliding round an
+//! and from inside it is sent back out.
+//!
+//! **The vehicle's lag** (`response_time_s` = τ). A vehicle whose velocity follows its
+//! setpoint as a first-order lag with time constant τ (an autopilot's velocity loop,
+//! plus the link's delay) overruns that bound: with room x, `τẍ + ẋ + γx = 0`
+//! oscillates when γτ > 1/4 and crosses the margin. So the room is first reduced by
+//! the distance covered at the current approach speed during τ: with `a = v_obs·u`
+//! the drone's own observed velocity towards the hit (or its closing speed on the
+//! neighbour), the bound is `γ·(room − τ·max(a, 0))`. The closed loop is then
+//! `τẍ + (1 + γτ)ẋ + γx = (τs + 1)(s + γ)·x = 0`: two real poles, −1/τ and −γ, for
+//! every γ and τ, so an approach no faster than γ times the room decays to the margin
+//! without crossing it. τ = 0 is the bound above. Motion across each direction (sliding round an
 //! obstacle or a neighbour) is untouched, and a setpoint within every bound passes
 //! unchanged. Like the guard it works from what the drone observes (its own scan and the
 //! neighbour messages it heard, with the noise, dropout, loss and delay of `[realism]`
@@ -54,6 +65,8 @@ pub struct Shield {
     pub neighbour_margin_m: Option<f64>,
     /// Gain γ (1/s).
     pub gain_per_s: f64,
+    /// The vehicle's velocity response time τ (s).
+    pub response_time_s: f64,
 }
 
 /// Removes from `v` its excess over `bound` along the unit vector `u`.
@@ -81,12 +94,16 @@ impl Shield {
             separation_m: c.reward.d_min_separation_m,
             neighbour_margin_m: sh.neighbour_margin_m,
             gain_per_s: sh.gain_per_s,
+            response_time_s: sh.response_time_s,
         })
     }
 
     /// One pass over the bounds of a drone that observes `o`.
     fn project(&self, o: &Observation, v: &mut Vector3<f64>) {
         let g = self.gain_per_s;
+        let tau = self.response_time_s;
+        // The distance still covered at approach speed `a` while the velocity follows.
+        let lead = |a: f64| if a > 0.0 { tau * a } else { 0.0 };
         if let Some(m) = self.obstacle_margin_m {
             let rays = o.rays_m.len();
             for (k, &d) in o.rays_m.iter().enumerate() {
@@ -94,7 +111,9 @@ impl Shield {
                     continue; // nothing within range (or a NaN from a broken sensor)
                 }
                 let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
-                bound_along(v, &Vector3::new(c, s, 0.0), g * (d - self.radius_m - m));
+                let u = Vector3::new(c, s, 0.0);
+                let room = d - self.radius_m - m - lead(o.velocity_enu.dot(&u));
+                bound_along(v, &u, g * room);
             }
         }
         if let Some(m) = self.neighbour_margin_m {
@@ -104,7 +123,10 @@ impl Shield {
                 }
                 let u = n.rel_position_enu / n.distance_m;
                 let theirs = (o.velocity_enu + n.rel_velocity_enu).dot(&u);
-                bound_along(v, &u, theirs + g * (n.distance_m - self.separation_m - m));
+                // Closing speed now: ours towards them minus theirs.
+                let closing = o.velocity_enu.dot(&u) - theirs;
+                let room = n.distance_m - self.separation_m - m - lead(closing);
+                bound_along(v, &u, theirs + g * room);
             }
         }
     }
@@ -207,6 +229,7 @@ mod tests {
             separation_m: 1.0,
             neighbour_margin_m: Some(0.5),
             gain_per_s: 1.0,
+            response_time_s: 0.0,
         }
     }
 
@@ -340,6 +363,106 @@ mod tests {
         };
         let v = Vector3::new(3.0, 0.0, 2.0);
         close(f.apply(&o, v), v);
+    }
+
+    #[test]
+    fn the_response_time_takes_the_distance_covered_while_braking_off_the_room() {
+        use crate::obs::NeighbourObs;
+        let mut sh = shield();
+        sh.response_time_s = 0.5;
+        let f = SafetyFilter {
+            corridor: None,
+            shield: Some(sh),
+        };
+        // Yaw 45°: ray 2 looks north; a hit at 2.8 m leaves 2.0 m. Flying north at
+        // 1 m/s, τ 0.5 s: 0.5 m of it is spent braking, so 1.5 m/s allowed.
+        let mut o = seeing([6.0, 6.0, 2.8, 6.0], std::f64::consts::FRAC_PI_4);
+        o.velocity_enu = Vector3::new(0.0, 1.0, 0.0);
+        close(
+            f.apply(&o, Vector3::new(1.0, 3.0, 0.0)),
+            Vector3::new(1.0, 1.5, 0.0),
+        );
+        // Flying away from it (south) spends nothing: 2.0 m/s, as with τ = 0.
+        o.velocity_enu = Vector3::new(0.0, -1.0, 0.0);
+        close(
+            f.apply(&o, Vector3::new(1.0, 3.0, 0.0)),
+            Vector3::new(1.0, 2.0, 0.0),
+        );
+        // A neighbour 3 m east flies west at 0.5 m/s while we fly east at 1 m/s:
+        // closing at 1.5 m/s, room 3 − 1 − 0.5 − 0.5·1.5 = 0.75 m, so
+        // (v − v_j)·u ≤ 0.75 with v_j·u = −0.5: v·u ≤ 0.25.
+        let mut o = seeing([6.0; 4], 0.0);
+        o.velocity_enu = Vector3::new(1.0, 0.0, 0.0);
+        o.neighbours.push(NeighbourObs {
+            id: 7,
+            rel_position_enu: Vector3::new(3.0, 0.0, 0.0),
+            rel_velocity_enu: Vector3::new(-1.5, 0.0, 0.0),
+            distance_m: 3.0,
+        });
+        close(
+            f.apply(&o, Vector3::new(3.0, 1.0, 0.0)),
+            Vector3::new(0.25, 1.0, 0.0),
+        );
+    }
+
+    /// A vehicle whose velocity follows the shielded setpoint as a first-order lag with
+    /// time constant `lag_s` flies east at a wall (ray 2 looks east at yaw −45°), from
+    /// `room0` metres of room at `v0`, commanded 3 m/s throughout. Returns the room
+    /// (distance to the margin) every `dt` for `seconds` (explicit Euler).
+    fn approach(response_time_s: f64, lag_s: f64, room0: f64, v0: f64) -> Vec<f64> {
+        let mut sh = shield();
+        sh.gain_per_s = 2.0;
+        sh.response_time_s = response_time_s;
+        let f = SafetyFilter {
+            corridor: None,
+            shield: Some(sh),
+        };
+        let (dt, margin) = (1e-4, 0.3 + 0.5);
+        let (mut room, mut v) = (room0, v0);
+        let mut o = seeing([6.0; 4], -std::f64::consts::FRAC_PI_4);
+        let mut out = Vec::new();
+        for _ in 0..40_000 {
+            o.rays_m[2] = room + margin;
+            o.velocity_enu = Vector3::new(v, 0.0, 0.0);
+            let cmd = f.apply(&o, Vector3::new(3.0, 0.0, 0.0)).x;
+            v += (cmd - v) * dt / lag_s;
+            room -= v * dt;
+            out.push(room);
+        }
+        out
+    }
+
+    #[test]
+    fn with_the_lag_taken_off_a_lagging_vehicle_stops_at_the_margin_without_it_overshoots() {
+        // γ 2/s, lag 0.5 s: γτ = 1 > 1/4. From 1 m of room at 1 m/s (the bound active
+        // from the start: 2·(1 − 0.5·1) = 1 ≤ 3) the closed loop is linear.
+        let dt = 1e-4;
+        let t = |k: usize| (k + 1) as f64 * dt;
+        // τ = 0: 0.5ẍ + ẋ + 2x = 0, x(0) = 1, ẋ(0) = −1: x = e^(−t)·cos(√3·t), which
+        // crosses the margin at t = π/(2√3) = 0.907 s and dips to −0.19 m at t = 5π/(6√3).
+        let plain = approach(0.0, 0.5, 1.0, 1.0);
+        for (k, &x) in plain.iter().enumerate().step_by(1000) {
+            let want = (-t(k)).exp() * (3f64.sqrt() * t(k)).cos();
+            assert!((x - want).abs() < 2e-3, "t {}: {x} vs {want}", t(k));
+        }
+        let lowest = plain.iter().copied().fold(f64::MAX, f64::min);
+        assert!(lowest < -0.1, "a lagging vehicle overshoots: {lowest}");
+        // τ = lag: (0.5s + 1)(s + 2)·x = 0, a double pole at −2:
+        // x = (1 + (2·1 − 1)·t)·e^(−2t) = (1 + t)·e^(−2t), never below the margin.
+        let lagged = approach(0.5, 0.5, 1.0, 1.0);
+        for (k, &x) in lagged.iter().enumerate().step_by(1000) {
+            let want = (1.0 + t(k)) * (-2.0 * t(k)).exp();
+            assert!((x - want).abs() < 2e-3, "t {}: {x} vs {want}", t(k));
+        }
+        assert!(lagged.iter().all(|&x| x > 0.0));
+        // From full speed as the wall enters the scan (5 m of room, 3 m/s), the same.
+        let lowest = |v: &[f64]| v.iter().copied().fold(f64::MAX, f64::min);
+        assert!(lowest(&approach(0.0, 0.5, 5.0, 3.0)) < 0.0);
+        assert!(lowest(&approach(0.5, 0.5, 5.0, 3.0)) > 0.0);
+        // An over-estimated lag costs speed, not safety; an under-estimated one (half)
+        // still keeps the vehicle out of the collision radius (0.5 m of margin).
+        assert!(lowest(&approach(1.0, 0.5, 5.0, 3.0)) > 0.0);
+        assert!(lowest(&approach(0.25, 0.5, 5.0, 3.0)) > -0.5);
     }
 
     #[test]
