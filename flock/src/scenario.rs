@@ -103,6 +103,11 @@ pub struct ShieldConfig {
     /// the link's delay for real vehicles (see [`crate::controllers::Shield`]).
     #[serde(default)]
     pub response_time_s: f64,
+    /// How long (s) a drone remembers obstacle hits that left its field of view, to
+    /// keep bounding its setpoint by them (0, the default: no memory; see
+    /// [`crate::controllers::Shield`]).
+    #[serde(default)]
+    pub memory_s: f64,
 }
 
 fn default_physics_hz() -> u32 {
@@ -702,6 +707,7 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         }
         ck.range("shield.gain_per_s", sh.gain_per_s, 0.01, 100.0)?;
         ck.range("shield.response_time_s", sh.response_time_s, 0.0, 5.0)?;
+        ck.range("shield.memory_s", sh.memory_s, 0.0, 10.0)?;
     }
 
     for (i, o) in c.obstacles.fixed.iter().enumerate() {

@@ -108,8 +108,15 @@ fn shield_keys_are_checked_and_travel_in_the_mission_text() {
     assert!(e.contains("shield.obstacle_margin_m"), "{e}");
     let e = err("[shield]\nneighbour_margin_m = 0.3\ngain_per_s = 0.0\n");
     assert!(e.contains("shield.gain_per_s"), "{e}");
+    let e = err("[shield]\nobstacle_margin_m = 0.3\nresponse_time_s = -0.1\n");
+    assert!(e.contains("shield.response_time_s"), "{e}");
+    let e = err("[shield]\nobstacle_margin_m = 0.3\nmemory_s = 11.0\n");
+    assert!(e.contains("shield.memory_s"), "{e}");
     // Mission text: the agents rebuild the same filter from it.
-    let s = open5("[shield]\nobstacle_margin_m = 0.4\nneighbour_margin_m = 0.2\n").expect("ok");
+    let s = open5(
+        "[shield]\nobstacle_margin_m = 0.4\nneighbour_margin_m = 0.2\nresponse_time_s = 0.5\nmemory_s = 10.0\n",
+    )
+    .expect("ok");
     let (text, af) = s.to_toml();
     let back = Scenario::parse_with_airframe(&text, &af, Path::new("<mission>")).expect("parses");
     assert_eq!(back.config.shield, s.config.shield);

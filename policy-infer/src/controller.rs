@@ -15,7 +15,7 @@
 
 use std::path::Path;
 
-use flock::controllers::{Action, Controller, SafetyFilter};
+use flock::controllers::{Action, Controller, SafetyFilter, ShieldMemory};
 use flock::obs::{ObsLayout, Observation};
 use flock::scenario::Scenario;
 use nalgebra::Vector3;
@@ -38,6 +38,8 @@ pub struct PolicyController {
     /// The scenario's safety filter (corridor guard, shield), applied to every
     /// tick's setpoint.
     safety: Option<SafetyFilter>,
+    /// Each drone's shield memory (this controller flies one episode).
+    memory: Vec<ShieldMemory>,
     /// Per drone id: ticks left on the held decision, and the decision.
     held: Vec<(u32, Action)>,
     raw: Vec<f32>,
@@ -76,6 +78,7 @@ impl PolicyController {
             repeat: ck.meta.action_repeat.max(1),
             smoothing: ck.meta.action_smoothing.clamp(0.0, 0.99),
             safety: SafetyFilter::of(scenario),
+            memory: Vec::new(),
             held: Vec::new(),
             raw: vec![0.0; layout.len()],
             norm: vec![0.0; layout.len()],
@@ -131,7 +134,10 @@ impl Controller for PolicyController {
             self.held[o.id].0 -= 1;
             *a = self.held[o.id].1;
             if let Some(g) = &self.safety {
-                a.velocity_enu = g.apply(o, a.velocity_enu);
+                if self.memory.len() <= o.id {
+                    self.memory.resize(o.id + 1, ShieldMemory::default());
+                }
+                a.velocity_enu = g.apply_remembering(o, &mut self.memory[o.id], a.velocity_enu);
             }
         }
     }

@@ -13,7 +13,7 @@
 //! | `/tf` | `foxglove.FrameTransforms` | with `/drones`: `world` → `drone_i` |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
-//! | `/starling/input` | `starling.TickInput` | every tick: the exact states the model's detection ran on, and the drones taken out by a failsafe before it |
+//! | `/starling/input` | `starling.TickInput` | every tick: the exact states the model's detection ran on, the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
 //! | `/starling/metrics` | `starling.EpisodeMetrics` | each episode's end: the metrics the run reported |
 //!
 //! A metadata record `starling` holds the scenario and airframe TOML, the controller,
@@ -29,6 +29,9 @@
 //!
 //! The file is written as `FILE.mcap.partial` and renamed when finished: a run that
 //! dies leaves no truncated file under the name asked for.
+//!
+//! [`live`] serves the same messages, as they are made, over the Foxglove WebSocket
+//! protocol (`sim-server --foxglove`), with or without a file.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -46,6 +49,7 @@ use flock::world::{Obstacle, World};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 
+pub mod live;
 mod schemas;
 
 /// Foxglove's message types as plain structs: the per-tick channels serialise these
@@ -291,6 +295,10 @@ pub struct EpisodeRec {
     every: u64,
     events_seen: usize,
     msgs: Vec<(Topic, u64, Vec<u8>)>,
+    /// `--foxglove`: every message also goes out live.
+    live: Option<live::Live>,
+    /// Whether the messages are kept for the file (`false`: live only).
+    drop_after_live: bool,
 }
 
 fn stamp(ns: u64) -> Value {
@@ -349,6 +357,9 @@ struct TickInput<'a> {
     episode: usize,
     tick: u64,
     failsafe: &'a [usize],
+    /// Drones that landed (touched down) before the step, not by a failsafe.
+    #[serde(skip_serializing_if = "<[usize]>::is_empty")]
+    landed: &'a [usize],
     states: Vec<Option<StateRec>>,
 }
 
@@ -506,10 +517,28 @@ impl EpisodeRec {
         }
     }
 
+    /// Also sends every message to `live` as it is made; with `keep` false nothing is
+    /// kept for a file (a live view without `--record`).
+    pub fn with_live(mut self, live: Option<live::Live>, keep: bool) -> Self {
+        self.drop_after_live = live.is_some() && !keep;
+        self.live = live;
+        self
+    }
+
+    /// One message: to the live view, and kept for the file.
+    fn emit(&mut self, topic: Topic, t: u64, bytes: Vec<u8>) {
+        if let Some(l) = &self.live {
+            l.publish(topic, t, &bytes);
+        }
+        if !self.drop_after_live {
+            self.msgs.push((topic, t, bytes));
+        }
+    }
+
     fn push(&mut self, topic: Topic, t: u64, v: &Value) {
         // A Value always serialises.
         let bytes = serde_json::to_vec(v).unwrap_or_default();
-        self.msgs.push((topic, t, bytes));
+        self.emit(topic, t, bytes);
     }
 
     /// The episode's start, after the environment was made (and, for external
@@ -534,12 +563,14 @@ impl EpisodeRec {
 
     /// One tick, after the environment stepped: `observed` are the states it stepped
     /// on (`None`: the model's own physics, all of `env.states()`), `failsafe` the
-    /// drones taken out before the step, `setpoints` the velocities commanded.
+    /// drones taken out by a failsafe before the step, `landed` those that touched
+    /// down before it (a landing autopilot), `setpoints` the velocities commanded.
     pub fn tick(
         &mut self,
         env: &Env,
         observed: Option<&[Option<QuadState>]>,
         failsafe: &[usize],
+        landed: &[usize],
         setpoints: Option<&[Vector3<f64>]>,
     ) {
         let k = env.tick();
@@ -552,11 +583,12 @@ impl EpisodeRec {
             episode: self.episode,
             tick: k,
             failsafe,
+            landed,
             states,
         };
         // Plain data always serialises.
         let bytes = serde_json::to_vec(&input).unwrap_or_default();
-        self.msgs.push((Topic::Input, t, bytes));
+        self.emit(Topic::Input, t, bytes);
         if k % self.every == 0 || env.done() {
             self.visuals(env, setpoints, t);
         } else {
@@ -644,13 +676,13 @@ impl EpisodeRec {
         }
         // Plain data always serialises.
         let tf = serde_json::to_vec(&FrameTransforms { transforms }).unwrap_or_default();
-        self.msgs.push((Topic::Tf, t, tf));
+        self.emit(Topic::Tf, t, tf);
         let scene = serde_json::to_vec(&SceneUpdate {
             deletions: [],
             entities,
         })
         .unwrap_or_default();
-        self.msgs.push((Topic::Drones, t, scene));
+        self.emit(Topic::Drones, t, scene);
         self.events(env, t);
     }
 
@@ -811,10 +843,21 @@ pub struct RecordedEpisode {
     pub sat_out: Vec<usize>,
     /// Observed start states (external vehicles).
     pub reset: Option<Vec<Option<QuadState>>>,
-    /// Per tick: drones taken out by a failsafe, then the states stepped on.
-    pub ticks: Vec<(Vec<usize>, Vec<Option<QuadState>>)>,
+    /// Every tick's inputs, in order.
+    pub ticks: Vec<RecordedTick>,
     /// The metrics the run reported (JSON).
     pub metrics: Option<Value>,
+}
+
+/// One tick's inputs read back.
+#[derive(Debug)]
+pub struct RecordedTick {
+    /// Drones taken out by a failsafe before the step.
+    pub failsafe: Vec<usize>,
+    /// Drones that touched down before the step.
+    pub landed: Vec<usize>,
+    /// The states stepped on.
+    pub states: Vec<Option<QuadState>>,
 }
 
 fn ids(v: &Value, at: &str) -> anyhow::Result<Vec<usize>> {
@@ -935,8 +978,15 @@ impl Recording {
                         if k != ep.ticks.len() as u64 + 1 {
                             bail!("{at}: tick {k} follows tick {}", ep.ticks.len());
                         }
-                        ep.ticks
-                            .push((ids(&v["failsafe"], &at)?, states(&v["states"], n, &at)?));
+                        let landed = match &v["landed"] {
+                            Value::Null => Vec::new(),
+                            l => ids(l, &at)?,
+                        };
+                        ep.ticks.push(RecordedTick {
+                            failsafe: ids(&v["failsafe"], &at)?,
+                            landed,
+                            states: states(&v["states"], n, &at)?,
+                        });
                     } else {
                         ep.metrics = Some(v["metrics"].clone());
                     }
@@ -979,7 +1029,12 @@ pub fn replay(rec: &Recording) -> anyhow::Result<Vec<EpisodeResult>> {
             t.observe(&env);
         }
         let mut runtime = Vec::new();
-        for (failsafe, observed) in &e.ticks {
+        for RecordedTick {
+            failsafe,
+            landed,
+            states: observed,
+        } in &e.ticks
+        {
             if env.done() {
                 bail!(
                     "episode {}: inputs recorded after the episode ended",
@@ -1000,6 +1055,12 @@ pub fn replay(rec: &Recording) -> anyhow::Result<Vec<EpisodeResult>> {
                         position_enu: [p.x, p.y, p.z],
                     });
                 }
+            }
+            for &i in landed {
+                if i >= sc.config.agents {
+                    bail!("episode {}: landing of drone {i}", e.index);
+                }
+                env.land(i);
             }
             env.step_observed(observed);
             if let Some(t) = traj.as_mut() {

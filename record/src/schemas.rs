@@ -108,7 +108,8 @@ pub fn json_schema(name: &str) -> String {
             "reset": {"type": ["array", "null"], "items": state()},
         })),
         "starling.TickInput" => object(json!({
-            "episode": int(), "tick": int(), "failsafe": array(int()), "states": array(state()),
+            "episode": int(), "tick": int(), "failsafe": array(int()), "landed": array(int()),
+            "states": array(state()),
         })),
         _ => object(json!({"episode": int(), "metrics": {"type": "object"}})),
     };

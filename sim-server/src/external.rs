@@ -233,18 +233,8 @@ pub fn serve(
     let mut windows = Vec::new();
     let mut not_ready_report = Vec::new();
     let t_run = Instant::now();
-    let mut recorder = match &args.record {
-        Some(path) => Some(record::Recorder::create(
-            path,
-            scenario,
-            &record::RunMeta {
-                source: "sim-server --vehicles external".to_string(),
-                controller: args.controller.clone().unwrap_or_else(|| "external".into()),
-                seed: args.seed,
-            },
-        )?),
-        None => None,
-    };
+    let mut recording =
+        crate::sim::Recording::open(args, scenario, "sim-server --vehicles external")?;
     for ep in 0..args.episodes {
         let episode = ep as u32;
         let seed = episode_seed(args.seed, ep as u64);
@@ -293,9 +283,7 @@ pub fn serve(
         let mut traj =
             (args.out.is_some() && ep == 0).then(|| Trajectory::new(5, scenario.control_dt_s()));
         let t0 = wire::unix_now_s();
-        let mut rec = recorder.is_some().then(|| {
-            record::EpisodeRec::new(scenario, ep, (t0 * 1e9) as u64, true, args.record_every)
-        });
+        let mut rec = recording.episode(scenario, ep, args.record_every);
         // Tick 0: the observed start states, published with the first running clock.
         {
             let now_unix = wire::unix_now_s();
@@ -380,7 +368,7 @@ pub fn serve(
                 seen.into_iter().map(|s| s.map(|(q, _)| q)).collect();
             env.step_observed(&observed);
             if let Some(r) = rec.as_mut() {
-                r.tick(&env, Some(&observed), &left, None);
+                r.tick(&env, Some(&observed), &left, &[], None);
             }
             total_ticks += 1;
             if let Some(t) = traj.as_mut() {
@@ -413,16 +401,13 @@ pub fn serve(
         )?;
         windows.push([t0, wire::unix_now_s()]);
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
-        if let (Some(mut r), Some(w)) = (rec, recorder.as_mut()) {
+        if let Some(r) = rec.as_mut() {
             r.end(&env, &result.metrics);
-            w.write(r)?;
         }
+        recording.write(rec)?;
         results.push(result);
     }
-    if let Some(w) = recorder {
-        let path = w.finish()?;
-        eprintln!("sim-server: recorded {}", path.display());
-    }
+    recording.finish()?;
     publish_shutdown(session, keys, args.episodes)?;
     let mut extra = BTreeMap::new();
     extra.insert("vehicles".to_string(), serde_json::json!("external"));

@@ -125,10 +125,16 @@ pub struct Args {
     /// Write per-episode CSV, the event log, final positions and plots here.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// `--vehicles external`: record every episode, every tick, into this MCAP file
-    /// (Foxglove's schemas; `trainer replay` recomputes the metrics from it).
+    /// Record every episode, every tick, into this MCAP file (Foxglove's schemas;
+    /// `trainer replay` recomputes the metrics from it): every mode with a world (not
+    /// `--vehicles sitl`).
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Serve the recording's channels live over the Foxglove WebSocket protocol on
+    /// `[ADDR:]PORT` (a bare port: 127.0.0.1 only), e.g. `--foxglove 8765`, then open
+    /// ws://127.0.0.1:8765 in Foxglove. Same runs as `--record`.
+    #[arg(long, value_name = "[ADDR:]PORT")]
+    pub foxglove: Option<String>,
     /// With `--record`: the scene and transforms every this many ticks (and at each
     /// episode's start and end); the exact inputs are recorded every tick.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
@@ -222,11 +228,16 @@ fn main() -> anyhow::Result<()> {
             anyhow::bail!("--wait-agents-s must be ≥ 0, got {}", args.wait_agents_s);
         }
     }
-    if args.record.is_some() && args.vehicles != Vehicles::External {
+    if (args.record.is_some() || args.foxglove.is_some()) && args.vehicles == Vehicles::Sitl {
         anyhow::bail!(
-            "--record records the world server of real vehicles (--vehicles external); \
-             for the model's own flights use `trainer eval --record`"
+            "--record and --foxglove show the world, and --vehicles sitl has none (only \
+             PX4-style vehicles on the ground): record the world server \
+             (sim-server --vehicles external --record) and the MAVLink traffic \
+             (bridge-mavlink --record FILE.tlog)"
         );
+    }
+    if let Some(f) = &args.foxglove {
+        record::live::parse_addr(f)?;
     }
     match args.vehicles {
         Vehicles::Model => {}

@@ -469,6 +469,85 @@ fn hold_action(hold: &Vector3<f64>, p: &Vector3<f64>) -> Action {
     }
 }
 
+/// `--record` and `--foxglove` of a run: the file's writer and the live server (each
+/// `None` when not asked for).
+pub(crate) struct Recording {
+    pub(crate) file: Option<record::Recorder>,
+    pub(crate) live: Option<record::live::Live>,
+}
+
+impl Recording {
+    /// Opens what `args` asks for; `source` names the program in the file.
+    pub(crate) fn open(args: &Args, scenario: &Scenario, source: &str) -> anyhow::Result<Self> {
+        let file = match &args.record {
+            Some(path) => Some(record::Recorder::create(
+                path,
+                scenario,
+                &record::RunMeta {
+                    source: source.to_string(),
+                    controller: args.controller.clone().unwrap_or_else(|| "external".into()),
+                    seed: args.seed,
+                },
+            )?),
+            None => None,
+        };
+        let live = match &args.foxglove {
+            Some(a) => {
+                let l = record::live::Live::serve(a, &format!("starling {source}"))?;
+                eprintln!(
+                    "sim-server: Foxglove live view on ws://{} (subprotocol {})",
+                    l.addr(),
+                    record::live::SUBPROTOCOL
+                );
+                Some(l)
+            }
+            None => None,
+        };
+        Ok(Self { file, live })
+    }
+
+    /// Episode `ep`'s recorder starting now (UNIX time), if anything is recorded.
+    pub(crate) fn episode(
+        &self,
+        scenario: &Scenario,
+        ep: usize,
+        every: u64,
+    ) -> Option<record::EpisodeRec> {
+        if self.file.is_none() && self.live.is_none() {
+            return None;
+        }
+        let t0 = (wire::unix_now_s() * 1e9) as u64;
+        Some(
+            record::EpisodeRec::new(scenario, ep, t0, true, every)
+                .with_live(self.live.clone(), self.file.is_some()),
+        )
+    }
+
+    /// Writes a finished episode to the file.
+    pub(crate) fn write(&mut self, rec: Option<record::EpisodeRec>) -> anyhow::Result<()> {
+        if let (Some(r), Some(w)) = (rec, self.file.as_mut()) {
+            w.write(r)?;
+        }
+        Ok(())
+    }
+
+    /// Finishes the file; says where it is and what the live view dropped.
+    pub(crate) fn finish(self) -> anyhow::Result<()> {
+        if let Some(w) = self.file {
+            let path = w.finish()?;
+            eprintln!("sim-server: recorded {}", path.display());
+        }
+        if let Some(l) = self.live {
+            l.drain(Duration::from_secs(2));
+            eprintln!(
+                "sim-server: Foxglove live view: {} messages dropped for slow clients",
+                l.dropped()
+            );
+        }
+        Ok(())
+    }
+}
+
 /// The episode loop (blocking; zenoh's synchronous API).
 fn serve(
     session: &zenoh::Session,
@@ -479,6 +558,8 @@ fn serve(
 ) -> anyhow::Result<RunOutcome> {
     let n = scenario.config.agents;
     let realtime = args.realtime;
+    // Before the agents come, so a viewer can connect and see the first tick.
+    let mut recording = Recording::open(args, scenario, "sim-server")?;
     // Wait for the agents (those that never come fly the failsafe).
     let deadline = Instant::now() + Duration::from_secs_f64(args.wait_agents_s);
     {
@@ -544,6 +625,10 @@ fn serve(
             (args.out.is_some() && ep == 0).then(|| Trajectory::new(5, scenario.control_dt_s()));
         if let Some(t) = traj.as_mut() {
             t.observe(&env);
+        }
+        let mut rec = recording.episode(scenario, ep, args.record_every);
+        if let Some(r) = rec.as_mut() {
+            r.start(&env, &[], None);
         }
         let mut runtime_events: Vec<Event> = Vec::new();
         let mut hold: Vec<Option<Vector3<f64>>> = vec![None; n];
@@ -648,6 +733,13 @@ fn serve(
             drop(ib);
             env.step(&actions);
             total_ticks += 1;
+            if let Some(r) = rec.as_mut() {
+                for e in runtime_events.iter().filter(|e| e.tick == k) {
+                    r.runtime_event(e, scenario.control_dt_s());
+                }
+                let sp: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
+                r.tick(&env, None, &[], &[], Some(&sp));
+            }
             if let Some(t) = traj.as_mut() {
                 t.observe(&env);
             }
@@ -670,8 +762,14 @@ fn serve(
             realtime,
             true,
         )?;
-        results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
+        let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
+        if let Some(r) = rec.as_mut() {
+            r.end(&env, &result.metrics);
+        }
+        recording.write(rec)?;
+        results.push(result);
     }
+    recording.finish()?;
     publish_shutdown(session, keys, args.episodes)?;
     let latencies_s = std::mem::take(&mut shared.lock().latencies_s);
     Ok(RunOutcome {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use starling_tests::{bin, csv_rows, fresh_dir, python, root, run_bounded};
+use starling_tests::{bin, csv_rows, fresh_dir, python, root, run_bounded, Proc};
 
 const LIMIT: Duration = Duration::from_secs(300);
 
@@ -170,19 +170,175 @@ fn replay_recomputes_the_run_exactly_and_a_broken_file_is_refused() {
     assert!(stderr.contains("cut.mcap"), "{stderr}");
 }
 
-/// `sim-server --record` belongs to the world server of real vehicles; elsewhere it is
-/// refused with the reason, not ignored.
+/// `sim-server --record` and `--foxglove` show the world; `--vehicles sitl` has none and
+/// refuses them with the reason, not silently.
 #[test]
-fn sim_server_refuses_record_where_it_does_not_record() {
+fn sim_server_refuses_record_where_it_has_no_world() {
+    for args in [
+        &["--vehicles", "sitl", "--record", "/nonexistent/never.mcap"][..],
+        &["--vehicles", "sitl", "--foxglove", "8765"][..],
+    ] {
+        let mut c = Command::new(bin("sim-server", "sim-server"));
+        c.current_dir(root())
+            .args(["--scenario", "configs/scenarios/open-5.toml"])
+            .args(args);
+        let out = run_bounded(c, LIMIT);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("bridge-mavlink --record"), "{err}");
+    }
     let mut c = Command::new(bin("sim-server", "sim-server"));
     c.current_dir(root()).args([
         "--scenario",
         "configs/scenarios/open-5.toml",
-        "--record",
-        "/nonexistent/never.mcap",
+        "--foxglove",
+        "localhost:x",
     ]);
     let out = run_bounded(c, LIMIT);
-    assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--vehicles external"), "{err}");
+    assert!(!out.status.success() && err.contains("--foxglove"), "{err}");
+}
+
+/// The live view, against a client written from the Foxglove WebSocket protocol's
+/// specification (`tests/python/foxglove_client.py`): a lockstep sim-server run (5 agent
+/// processes, paced to 4× real time) with `--foxglove` and `--record`, watched by one
+/// client that reads everything and one that froze after subscribing, while a third,
+/// offering no subprotocol, is refused. The reader gets ≥ 90 % of the ticks and the
+/// final poses; the frozen one costs messages (dropped, counted), not the run: its
+/// metrics are those of the recording's replay, and the trajectory is the lockstep one.
+#[test]
+fn a_live_foxglove_viewer_sees_the_run_and_a_frozen_one_does_not_stall_it() {
+    let dir = fresh_dir("recording", "live");
+    bin("agent", "agent");
+    bin("trainer", "trainer");
+    let sim_bin = bin("sim-server", "sim-server");
+    let py = python(&["websockets"]);
+    let port = wire::free_tcp_port();
+    let client = |mode: &str| {
+        let mut c = Command::new(&py);
+        c.arg(root().join("tests/python/foxglove_client.py"))
+            .args(["--port", &port.to_string(), "--mode", mode, "--out"])
+            .arg(dir.join(format!("{mode}.json")));
+        Proc::start(c, &dir, mode)
+    };
+    let mut reader = client("read");
+    let mut frozen = client("stall");
+    let mut refused = client("noproto");
+    let file = dir.join("live.mcap");
+    let out = dir.join("out");
+    let mut sim = Command::new(&sim_bin);
+    sim.current_dir(root())
+        .args([
+            "--scenario",
+            "configs/scenarios/obstacles-5.toml",
+            "--controller",
+            "reynolds",
+            "--episodes",
+            "1",
+            "--seed",
+            "7",
+            "--spawn-agents",
+            "--lockstep",
+            "--max-speed",
+            "4",
+            "--json",
+            "--swarm",
+            "live-view",
+            "--foxglove",
+            &port.to_string(),
+            "--record",
+        ])
+        .arg(&file)
+        .arg("--out")
+        .arg(&out);
+    let mut sim = Proc::start(sim, &dir, "sim-server");
+    // Both viewers are subscribed before the first tick: the agents take longer to start.
+    let t = std::time::Instant::now();
+    while !(reader.stderr().contains("CONNECTED") && frozen.stderr().contains("CONNECTED")) {
+        assert!(
+            t.elapsed() < Duration::from_secs(60) && sim.running(),
+            "viewers not connected; sim-server:\n{}\nread:\n{}\nstall:\n{}",
+            sim.stderr(),
+            reader.stderr(),
+            frozen.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    sim.wait_ok(LIMIT);
+    let s: serde_json::Value = serde_json::from_str(sim.stdout().trim()).expect("sim JSON");
+    reader.wait_ok(Duration::from_secs(30));
+    refused.wait_ok(Duration::from_secs(30));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("read.json")).expect("read.json"))
+            .expect("reader JSON");
+
+    // The protocol: every channel advertised with its schema; no error statuses.
+    let channels: Vec<String> = r["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .map(|c| c.to_string())
+        .collect();
+    for want in [
+        r#"["/drones","foxglove.SceneUpdate","json"]"#,
+        r#"["/events","foxglove.Log","json"]"#,
+        r#"["/starling/input","starling.TickInput","json"]"#,
+        r#"["/tf","foxglove.FrameTransforms","json"]"#,
+        r#"["/world","foxglove.SceneUpdate","json"]"#,
+    ] {
+        assert!(channels.iter().any(|c| c == want), "{want} in {channels:?}");
+    }
+    assert_eq!(r["bad"].as_array().map(Vec::len), Some(0), "{}", r["bad"]);
+    assert_eq!(r["world_obstacles"], true, "the scene reached the viewer");
+    // ≥ 90 % of the ticks, while a frozen viewer was connected.
+    let ticks = s["ticks"].as_u64().expect("ticks");
+    let seen = r["ticks"].as_array().expect("ticks").len() as u64;
+    assert!(
+        seen * 10 >= ticks * 9,
+        "the reader saw {seen} of {ticks} ticks"
+    );
+    // Its last /tf of drone 0 is drone 0's final position (to the scene's 0.1 mm).
+    let fin = csv_rows(&out.join("final_positions.csv"));
+    let row = fin.iter().find(|row| row[1] == "0").expect("drone 0");
+    let tf = &r["last_tf_drone_0"];
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        let want: f64 = row[2 + k].parse().expect("number");
+        let got = tf[axis].as_f64().expect("tf");
+        assert!((got - want).abs() <= 0.5e-4, "{axis}: {got} vs {want}");
+    }
+    // The frozen viewer cost messages, counted, not the run.
+    let err = sim.stderr();
+    let dropped: u64 = err
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("sim-server: Foxglove live view: ")?
+                .split(' ')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no drop count: {err}"));
+    assert!(
+        dropped > 0,
+        "the frozen viewer's messages were dropped: {err}"
+    );
+    frozen.kill();
+    // Refused without the subprotocol: HTTP 400.
+    let n: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("noproto.json")).expect("noproto.json"),
+    )
+    .expect("JSON");
+    assert_eq!(n["refused"], true, "{n}");
+    assert_eq!(n["status"], 400, "{n}");
+
+    // The recording of the same run replays to its metrics.
+    let (ok, stdout, stderr) = trainer(&["replay", file.to_str().expect("utf8"), "--json"]);
+    assert!(ok, "replay failed: {stderr}");
+    let replayed: serde_json::Value = serde_json::from_str(stdout.trim()).expect("replay JSON");
+    let replayed = replayed.as_object().expect("object");
+    assert!(replayed.len() > 10);
+    for (k, v) in replayed {
+        assert_eq!(&s[k], v, "{k}: sim-server {} vs replay {v}", s[k]);
+    }
+    assert_eq!(s["failsafe_events"], 0, "{s}");
 }

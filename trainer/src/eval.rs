@@ -130,7 +130,7 @@ fn run_recorded(
             *s = a.velocity_enu;
         }
         env.step(&actions);
-        rec.tick(&env, None, &[], Some(&setpoints));
+        rec.tick(&env, None, &[], &[], Some(&setpoints));
         if let Some(t) = traj.as_mut() {
             t.observe(&env);
         }

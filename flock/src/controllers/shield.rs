@@ -30,6 +30,20 @@
 //! neighbour messages it heard, with the noise, dropout, loss and delay of `[realism]`
 //! and `[sensing]`), so a real drone flying the virtual world runs exactly this filter.
 //!
+//! **Memory** (`memory_s`). The scan covers the field of view only (270° by default):
+//! an obstacle the drone turned away from is out of sight, and a drone that backs or
+//! slides towards it while its nose swings (on a real autopilot the nose lags the
+//! commanded direction) meets it unseen. With `memory_s` > 0 each drone keeps the hit
+//! points of its scan that left the field of view, for that long, as offsets from
+//! itself moved each tick by its own observed velocity × dt (dead reckoning over a
+//! second or two), and bounds its setpoint against each of them like a ray hit:
+//! direction u and range d from the offset. Points back in view are forgotten (the live
+//! scan covers them), as are points beyond d_scan, and a hit within 0.25 m of a point
+//! already kept adds nothing (a wall the scan swept is a point every 0.25 m or so); at
+//! most [`MEMORY_POINTS`] are kept, the youngest. The memory
+//! lives with the filter's user, one [`ShieldMemory`] per drone and episode
+//! ([`SafetyFilter::apply_remembering`]).
+//!
 //! # Combining the bounds
 //! Every bound is a half-space and the guard's a box, all convex and all holding the
 //! zero setpoint while the drone is outside every margin and its neighbours stand
@@ -47,6 +61,29 @@ use crate::scenario::Scenario;
 
 /// Projection passes over the bounds (see the module docs).
 pub const PASSES: usize = 3;
+
+/// The most points a [`ShieldMemory`] keeps.
+pub const MEMORY_POINTS: usize = 64;
+
+/// Remembered points closer than this (m) to a kept one merge with it.
+const MEMORY_MERGE_M: f64 = 0.25;
+
+/// One drone's memory of obstacle hits that left its field of view (see the module
+/// docs). Start each episode with an empty one.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ShieldMemory {
+    /// The last tick's hits, as horizontal offsets from the drone (m, ENU).
+    last: Vec<[f64; 2]>,
+    /// Remembered points out of view: offset from the drone (m, ENU) and age (ticks).
+    points: Vec<([f64; 2], u32)>,
+}
+
+impl ShieldMemory {
+    /// The remembered points (offsets from the drone, m, ENU).
+    pub fn points(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        self.points.iter().map(|(p, _)| *p)
+    }
+}
 
 /// The shield of a scenario (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,6 +104,10 @@ pub struct Shield {
     pub gain_per_s: f64,
     /// The vehicle's velocity response time τ (s).
     pub response_time_s: f64,
+    /// How long hits that left the field of view are remembered (ticks; 0: no memory).
+    pub memory_ticks: u32,
+    /// The control step (s), to move remembered points by the drone's velocity.
+    pub dt_s: f64,
 }
 
 /// Removes from `v` its excess over `bound` along the unit vector `u`.
@@ -95,23 +136,88 @@ impl Shield {
             neighbour_margin_m: sh.neighbour_margin_m,
             gain_per_s: sh.gain_per_s,
             response_time_s: sh.response_time_s,
+            memory_ticks: (sh.memory_s / s.control_dt_s()).round() as u32,
+            dt_s: s.control_dt_s(),
         })
     }
 
-    /// One pass over the bounds of a drone that observes `o`.
-    fn project(&self, o: &Observation, v: &mut Vector3<f64>) {
+    /// Whether the horizontal direction `bearing` (rad, ENU) is inside the field of
+    /// view of a drone with yaw `yaw`.
+    fn in_view(&self, yaw: f64, bearing: f64) -> bool {
+        let off = (bearing - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        off.abs() <= self.fov_rad / 2.0
+    }
+
+    /// Updates `mem` for a drone that observes `o` this tick (once per tick).
+    fn remember(&self, o: &Observation, mem: &mut ShieldMemory) {
+        if self.memory_ticks == 0 || self.obstacle_margin_m.is_none() {
+            return;
+        }
+        let (sx, sy) = (o.velocity_enu.x * self.dt_s, o.velocity_enu.y * self.dt_s);
+        if !(sx.is_finite() && sy.is_finite()) {
+            mem.points.clear();
+            mem.last.clear();
+            return;
+        }
+        let old = std::mem::take(&mut mem.points);
+        let fresh = mem.last.drain(..).map(|p| (p, 0u32));
+        let mut kept: Vec<([f64; 2], u32)> = Vec::with_capacity(MEMORY_POINTS);
+        // The points already kept first, then last tick's hits that left the view,
+        // each unless it falls within MEMORY_MERGE_M of one kept (so a wall swept by
+        // the scan is a point every MEMORY_MERGE_M or so).
+        for (p, age) in old.into_iter().chain(fresh) {
+            let (p, age) = ([p[0] - sx, p[1] - sy], age + 1);
+            let d = p[0].hypot(p[1]);
+            if age > self.memory_ticks
+                || d >= self.d_scan_m
+                || self.in_view(o.yaw_rad, p[1].atan2(p[0]))
+                || kept
+                    .iter()
+                    .any(|(q, _)| (q[0] - p[0]).hypot(q[1] - p[1]) < MEMORY_MERGE_M)
+            {
+                continue;
+            }
+            kept.push((p, age));
+        }
+        if kept.len() > MEMORY_POINTS {
+            // The youngest (the sort is stable: ties keep their order).
+            kept.sort_by_key(|(_, age)| *age);
+            kept.truncate(MEMORY_POINTS);
+        }
+        mem.points = kept;
+        let rays = o.rays_m.len();
+        for (k, &d) in o.rays_m.iter().enumerate() {
+            if d.is_finite() && d < self.d_scan_m {
+                let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
+                mem.last.push([d * c, d * s]);
+            }
+        }
+    }
+
+    /// One pass over the bounds of a drone that observes `o` and remembers `mem`.
+    fn project(&self, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
         let g = self.gain_per_s;
         let tau = self.response_time_s;
         // The distance still covered at approach speed `a` while the velocity follows.
         let lead = |a: f64| if a > 0.0 { tau * a } else { 0.0 };
         if let Some(m) = self.obstacle_margin_m {
             let rays = o.rays_m.len();
-            for (k, &d) in o.rays_m.iter().enumerate() {
-                if d.is_nan() || d >= self.d_scan_m {
-                    continue; // nothing within range (or a NaN from a broken sensor)
-                }
-                let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
-                let u = Vector3::new(c, s, 0.0);
+            let hits = o
+                .rays_m
+                .iter()
+                .enumerate()
+                // Nothing within range (or a NaN from a broken sensor): no bound.
+                .filter(|(_, &d)| d < self.d_scan_m)
+                .map(|(k, &d)| {
+                    let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
+                    (d, Vector3::new(c, s, 0.0))
+                });
+            let remembered = mem.points.iter().filter_map(|(p, _)| {
+                let d = p[0].hypot(p[1]);
+                (d > 1e-6).then(|| (d, Vector3::new(p[0] / d, p[1] / d, 0.0)))
+            });
+            for (d, u) in hits.chain(remembered) {
                 let room = d - self.radius_m - m - lead(o.velocity_enu.dot(&u));
                 bound_along(v, &u, g * room);
             }
@@ -151,8 +257,23 @@ impl SafetyFilter {
         (f.corridor.is_some() || f.shield.is_some()).then_some(f)
     }
 
-    /// The filtered velocity setpoint of a drone that observes `o` and is commanded `v`.
+    /// The filtered velocity setpoint of a drone that observes `o` and is commanded `v`,
+    /// without memory (a single tick's view).
     pub fn apply(&self, o: &Observation, v: Vector3<f64>) -> Vector3<f64> {
+        self.apply_remembering(o, &mut ShieldMemory::default(), v)
+    }
+
+    /// [`SafetyFilter::apply`] for a drone that remembers `mem`, updated first with this
+    /// tick's observation (call once per tick, in order).
+    pub fn apply_remembering(
+        &self,
+        o: &Observation,
+        mem: &mut ShieldMemory,
+        v: Vector3<f64>,
+    ) -> Vector3<f64> {
+        if let Some(shield) = &self.shield {
+            shield.remember(o, mem);
+        }
         if !v.iter().all(|x| x.is_finite()) {
             return v; // the environment turns it into a hover
         }
@@ -164,7 +285,7 @@ impl SafetyFilter {
         };
         let mut v = v;
         for _ in 0..PASSES {
-            shield.project(o, &mut v);
+            shield.project(o, mem, &mut v);
             if let Some(g) = &self.corridor {
                 v = g.apply(o, v);
             }
@@ -172,26 +293,41 @@ impl SafetyFilter {
         v
     }
 
-    /// Filters every active drone's action in place.
-    pub fn apply_all(&self, obs: &[Observation], actions: &mut [Action]) {
-        for (o, a) in obs.iter().zip(actions.iter_mut()) {
+    /// Filters every active drone's action in place, drone i remembering `mems[i]`
+    /// (grown to the number of drones on first use).
+    pub fn apply_all(
+        &self,
+        obs: &[Observation],
+        mems: &mut Vec<ShieldMemory>,
+        actions: &mut [Action],
+    ) {
+        if mems.len() < obs.len() {
+            mems.resize(obs.len(), ShieldMemory::default());
+        }
+        for ((o, a), mem) in obs.iter().zip(actions.iter_mut()).zip(mems.iter_mut()) {
             if o.active {
-                a.velocity_enu = self.apply(o, a.velocity_enu);
+                a.velocity_enu = self.apply_remembering(o, mem, a.velocity_enu);
             }
         }
     }
 }
 
-/// A controller whose actions pass through a [`SafetyFilter`].
+/// A controller whose actions pass through a [`SafetyFilter`] (one per episode: it
+/// holds each drone's [`ShieldMemory`]).
 pub struct Guarded {
     inner: Box<dyn Controller>,
     filter: SafetyFilter,
+    memory: Vec<ShieldMemory>,
 }
 
 impl Guarded {
     /// `inner` filtered by `filter`.
     pub fn new(inner: Box<dyn Controller>, filter: SafetyFilter) -> Self {
-        Self { inner, filter }
+        Self {
+            inner,
+            filter,
+            memory: Vec::new(),
+        }
     }
 
     /// `inner` filtered when the scenario has a guard or a shield, else `inner` itself.
@@ -210,7 +346,7 @@ impl Controller for Guarded {
 
     fn act(&mut self, obs: &[Observation], actions: &mut [Action]) {
         self.inner.act(obs, actions);
-        self.filter.apply_all(obs, actions);
+        self.filter.apply_all(obs, &mut self.memory, actions);
     }
 }
 
@@ -230,6 +366,8 @@ mod tests {
             neighbour_margin_m: Some(0.5),
             gain_per_s: 1.0,
             response_time_s: 0.0,
+            memory_ticks: 0,
+            dt_s: 0.02,
         }
     }
 
@@ -463,6 +601,139 @@ mod tests {
         // still keeps the vehicle out of the collision radius (0.5 m of margin).
         assert!(lowest(&approach(1.0, 0.5, 5.0, 3.0)) > 0.0);
         assert!(lowest(&approach(0.25, 0.5, 5.0, 3.0)) > -0.5);
+    }
+
+    /// Three rays over 270° (yaw − 90°, yaw, yaw + 90°), memory of 3 ticks of 0.02 s.
+    fn remembering() -> SafetyFilter {
+        SafetyFilter {
+            corridor: None,
+            shield: Some(Shield {
+                fov_rad: 1.5 * std::f64::consts::PI,
+                memory_ticks: 3,
+                ..shield()
+            }),
+        }
+    }
+
+    fn seeing3(ahead: f64, yaw_rad: f64, v: Vector3<f64>) -> Observation {
+        Observation {
+            active: true,
+            yaw_rad,
+            velocity_enu: v,
+            rays_m: vec![6.0, ahead, 6.0],
+            ..Observation::default()
+        }
+    }
+
+    #[test]
+    fn an_obstacle_that_left_the_view_still_bounds_the_setpoint_for_the_memory_s_time() {
+        use std::f64::consts::PI;
+        let f = remembering();
+        let mut mem = ShieldMemory::default();
+        let east = Vector3::new(3.0, 0.0, 0.0);
+        // Tick 1: nose east, a hit 1.6 m ahead: 1.6 − 0.3 − 0.5 = 0.8 m of room.
+        close(
+            f.apply_remembering(&seeing3(1.6, 0.0, Vector3::zeros()), &mut mem, east),
+            Vector3::new(0.8, 0.0, 0.0),
+        );
+        assert_eq!(mem.points().count(), 0, "in view: nothing to remember yet");
+        // Tick 2: turned round (nose west), nothing in view; backing east at 1 m/s for
+        // one tick moved the hit to 1.58 m: still 0.78 m/s allowed towards it. Without
+        // memory the setpoint would pass.
+        let back = seeing3(6.0, PI, Vector3::new(1.0, 0.0, 0.0));
+        close(f.apply(&back, east), east);
+        close(
+            f.apply_remembering(&back, &mut mem, east),
+            Vector3::new(0.78, 0.0, 0.0),
+        );
+        points_are(&mem, &[[1.58, 0.0]]);
+        // Moving away from it, sideways, up: untouched.
+        let north = Vector3::new(0.0, 2.0, 1.0);
+        close(
+            f.apply_remembering(&seeing3(6.0, PI, Vector3::zeros()), &mut mem, north),
+            north,
+        );
+        // Tick 4: the third tick out of view, still remembered; tick 5: forgotten.
+        let still = seeing3(6.0, PI, Vector3::zeros());
+        close(
+            f.apply_remembering(&still, &mut mem, east),
+            Vector3::new(0.78, 0.0, 0.0),
+        );
+        close(f.apply_remembering(&still, &mut mem, east), east);
+        assert_eq!(mem.points().count(), 0);
+    }
+
+    #[test]
+    fn points_back_in_view_are_forgotten_out_of_view_kept() {
+        use std::f64::consts::PI;
+        let f = remembering();
+        let mut mem = ShieldMemory::default();
+        let v = Vector3::new(3.0, 0.0, 0.0);
+        f.apply_remembering(&seeing3(1.6, 0.0, Vector3::zeros()), &mut mem, v);
+        // Turned round: remembered.
+        f.apply_remembering(&seeing3(6.0, PI, Vector3::zeros()), &mut mem, v);
+        assert_eq!(mem.points().count(), 1);
+        // Nose east again with nothing seen there (the obstacle is gone): forgotten,
+        // the setpoint passes.
+        close(
+            f.apply_remembering(&seeing3(6.0, 0.0, Vector3::zeros()), &mut mem, v),
+            v,
+        );
+        assert_eq!(mem.points().count(), 0);
+        // Of two hits, the one that left the view is kept, the one still in view is not.
+        // Nose north: rays look west,
+        // north, east; hits 1.0 m west and 1.0 m north; then nose south-east (−60°):
+        // west is 120° off (in view), north 150° off (out).
+        let mut o = seeing3(1.0, PI / 2.0, Vector3::zeros());
+        o.rays_m[0] = 1.0;
+        f.apply_remembering(&o, &mut mem, v);
+        let turned = seeing3(6.0, -PI / 3.0, Vector3::zeros());
+        f.apply_remembering(&turned, &mut mem, v);
+        points_are(&mem, &[[0.0, 1.0]]);
+        // Nose south (−90°): west is 90° off, in view, and the ray west sees nothing:
+        // north stays remembered and is the only point.
+        f.apply_remembering(&seeing3(6.0, -PI / 2.0, Vector3::zeros()), &mut mem, v);
+        points_are(&mem, &[[0.0, 1.0]]);
+    }
+
+    #[test]
+    fn the_same_spot_seen_on_successive_ticks_is_one_point() {
+        // 54 rays over 270° (5° apart; the last looks 132.5° left of the nose). The nose
+        // turns right 5° a tick while the last ray keeps hitting a wall 1 m away: each
+        // hit leaves the view a tick later, 0.09 m from the one before, and merges.
+        let f = SafetyFilter {
+            corridor: None,
+            shield: Some(Shield {
+                fov_rad: 1.5 * std::f64::consts::PI,
+                memory_ticks: 50,
+                ..shield()
+            }),
+        };
+        let mut mem = ShieldMemory::default();
+        for tick in 0..6 {
+            let mut rays = vec![6.0; 54];
+            rays[53] = 1.0;
+            let o = Observation {
+                active: true,
+                yaw_rad: -(5.0 * tick as f64).to_radians(),
+                rays_m: rays,
+                ..Observation::default()
+            };
+            f.apply_remembering(&o, &mut mem, Vector3::zeros());
+        }
+        let pts: Vec<[f64; 2]> = mem.points().collect();
+        assert_eq!(pts.len(), 2, "25° of hits 0.09 m apart: {pts:?}");
+    }
+
+    fn points_are(mem: &ShieldMemory, want: &[[f64; 2]]) {
+        let got: Vec<[f64; 2]> = mem.points().collect();
+        assert_eq!(got.len(), want.len(), "{got:?}");
+        for (g, w) in got.iter().zip(want) {
+            assert!(
+                (g[0] - w[0]).abs() < 1e-9 && (g[1] - w[1]).abs() < 1e-9,
+                "{got:?}"
+            );
+        }
     }
 
     #[test]

@@ -222,6 +222,8 @@ pub fn serve(
     let mut missed = 0u64;
     let mut failsafes = 0usize;
     let t_run = Instant::now();
+    let mut recording =
+        crate::sim::Recording::open(args, scenario, "sim-server --mavlink-base-port")?;
     for ep in 0..args.episodes {
         let episode = ep as u32;
         let seed = episode_seed(args.seed, ep as u64);
@@ -282,6 +284,13 @@ pub fn serve(
         if let Some(t) = traj.as_mut() {
             t.observe(&env);
         }
+        let mut rec = recording.episode(scenario, ep, args.record_every);
+        if let Some(r) = rec.as_mut() {
+            r.start(&env, &[], None);
+            for e in &runtime_events {
+                r.runtime_event(e, scenario.control_dt_s());
+            }
+        }
         let mut published_events = 0usize;
         let mut commands = vec![DroneCommand::Velocity(Vector3::zeros()); n];
         let mut next = Instant::now();
@@ -297,6 +306,7 @@ pub fn serve(
                 false,
             )?;
             let now = epoch.elapsed().as_secs_f64();
+            let mut landed = Vec::new();
             for i in 0..n {
                 let view = view_of(&env, i);
                 let (out, control) = {
@@ -310,6 +320,7 @@ pub fn serve(
                     }
                     if control == Control::Touchdown && env.land(i) {
                         v.leave(true);
+                        landed.push(i);
                     }
                     (out, control)
                 };
@@ -330,6 +341,19 @@ pub fn serve(
             }
             env.step_commands(&commands);
             total_ticks += 1;
+            if let Some(r) = rec.as_mut() {
+                for e in runtime_events.iter().filter(|e| e.tick == k) {
+                    r.runtime_event(e, scenario.control_dt_s());
+                }
+                let sp: Vec<Vector3<f64>> = commands
+                    .iter()
+                    .map(|c| match c {
+                        DroneCommand::Velocity(v) => *v,
+                        DroneCommand::Attitude { .. } => Vector3::zeros(),
+                    })
+                    .collect();
+                r.tick(&env, None, &[], &landed, Some(&sp));
+            }
             if let Some(t) = traj.as_mut() {
                 t.observe(&env);
             }
@@ -361,8 +385,14 @@ pub fn serve(
             true,
             false,
         )?;
-        results.push(EpisodeResult::from_env(ep, &env, traj, &runtime_events));
+        let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
+        if let Some(r) = rec.as_mut() {
+            r.end(&env, &result.metrics);
+        }
+        recording.write(rec)?;
+        results.push(result);
     }
+    recording.finish()?;
     publish_shutdown(session, keys, args.episodes)?;
     let mut extra = BTreeMap::new();
     let ignored: u64 = (0..n).map(|i| fleet.vehicle(i).ignored_setpoints()).sum();

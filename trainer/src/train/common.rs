@@ -200,7 +200,11 @@ pub(crate) struct Held {
     /// The scenario's safety filter (corridor guard, shield) and the filtered
     /// setpoints flown each tick (the held ones pass through it every tick, as in
     /// `PolicyController`).
-    safety: Option<(flock::controllers::SafetyFilter, Vec<Action>)>,
+    safety: Option<(
+        flock::controllers::SafetyFilter,
+        Vec<Action>,
+        Vec<flock::controllers::ShieldMemory>,
+    )>,
 }
 
 impl Held {
@@ -214,7 +218,7 @@ impl Held {
             terms: vec![[0.0; 7]; n],
             steps: 0,
             safety: flock::controllers::SafetyFilter::of(scenario)
-                .map(|g| (g, vec![Action::default(); n])),
+                .map(|g| (g, vec![Action::default(); n], Vec::new())),
         }
     }
 
@@ -238,9 +242,9 @@ impl Held {
             self.steps += self.env.flying() as u64;
             match &mut self.safety {
                 None => self.env.step(&self.actions),
-                Some((g, flown)) => {
+                Some((g, flown, memory)) => {
                     flown.copy_from_slice(&self.actions);
-                    g.apply_all(self.env.observations(), flown);
+                    g.apply_all(self.env.observations(), memory, flown);
                     self.env.step(flown);
                 }
             }
