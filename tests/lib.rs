@@ -238,3 +238,33 @@ pub fn python(modules: &[&str]) -> PathBuf {
     );
     py
 }
+
+/// `trainer replay FILE --json` of a recording, checked against the JSON the run printed:
+/// every field the replay prints has the run's value.
+///
+/// # Panics
+/// If the replay fails or a field differs.
+pub fn assert_replay_matches(recording: &Path, run: &serde_json::Value) {
+    let mut c = Command::new(bin("trainer", "trainer"));
+    c.current_dir(root())
+        .arg("replay")
+        .arg(recording)
+        .arg("--json");
+    let out = run_bounded(c, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "replay of {}: {}",
+        recording.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("replay JSON");
+    let r = r.as_object().expect("replay JSON object");
+    assert!(r.len() > 10, "{r:?}");
+    for (k, v) in r {
+        assert_eq!(
+            &run[k], v,
+            "{k}: the run printed {} , the replay {v}",
+            run[k]
+        );
+    }
+}

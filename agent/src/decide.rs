@@ -22,6 +22,10 @@ use crate::observe::{
 };
 use crate::Args;
 
+/// Real time (real vehicles): how far beyond the goal radius a drone heard holding
+/// still counts as arrived (`flock::neighbours::HeardObserver::with_hold_tolerance`).
+const HOLD_TOLERANCE_M: f64 = 1.0;
+
 /// What the callbacks hand to the decision thread.
 enum Inbound {
     Mission(Box<MissionMsg>),
@@ -218,7 +222,12 @@ fn decide_loop(
                 flight = Some(Flight {
                     episode: m.episode,
                     lockstep: m.lockstep,
-                    observer: HeardObserver::new(me as usize, &scenario, m.episode_seed),
+                    observer: if m.lockstep {
+                        HeardObserver::new(me as usize, &scenario, m.episode_seed)
+                    } else {
+                        HeardObserver::new(me as usize, &scenario, m.episode_seed)
+                            .with_hold_tolerance(HOLD_TOLERANCE_M)
+                    },
                     scenario,
                     controller,
                 });

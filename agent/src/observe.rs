@@ -301,6 +301,28 @@ mod tests {
     }
 
     #[test]
+    fn in_real_time_a_neighbour_holding_just_outside_the_goal_has_arrived() {
+        // Goal (80, 0, 6), radius 4; a vehicle holding at x = 75.9 (4.22 m from the
+        // goal) is a neighbour in lockstep, and with a 1 m hold tolerance it has arrived;
+        // one passing at 1 m/s beside it (4.34 m) has not.
+        let s = lossless(0);
+        let me = at(0, 74.0, true);
+        let held = at(1, 75.9, true);
+        let mut passing = at(2, 75.9, true);
+        passing.position_enu_m[1] = 1.0;
+        passing.velocity_enu_m_s = [1.0, 0.0, 0.0];
+        let ids = |obs: &mut HeardObserver| {
+            let o = observe(obs, 0, &me, &[&me, &held, &passing], None);
+            let mut v: Vec<usize> = o.neighbours.iter().map(|n| n.id).collect();
+            v.sort_unstable();
+            v
+        };
+        assert_eq!(ids(&mut HeardObserver::new(0, &s, 1)), vec![1, 2]);
+        let mut tolerant = HeardObserver::new(0, &s, 1).with_hold_tolerance(1.0);
+        assert_eq!(ids(&mut tolerant), vec![2]);
+    }
+
+    #[test]
     fn delayed_neighbours_are_as_old_as_the_delay_and_must_fly_now() {
         // Delay 2: at the k-th decision the neighbours are where they were at the
         // (k − 2)-th (the first ones: the oldest heard); drone 2 still appears in the

@@ -169,6 +169,10 @@ impl KnownStates for StateList<'_> {
     }
 }
 
+/// Slower than this (m/s), a drone heard near the goal is holding there
+/// ([`HeardObserver::with_hold_tolerance`]).
+pub const HOLD_SPEED_M_S: f64 = 0.3;
+
 /// One drone's observations over an episode from the states it receives (the
 /// distributed agent's path; it keeps the delay line): the same
 /// [`Observation::reset_from_state`] and [`nearest_heard`] as `Env`, so the
@@ -181,6 +185,9 @@ pub struct HeardObserver {
     goal: Vector3<f64>,
     /// Goal radius d_max^g (m): a drone heard inside it has arrived.
     goal_radius_m: f64,
+    /// Real vehicles: a drone heard holding (slower than [`HOLD_SPEED_M_S`]) within this
+    /// much beyond the goal radius has arrived too (0: only inside the radius).
+    hold_tolerance_m: f64,
     rays: usize,
     d_scan_m: f64,
     delay_ticks: usize,
@@ -216,12 +223,25 @@ impl HeardObserver {
             corridor: Corridor::of(scenario),
             goal: Vector3::from(scenario.config.goal.position_enu_m),
             goal_radius_m: scenario.config.goal.radius_m,
+            hold_tolerance_m: 0.0,
             rays: se.rays,
             d_scan_m: se.d_scan_m,
             history: VecDeque::new(),
             known: Vec::new(),
             cands: Vec::new(),
         }
+    }
+
+    /// For real vehicles (the agent's real-time mode): a drone heard slower than
+    /// [`HOLD_SPEED_M_S`] within `m` beyond the goal radius counts as arrived as well.
+    /// A real vehicle holds where it arrived, at the sphere's surface, within its
+    /// autopilot's hold accuracy: ArduCopter's GUIDED hold drifted 0.05–0.3 m outward,
+    /// and two such drones, seen as neighbours, kept a third from the goal until it
+    /// timed out. Not for lockstep runs, where the model's arrived drones have left the
+    /// world and parity with it is exact.
+    pub fn with_hold_tolerance(mut self, m: f64) -> Self {
+        self.hold_tolerance_m = m.max(0.0);
+        self
     }
 
     /// The observation at `tick` of drone `me`, whose own state is `own`, from the
@@ -243,7 +263,12 @@ impl HeardObserver {
     ) -> Observation {
         let d = self.delay_ticks;
         let (goal, r2) = (self.goal, self.goal_radius_m * self.goal_radius_m);
-        let flying_now = |c: &KnownState| c.flying && (c.position_enu - goal).norm_squared() > r2;
+        let r_hold = self.goal_radius_m + self.hold_tolerance_m;
+        let flying_now = |c: &KnownState| {
+            let d2 = (c.position_enu - goal).norm_squared();
+            let holding = d2 <= r_hold * r_hold && c.velocity_enu.norm() < HOLD_SPEED_M_S;
+            c.flying && d2 > r2 && !holding
+        };
         let known: &[KnownState] = if d == 0 {
             self.known.clear();
             self.known.extend(current.iter().map(|c| KnownState {

@@ -401,10 +401,7 @@ pub fn serve(
         )?;
         windows.push([t0, wire::unix_now_s()]);
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
-        if let Some(r) = rec.as_mut() {
-            r.end(&env, &result.metrics);
-        }
-        recording.write(rec)?;
+        recording.end_episode(rec, &env, &result)?;
         results.push(result);
     }
     recording.finish()?;

@@ -523,10 +523,19 @@ impl Recording {
         )
     }
 
-    /// Writes a finished episode to the file.
-    pub(crate) fn write(&mut self, rec: Option<record::EpisodeRec>) -> anyhow::Result<()> {
-        if let (Some(r), Some(w)) = (rec, self.file.as_mut()) {
-            w.write(r)?;
+    /// Ends an episode's recording with the metrics the run reports and writes it to
+    /// the file.
+    pub(crate) fn end_episode(
+        &mut self,
+        rec: Option<record::EpisodeRec>,
+        env: &Env,
+        result: &EpisodeResult,
+    ) -> anyhow::Result<()> {
+        if let Some(mut r) = rec {
+            r.end(env, &result.metrics);
+            if let Some(w) = self.file.as_mut() {
+                w.write(r)?;
+            }
         }
         Ok(())
     }
@@ -763,10 +772,7 @@ fn serve(
             true,
         )?;
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
-        if let Some(r) = rec.as_mut() {
-            r.end(&env, &result.metrics);
-        }
-        recording.write(rec)?;
+        recording.end_episode(rec, &env, &result)?;
         results.push(result);
     }
     recording.finish()?;

@@ -271,20 +271,7 @@ fn measured(f: &Flight) -> (BTreeSet<(usize, usize)>, Vec<f64>) {
 /// `trainer replay` of the world server's recording prints the metrics the world server
 /// printed: every field of its JSON equals the world's.
 fn check_replay(f: &Flight) {
-    let mut c = Command::new(bin("trainer", "trainer"));
-    c.arg("replay").arg(f.out.join("flight.mcap")).arg("--json");
-    let out = starling_tests::run_bounded(c, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "replay: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("replay JSON");
-    let r = r.as_object().expect("object");
-    assert!(r.len() > 10, "{r:?}");
-    for (k, v) in r {
-        assert_eq!(&f.json[k], v, "{k}: world {} vs replay {v}", f.json[k]);
-    }
+    starling_tests::assert_replay_matches(&f.out.join("flight.mcap"), &f.json);
 }
 
 fn check_full_flight(f: &Flight, episodes: usize) {

@@ -113,18 +113,5 @@ fn agents_fly_simulated_px4_vehicles_through_bridges() {
     assert!(dir.join("out/trajectories.png").is_file());
     // The recording replays to the run's metrics (`trainer replay` recomputes them from
     // the recorded states).
-    let mut c = Command::new(bin("trainer", "trainer"));
-    c.arg("replay").arg(dir.join("hil.mcap")).arg("--json");
-    let out = starling_tests::run_bounded(c, LIMIT);
-    assert!(
-        out.status.success(),
-        "replay: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("replay JSON");
-    let r = r.as_object().expect("object");
-    assert!(r.len() > 10, "{r:?}");
-    for (k, v) in r {
-        assert_eq!(&j[k], v, "{k}: sim-server {} vs replay {v}", j[k]);
-    }
+    starling_tests::assert_replay_matches(&dir.join("hil.mcap"), &j);
 }

@@ -332,13 +332,6 @@ fn a_live_foxglove_viewer_sees_the_run_and_a_frozen_one_does_not_stall_it() {
     assert_eq!(n["status"], 400, "{n}");
 
     // The recording of the same run replays to its metrics.
-    let (ok, stdout, stderr) = trainer(&["replay", file.to_str().expect("utf8"), "--json"]);
-    assert!(ok, "replay failed: {stderr}");
-    let replayed: serde_json::Value = serde_json::from_str(stdout.trim()).expect("replay JSON");
-    let replayed = replayed.as_object().expect("object");
-    assert!(replayed.len() > 10);
-    for (k, v) in replayed {
-        assert_eq!(&s[k], v, "{k}: sim-server {} vs replay {v}", s[k]);
-    }
+    starling_tests::assert_replay_matches(&file, &s);
     assert_eq!(s["failsafe_events"], 0, "{s}");
 }

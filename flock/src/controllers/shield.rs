@@ -37,8 +37,9 @@
 //! points of its scan that left the field of view, for that long, as offsets from
 //! itself moved each tick by its own observed velocity × dt (dead reckoning over a
 //! second or two), and bounds its setpoint against each of them like a ray hit:
-//! direction u and range d from the offset. Points back in view are forgotten (the live
-//! scan covers them), as are points beyond d_scan, and a hit within 0.25 m of a point
+//! direction u and range d from the offset. Points back between the outermost rays are
+//! forgotten (the live scan covers them; the field of view's last half ray spacing on
+//! each side is seen by no ray and counts as out of view), as are points beyond d_scan, and a hit within 0.25 m of a point
 //! already kept adds nothing (a wall the scan swept is a point every 0.25 m or so); at
 //! most [`MEMORY_POINTS`] are kept, the youngest. The memory
 //! lives with the filter's user, one [`ShieldMemory`] per drone and episode
@@ -141,12 +142,14 @@ impl Shield {
         })
     }
 
-    /// Whether the horizontal direction `bearing` (rad, ENU) is inside the field of
-    /// view of a drone with yaw `yaw`.
-    fn in_view(&self, yaw: f64, bearing: f64) -> bool {
+    /// Whether the horizontal direction `bearing` (rad, ENU) is covered by the scan of
+    /// a drone with yaw `yaw` and `rays` rays: between its outermost rays (which look
+    /// half a ray spacing inside the field of view's edges; beyond them no ray sees).
+    fn in_view(&self, yaw: f64, bearing: f64, rays: usize) -> bool {
         let off = (bearing - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
             - std::f64::consts::PI;
-        off.abs() <= self.fov_rad / 2.0
+        let half_spacing = self.fov_rad / (2.0 * rays.max(1) as f64);
+        off.abs() <= self.fov_rad / 2.0 - half_spacing
     }
 
     /// Updates `mem` for a drone that observes `o` this tick (once per tick).
@@ -171,7 +174,7 @@ impl Shield {
             let d = p[0].hypot(p[1]);
             if age > self.memory_ticks
                 || d >= self.d_scan_m
-                || self.in_view(o.yaw_rad, p[1].atan2(p[0]))
+                || self.in_view(o.yaw_rad, p[1].atan2(p[0]), o.rays_m.len())
                 || kept
                     .iter()
                     .any(|(q, _)| (q[0] - p[0]).hypot(q[1] - p[1]) < MEMORY_MERGE_M)
@@ -380,6 +383,19 @@ mod tests {
         }
     }
 
+    /// We fly east at 1 m/s; a neighbour (id 7) 3 m east flies west at 0.5 m/s.
+    fn closing_neighbour() -> Observation {
+        let mut o = seeing([6.0; 4], 0.0);
+        o.velocity_enu = Vector3::new(1.0, 0.0, 0.0);
+        o.neighbours.push(crate::obs::NeighbourObs {
+            id: 7,
+            rel_position_enu: Vector3::new(3.0, 0.0, 0.0),
+            rel_velocity_enu: Vector3::new(-1.5, 0.0, 0.0),
+            distance_m: 3.0,
+        });
+        o
+    }
+
     fn only_shield() -> SafetyFilter {
         SafetyFilter {
             corridor: None,
@@ -466,17 +482,9 @@ mod tests {
 
     #[test]
     fn the_closing_speed_on_a_neighbour_is_limited_to_gain_times_room_left() {
-        use crate::obs::NeighbourObs;
         // We fly east at 1 m/s; a neighbour 3 m east flies west at 0.5 m/s: room
         // 3 − 1 − 0.5 = 1.5 m, so (v − v_j)·u ≤ 1.5 with v_j·u = −0.5: v·u ≤ 1.0.
-        let mut o = seeing([6.0; 4], 0.0);
-        o.velocity_enu = Vector3::new(1.0, 0.0, 0.0);
-        o.neighbours.push(NeighbourObs {
-            id: 7,
-            rel_position_enu: Vector3::new(3.0, 0.0, 0.0),
-            rel_velocity_enu: Vector3::new(-1.5, 0.0, 0.0),
-            distance_m: 3.0,
-        });
+        let mut o = closing_neighbour();
         let f = only_shield();
         close(
             f.apply(&o, Vector3::new(3.0, 1.0, 0.2)),
@@ -505,7 +513,6 @@ mod tests {
 
     #[test]
     fn the_response_time_takes_the_distance_covered_while_braking_off_the_room() {
-        use crate::obs::NeighbourObs;
         let mut sh = shield();
         sh.response_time_s = 0.5;
         let f = SafetyFilter {
@@ -529,14 +536,7 @@ mod tests {
         // A neighbour 3 m east flies west at 0.5 m/s while we fly east at 1 m/s:
         // closing at 1.5 m/s, room 3 − 1 − 0.5 − 0.5·1.5 = 0.75 m, so
         // (v − v_j)·u ≤ 0.75 with v_j·u = −0.5: v·u ≤ 0.25.
-        let mut o = seeing([6.0; 4], 0.0);
-        o.velocity_enu = Vector3::new(1.0, 0.0, 0.0);
-        o.neighbours.push(NeighbourObs {
-            id: 7,
-            rel_position_enu: Vector3::new(3.0, 0.0, 0.0),
-            rel_velocity_enu: Vector3::new(-1.5, 0.0, 0.0),
-            distance_m: 3.0,
-        });
+        let o = closing_neighbour();
         close(
             f.apply(&o, Vector3::new(3.0, 1.0, 0.0)),
             Vector3::new(0.25, 1.0, 0.0),
@@ -681,19 +681,36 @@ mod tests {
         );
         assert_eq!(mem.points().count(), 0);
         // Of two hits, the one that left the view is kept, the one still in view is not.
-        // Nose north: rays look west,
-        // north, east; hits 1.0 m west and 1.0 m north; then nose south-east (−60°):
-        // west is 120° off (in view), north 150° off (out).
+        // Nose north: rays look east, north, west; hits 1.0 m east and 1.0 m north; then
+        // nose −60°: east is 60° off (between the outermost rays, ±90°: in view), north
+        // 150° off (out).
         let mut o = seeing3(1.0, PI / 2.0, Vector3::zeros());
         o.rays_m[0] = 1.0;
         f.apply_remembering(&o, &mut mem, v);
         let turned = seeing3(6.0, -PI / 3.0, Vector3::zeros());
         f.apply_remembering(&turned, &mut mem, v);
         points_are(&mem, &[[0.0, 1.0]]);
-        // Nose south (−90°): west is 90° off, in view, and the ray west sees nothing:
-        // north stays remembered and is the only point.
+        // Nose south (−90°): east is 90° off, on the outermost ray, which sees nothing
+        // there: north stays remembered and is the only point.
         f.apply_remembering(&seeing3(6.0, -PI / 2.0, Vector3::zeros()), &mut mem, v);
         points_are(&mem, &[[0.0, 1.0]]);
+    }
+
+    #[test]
+    fn beyond_the_outermost_ray_counts_as_out_of_view() {
+        // Three rays over 270°: the outermost look ±90° off the nose, the field of view
+        // reaches ±135°. A hit that turns to 110° off the nose is inside the field of
+        // view but no ray sees it: it is remembered and still bounds the setpoint.
+        let f = remembering();
+        let mut mem = ShieldMemory::default();
+        let east = Vector3::new(3.0, 0.0, 0.0);
+        f.apply_remembering(&seeing3(1.6, 0.0, Vector3::zeros()), &mut mem, east);
+        let turned = seeing3(6.0, -110f64.to_radians(), Vector3::zeros());
+        close(
+            f.apply_remembering(&turned, &mut mem, east),
+            Vector3::new(0.8, 0.0, 0.0),
+        );
+        points_are(&mem, &[[1.6, 0.0]]);
     }
 
     #[test]

@@ -386,10 +386,7 @@ pub fn serve(
             false,
         )?;
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
-        if let Some(r) = rec.as_mut() {
-            r.end(&env, &result.metrics);
-        }
-        recording.write(rec)?;
+        recording.end_episode(rec, &env, &result)?;
         results.push(result);
     }
     recording.finish()?;
