@@ -13,7 +13,9 @@
 #
 # --record FILE.mcap records the flight (the world server's view: every tick's observed
 #   states, scans, events, the scene) for Foxglove and `trainer replay` (README, Recordings),
-#   and each bridge's raw MAVLink traffic as FILE-uavI.tlog (FILE without .mcap; bridge-mavlink --record).
+#   and each bridge's own view as FILE-uavI.mcap (the vehicle's states, setpoints and log; open
+#   them with FILE.mcap in Foxglove) and its raw MAVLink traffic as FILE-uavI.tlog (FILE
+#   without .mcap; bridge-mavlink --record).
 # --autopilot px4 (default) needs PX4_DIR with `make px4_sitl_default` built; instance i runs
 #   SIH quadx (PX4_SIM_MODEL=sihsim_quadx, autostart 10040) with `-i i`, system id i + 1, and
 #   sends its offboard link to udp 127.0.0.1:14540+i, as PX4's own multi-vehicle scripts do.
@@ -184,7 +186,7 @@ for ((i = 0; i < agents; i++)); do
     ardupilot) link=(--autopilot ardupilot --mavlink "tcpout:127.0.0.1:$((5760 + 10 * i))") ;;
   esac
   tlog=()
-  [ -n "$record" ] && tlog=(--record "${record%.mcap}-uav$i.tlog")
+  [ -n "$record" ] && tlog=(--record "${record%.mcap}-uav$i.mcap")
   "$bin/bridge-mavlink" --uav "$i" "${link[@]}" "--origin-enu=${spawns[$i]}" --arm --takeoff-alt 5 \
     "${tlog[@]}" --mode client --connect "$ep" --swarm swarm >"$logs/bridge-$i.stdout" 2>"$logs/bridge-$i.log" &
   pids+=($!)

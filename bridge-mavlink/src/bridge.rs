@@ -47,6 +47,7 @@ use crate::handshake::{Action, CommandSpec, Handshake, Stream, Timing, VehicleVi
 use crate::link::{self, Conn, Framer};
 use crate::stats::Stats;
 use crate::tlog::Tlog;
+use record::vehicle::{Level, VehicleRecorder, VehicleState};
 
 /// Set once to stop every bridge of the process; `notify` wakes the main thread.
 pub struct Stop {
@@ -123,8 +124,10 @@ struct Shared {
     /// Frames what the bridge sends; held while framing and writing, so that sequence
     /// numbers, wire order and the log's order agree.
     framer: Mutex<Framer>,
-    /// `--record FILE.tlog`.
+    /// `--record FILE.tlog` (or FILE.mcap's telemetry log).
     tlog: Option<Tlog>,
+    /// `--record FILE.mcap`: the vehicle's recording.
+    vrec: Option<VehicleRecorder>,
     core: Mutex<Core>,
     stats: Mutex<Stats>,
     stop: Arc<Stop>,
@@ -165,7 +168,15 @@ impl Shared {
     }
 
     fn log(&self, line: &str) {
+        self.log_at(Level::Info, line);
+    }
+
+    /// A log line, also into the vehicle's recording at `level`.
+    fn log_at(&self, level: Level, line: &str) {
         eprintln!("bridge-mavlink uav {}: {line}", self.cfg.uav);
+        if let Some(r) = &self.vrec {
+            r.log(level, line);
+        }
     }
 
     fn conn(&self) -> Option<Arc<Conn>> {
@@ -253,7 +264,11 @@ impl Shared {
         if let Err(e) = r {
             self.log(&format!("publishing event {kind:?}: {e}"));
         }
-        self.log(&format!("event {kind:?}"));
+        let level = match kind {
+            EventKindMsg::Failsafe | EventKindMsg::LinkLost => Level::Warning,
+            _ => Level::Info,
+        };
+        self.log_at(level, &format!("event {kind:?}"));
     }
 }
 
@@ -333,8 +348,24 @@ impl Bridge {
             exit_when_landed: false,
         };
         let uav = cfg.uav;
-        let tlog = match &cfg.record {
+        let (tlog_path, mcap_path) = cfg.record_paths();
+        let tlog = match &tlog_path {
             Some(p) => Some(Tlog::create(p).with_context(|| format!("--record {}", p.display()))?),
+            None => None,
+        };
+        let vrec = match &mcap_path {
+            Some(p) => Some(
+                VehicleRecorder::create(
+                    p,
+                    uav,
+                    &[
+                        ("mavlink", cfg.mavlink.clone()),
+                        ("origin_enu_m", format!("{:?}", cfg.origin_enu_m)),
+                        ("swarm_key_prefix", keys.prefix().to_string()),
+                    ],
+                )
+                .with_context(|| format!("--record {}", p.display()))?,
+            ),
             None => None,
         };
         let framer = Mutex::new(Framer::new(cfg.system_id, key));
@@ -346,6 +377,7 @@ impl Bridge {
             conn: Mutex::new(None),
             framer,
             tlog,
+            vrec,
             core: Mutex::new(core),
             stats: Mutex::new(Stats::default()),
             stop,
@@ -438,6 +470,18 @@ impl Bridge {
             }
             if th.is_finished() {
                 let _ = th.join();
+            }
+        }
+        if let Some(vr) = &self.shared.vrec {
+            match vr.finish() {
+                Ok(c) => self.shared.log(&format!(
+                    "recorded {} states, {} setpoints, {} log lines in {}",
+                    c.states,
+                    c.setpoints,
+                    c.logs,
+                    vr.path().display()
+                )),
+                Err(e) => self.shared.log(&format!("--record: {e}")),
             }
         }
         if let Some(tl) = &self.shared.tlog {
@@ -829,15 +873,28 @@ fn publish_state(
 ) {
     c.note_position(state.position_enu_m, state.velocity_enu_m_s);
     c.local_tick += 1;
-    let Some(side) = c.cell_side_m else {
-        return;
-    };
-    let cell = cells::cell_of(state.position_enu_m[0], state.position_enu_m[1], side);
     let (episode, tick, time_s) = match &c.clock {
         Some(k) => (k.episode, k.tick, k.time_s),
         None => (0, c.local_tick, now),
     };
+    let side = c.cell_side_m;
     drop(c);
+    if let Some(r) = &sh.vrec {
+        r.state(&VehicleState {
+            episode,
+            tick,
+            stamp_s: state.stamp_s,
+            flying: state.flying,
+            position_enu_m: state.position_enu_m,
+            velocity_enu_m_s: state.velocity_enu_m_s,
+            attitude_wxyz: state.attitude_wxyz,
+            angular_velocity_flu_rad_s: state.angular_velocity_flu_rad_s,
+        });
+    }
+    let Some(side) = side else {
+        return;
+    };
+    let cell = cells::cell_of(state.position_enu_m[0], state.position_enu_m[1], side);
     let batch = StateBatchMsg {
         episode,
         tick,
@@ -937,6 +994,11 @@ fn stream_loop(sh: &Shared) {
         if let Some(msg) = msg {
             if sh.send(&msg) {
                 lock(&sh.stats).sent(sh.now(), period.as_secs_f64());
+                if let Some(r) = &sh.vrec {
+                    if let Some(sp) = convert::recorded_setpoint(&msg, sh.cfg.origin_enu_m) {
+                        r.setpoint(&sp);
+                    }
+                }
             }
         }
         next += period;

@@ -115,8 +115,23 @@ pub struct BridgeConfig {
     /// No autopilot heartbeat for this long = link lost, s.
     pub link_timeout_s: f64,
     /// Record the link's raw MAVLink traffic in this telemetry log (`.tlog`; see
-    /// [`crate::tlog`]).
+    /// [`crate::tlog`]), or (`.mcap`) the vehicle's recording there and the telemetry
+    /// log beside it ([`BridgeConfig::record_paths`]).
     pub record: Option<PathBuf>,
+}
+
+impl BridgeConfig {
+    /// Where `record` puts the telemetry log and the vehicle's MCAP recording (none for
+    /// a `.tlog`): `uav1.mcap` → (`uav1.tlog`, `uav1.mcap`).
+    pub fn record_paths(&self) -> (Option<PathBuf>, Option<PathBuf>) {
+        match &self.record {
+            Some(r) if r.extension().and_then(|e| e.to_str()) == Some("mcap") => {
+                (Some(r.with_extension("tlog")), Some(r.clone()))
+            }
+            Some(r) => (Some(r.clone()), None),
+            None => (None, None),
+        }
+    }
 }
 
 /// Default MAVLink system id of the bridge: 245, the companion-computer id MAVSDK uses
@@ -245,12 +260,15 @@ impl BridgeConfig {
             ));
         }
         if let Some(r) = &self.record {
-            if r.extension().and_then(|e| e.to_str()) != Some("tlog") {
+            if !matches!(
+                r.extension().and_then(|e| e.to_str()),
+                Some("tlog" | "mcap")
+            ) {
                 return Err(invalid(
                     src,
                     "record",
                     r.display(),
-                    "the bridge records its MAVLink traffic as a telemetry log: give a FILE.tlog (the swarm's MCAP comes from sim-server --record)",
+                    "give a FILE.tlog (the link's raw MAVLink traffic) or a FILE.mcap (the vehicle's states, setpoints and log for Foxglove, and FILE.tlog beside it)",
                 ));
             }
         }
@@ -333,8 +351,15 @@ pub fn parse_vehicles(
             return Err(invalid(&src, "mavlink", &c.mavlink, "appears twice"));
         }
         if let Some(r) = &c.record {
-            if out.iter().any(|o| o.record.as_ref() == Some(r)) {
-                return Err(invalid(&src, "record", r.display(), "appears twice"));
+            // `a.mcap` also writes `a.tlog`: two vehicles may not share either file.
+            let tlog = c.record_paths().0;
+            if out.iter().any(|o| o.record_paths().0 == tlog) {
+                return Err(invalid(
+                    &src,
+                    "record",
+                    r.display(),
+                    "appears twice (FILE.mcap also writes FILE.tlog)",
+                ));
             }
         }
         out.push(c);
@@ -431,13 +456,18 @@ arm = true
             ("vehicle = []".to_string(), "at least one"),
             (TWO.replace("uav = 1\n", ""), "uav"),
             (
-                TWO.replace("arm = true", "arm = true\nrecord = \"uav1.mcap\""),
+                TWO.replace("arm = true", "arm = true\nrecord = \"uav1.csv\""),
                 "FILE.tlog",
             ),
             (
                 TWO.replace("uav = 0\n", "uav = 0\nrecord = \"a.tlog\"\n")
                     .replace("arm = true", "arm = true\nrecord = \"a.tlog\""),
                 "record",
+            ),
+            (
+                TWO.replace("uav = 0\n", "uav = 0\nrecord = \"a.mcap\"\n")
+                    .replace("arm = true", "arm = true\nrecord = \"a.tlog\""),
+                "also writes",
             ),
         ];
         for (text, needle) in cases {

@@ -33,6 +33,7 @@ use mav::mavlink::dialects::common::{
     ODOMETRY_DATA, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use record::vehicle::VehicleSetpoint;
 use wire::{DecodeError, DroneStateMsg, SetpointKindMsg, SetpointMsg, WireMsg, YawMsg, READY_TICK};
 
 /// At or below this commanded horizontal speed [`YawMsg::FollowVelocity`] keeps its heading,
@@ -319,6 +320,50 @@ pub fn setpoint_message(
     }
 }
 
+/// What a streamed message commands, back in the swarm frame (ENU, `origin_enu_m` added to
+/// a position), from the numbers that went out (`f32`): the recording's
+/// `/starling/vehicle/setpoint`. `None` for any other message.
+pub fn recorded_setpoint(msg: &MavMessage, origin_enu_m: [f64; 3]) -> Option<VehicleSetpoint> {
+    match msg {
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
+            let mask = m.type_mask.bits();
+            let yaw_enu_rad = (mask & 0x400 == 0).then(|| frames::yaw_ned_to_enu(f64::from(m.yaw)));
+            if masks::is_velocity_only(mask) {
+                let v = frames::ned_to_enu(Vector3::new(
+                    f64::from(m.vx),
+                    f64::from(m.vy),
+                    f64::from(m.vz),
+                ));
+                Some(VehicleSetpoint::Velocity {
+                    velocity_enu_m_s: v.into(),
+                    yaw_enu_rad,
+                    yaw_rate_rad_s: (mask & 0x800 == 0)
+                        .then(|| frames::yaw_rate_ned_to_enu(f64::from(m.yaw_rate))),
+                })
+            } else {
+                let p = frames::ned_to_enu(Vector3::new(
+                    f64::from(m.x),
+                    f64::from(m.y),
+                    f64::from(m.z),
+                )) + Vector3::from(origin_enu_m);
+                Some(VehicleSetpoint::Position {
+                    position_enu_m: p.into(),
+                    yaw_enu_rad,
+                })
+            }
+        }
+        MavMessage::SET_ATTITUDE_TARGET(m) => {
+            let q_ned = frames::quaternion_from_wxyz(m.q)?;
+            let q = frames::attitude_ned_frd_to_enu_flu(&q_ned);
+            Some(VehicleSetpoint::Attitude {
+                attitude_wxyz: [q.w, q.i, q.j, q.k],
+                thrust_normalised: f64::from(m.thrust),
+            })
+        }
+        _ => None,
+    }
+}
+
 /// Why a setpoint sample was not taken.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Refusal {
@@ -428,6 +473,83 @@ mod tests {
 
     fn level_north() -> AttitudeNed {
         AttitudeNed::from_quaternion([1.0, 0.0, 0.0, 0.0], [0.1, 0.2, 0.3]).unwrap()
+    }
+
+    #[test]
+    fn recorded_setpoints_by_hand() {
+        // ENU (1, 2, 0.5) m/s with yaw rate 0.2 rad/s CCW goes out as NED (2, 1, −0.5),
+        // rate −0.2, and reads back as it was.
+        let sp = SetpointKindMsg::Velocity {
+            velocity_enu_m_s: [1.0, 2.0, 0.5],
+            yaw: YawMsg::Rate(0.2),
+        };
+        let m = setpoint_message(&sp, &mut FollowYaw::default(), None, TO);
+        let Some(VehicleSetpoint::Velocity {
+            velocity_enu_m_s: v,
+            yaw_enu_rad,
+            yaw_rate_rad_s,
+        }) = recorded_setpoint(&m, [5.0, 5.0, 5.0])
+        else {
+            panic!("not a velocity")
+        };
+        assert_eq!(v, [1.0, 2.0, 0.5]);
+        assert_eq!(yaw_enu_rad, None);
+        assert!((yaw_rate_rad_s.unwrap_or(9.0) - 0.2).abs() < 1e-6);
+        // Absolute yaw: ENU 0 (east) = NED π/2.
+        let sp = SetpointKindMsg::Velocity {
+            velocity_enu_m_s: [0.0, 0.0, 0.0],
+            yaw: YawMsg::Angle(0.0),
+        };
+        let m = setpoint_message(&sp, &mut FollowYaw::default(), None, TO);
+        match recorded_setpoint(&m, [0.0; 3]) {
+            Some(VehicleSetpoint::Velocity {
+                yaw_enu_rad: Some(y),
+                yaw_rate_rad_s: None,
+                ..
+            }) => assert!(y.abs() < 1e-6, "{y}"),
+            r => panic!("{r:?}"),
+        }
+        // A hold at swarm ENU (11, 22, 3) with origin (10, 20, 0): local NED (2, 1, −3);
+        // read back with the origin added, heading π/2 (north).
+        let m = position_message([11.0, 22.0, 3.0], Some(FRAC_PI_2), [10.0, 20.0, 0.0], TO);
+        match recorded_setpoint(&m, [10.0, 20.0, 0.0]) {
+            Some(VehicleSetpoint::Position {
+                position_enu_m,
+                yaw_enu_rad: Some(y),
+            }) => {
+                assert_eq!(position_enu_m, [11.0, 22.0, 3.0]);
+                assert!((y - FRAC_PI_2).abs() < 1e-6, "{y}");
+            }
+            r => panic!("{r:?}"),
+        }
+        let m = position_message([11.0, 22.0, 3.0], None, [10.0, 20.0, 0.0], TO);
+        assert!(matches!(
+            recorded_setpoint(&m, [10.0, 20.0, 0.0]),
+            Some(VehicleSetpoint::Position {
+                yaw_enu_rad: None,
+                ..
+            })
+        ));
+        // Attitude: level, nose east (identity in ENU/FLU), half thrust.
+        let sp = SetpointKindMsg::Attitude {
+            attitude_wxyz: [1.0, 0.0, 0.0, 0.0],
+            thrust_normalised: 0.5,
+        };
+        let m = setpoint_message(&sp, &mut FollowYaw::default(), None, TO);
+        match recorded_setpoint(&m, [0.0; 3]) {
+            Some(VehicleSetpoint::Attitude {
+                attitude_wxyz: q,
+                thrust_normalised,
+            }) => {
+                assert!(
+                    (q[0] - 1.0).abs() < 1e-6 && q[1..].iter().all(|x| x.abs() < 1e-6),
+                    "{q:?}"
+                );
+                assert_eq!(thrust_normalised, 0.5);
+            }
+            r => panic!("{r:?}"),
+        }
+        assert!(recorded_setpoint(&crate::link::heartbeat(), [0.0; 3]).is_none());
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //!     [--takeoff-alt M] [--signing-key FILE] [--zenoh-config FILE | --connect EP ... | --listen EP ...]
 //!     [--arm] [--origin-enu X,Y,Z] [--cell-side M] [--agent-hold-s S] [--agent-land-s S]
 //!     [--rate-hz HZ] [--max-speed-m-s V] [--system-id N] [--link-timeout-s S]
-//!     [--record FILE.tlog]
+//!     [--record FILE.tlog | FILE.mcap]
 //! bridge-mavlink --vehicles FILE [same options as defaults for every vehicle]
 //! bridge-mavlink command arm|takeoff|start|hold|land --swarm NAME [--uav I] [--connect EP]
 //! bridge-mavlink bench [--duration-s S] [--state-hz HZ] [--rate-hz HZ]
@@ -137,7 +137,9 @@ struct RunArgs {
     #[arg(long, default_value_t = 3.0)]
     link_timeout_s: f64,
     /// Record the link's raw MAVLink traffic, both directions, in this telemetry log
-    /// (FILE.tlog, as MAVProxy writes it; with --vehicles: each vehicle's `record` key).
+    /// (FILE.tlog, as MAVProxy writes it), or give FILE.mcap: the vehicle's states,
+    /// setpoints and log in Foxglove's schemas, and FILE.tlog beside it (with --vehicles:
+    /// each vehicle's `record` key).
     #[arg(long, conflicts_with = "vehicles")]
     record: Option<PathBuf>,
     #[command(flatten)]

@@ -1,7 +1,10 @@
 //! Flight recordings: one MCAP file per run, in the formats the field's viewer reads.
 //!
 //! `trainer eval --record FILE.mcap` and `sim-server --record FILE.mcap` write every
-//! episode of a run into one [MCAP](https://mcap.dev) file (lz4 chunks, JSON messages).
+//! episode of a run into one [MCAP](https://mcap.dev) file (lz4 chunks, JSON messages but
+//! for the per-tick inputs, which are CBOR: MCAP's well-known binary encoding, so that
+//! exact floats cost no decimal formatting on the tick path; a live view gets them as
+//! JSON).
 //! The visual channels use Foxglove's well-known schemas, frames ENU with `world` as
 //! the root, so Foxglove (or Lichtblick) shows the swarm among its obstacles with a 3D
 //! panel and nothing else (`configs/foxglove/starling-layout.json` is such a layout):
@@ -13,7 +16,7 @@
 //! | `/tf` | `foxglove.FrameTransforms` | with `/drones`: `world` → `drone_i` |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
-//! | `/starling/input` | `starling.TickInput` | every tick: the exact states the model's detection ran on, the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
+//! | `/starling/input` | `starling.TickInput` (CBOR, no schema record: the channel's metadata `type`) | every tick: the exact states the model's detection ran on, the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
 //! | `/starling/metrics` | `starling.EpisodeMetrics` | each episode's end: the metrics the run reported |
 //!
 //! A metadata record `starling` holds the scenario and airframe TOML, the controller,
@@ -21,8 +24,10 @@
 //! of its run: [`replay`] rebuilds each episode's environment from the metadata and
 //! feeds it the recorded inputs through [`Env::step_observed`] (the detection every run
 //! shares), which gives the metrics, events and final positions of the run exactly;
-//! it checks them against `/starling/metrics`. Numbers are written in Rust's shortest
-//! round-trip form, so the states read back are the states written, bit for bit.
+//! it checks them against `/starling/metrics`. The states are CBOR floats (their bits) in
+//! `/starling/input` and JSON numbers in Rust's shortest round-trip form in
+//! `/starling/episode` and `/starling/metrics`, so what is read back is what was written,
+//! bit for bit; the visual channels keep 1e-4 (0.1 mm), written in fixed point.
 //!
 //! Message log times: in `trainer eval`, simulated time with episode k starting at
 //! k × (max_time_s + 10 s); in `sim-server`, UNIX time.
@@ -32,6 +37,9 @@
 //!
 //! [`live`] serves the same messages, as they are made, over the Foxglove WebSocket
 //! protocol (`sim-server --foxglove`), with or without a file.
+//!
+//! [`vehicle`] is one vehicle's recording made by its MAVLink bridge (`bridge-mavlink
+//! --record FILE.mcap`): its states, setpoints and log, beside the world server's.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -51,6 +59,7 @@ use serde_json::{json, Value};
 
 pub mod live;
 mod schemas;
+pub mod vehicle;
 
 /// Foxglove's message types as plain structs: the per-tick channels serialise these
 /// straight to JSON (several times faster than building `serde_json::Value`s).
@@ -310,6 +319,61 @@ fn mm(x: f64) -> f64 {
     (x * 1e4).round() / 1e4
 }
 
+/// JSON for the visual channels (`/world`, `/drones`, `/tf`, `/events`): numbers in fixed
+/// point to 1e-4, the precision [`mm`] keeps, written as integers (several times faster
+/// than the shortest round-trip form, which only the exact channels need).
+#[derive(Clone, Copy)]
+struct FixedPoint;
+
+impl serde_json::ser::Formatter for FixedPoint {
+    fn write_f64<W: ?Sized + std::io::Write>(&mut self, w: &mut W, x: f64) -> std::io::Result<()> {
+        let s = (x * 1e4).round();
+        if !s.is_finite() || s.abs() >= 9e15 {
+            // Out of fixed point's range (never in a scene): as serde_json writes it.
+            return serde_json::ser::CompactFormatter.write_f64(w, x);
+        }
+        let s = s as i64;
+        let (int, frac) = (s.unsigned_abs() / 10_000, s.unsigned_abs() % 10_000);
+        if s < 0 {
+            w.write_all(b"-")?;
+        }
+        let mut b = itoa::Buffer::new();
+        w.write_all(b.format(int).as_bytes())?;
+        if frac != 0 {
+            let mut digits = [b'.', b'0', b'0', b'0', b'0'];
+            let mut f = frac;
+            for d in digits[1..].iter_mut().rev() {
+                *d = b'0' + (f % 10) as u8;
+                f /= 10;
+            }
+            let mut n = 5;
+            while digits[n - 1] == b'0' {
+                n -= 1;
+            }
+            w.write_all(&digits[..n])?;
+        }
+        Ok(())
+    }
+}
+
+/// A visual channel's message ([`FixedPoint`] numbers).
+fn visual_json<T: serde::Serialize + ?Sized>(v: &T) -> Vec<u8> {
+    let mut out = Vec::with_capacity(1024);
+    let mut ser = serde_json::Serializer::with_formatter(&mut out, FixedPoint);
+    // Plain data and `Value`s always serialise.
+    let _ = v.serialize(&mut ser);
+    out
+}
+
+/// `/starling/input`'s encoding: CBOR (MCAP's well-known `cbor`), floats as their exact
+/// bits: no decimal formatting on the tick path.
+fn cbor<T: serde::Serialize>(v: &T) -> Vec<u8> {
+    let mut out = Vec::with_capacity(8192);
+    // Plain data always serialises into a Vec.
+    let _ = ciborium::into_writer(v, &mut out);
+    out
+}
+
 fn v3(v: &Vector3<f64>) -> Value {
     json!({"x": mm(v.x), "y": mm(v.y), "z": mm(v.z)})
 }
@@ -536,8 +600,11 @@ impl EpisodeRec {
     }
 
     fn push(&mut self, topic: Topic, t: u64, v: &Value) {
-        // A Value always serialises.
-        let bytes = serde_json::to_vec(v).unwrap_or_default();
+        let bytes = match topic {
+            Topic::World | Topic::Events => visual_json(v),
+            // A Value always serialises.
+            _ => serde_json::to_vec(v).unwrap_or_default(),
+        };
         self.emit(topic, t, bytes);
     }
 
@@ -586,9 +653,18 @@ impl EpisodeRec {
             landed,
             states,
         };
-        // Plain data always serialises.
-        let bytes = serde_json::to_vec(&input).unwrap_or_default();
-        self.emit(Topic::Input, t, bytes);
+        // The file gets CBOR; a live view JSON (what Foxglove's WebSocket clients read).
+        if let Some(l) = &self.live {
+            // Plain data always serialises.
+            l.publish(
+                Topic::Input,
+                t,
+                &serde_json::to_vec(&input).unwrap_or_default(),
+            );
+        }
+        if !self.drop_after_live {
+            self.msgs.push((Topic::Input, t, cbor(&input)));
+        }
         if k % self.every == 0 || env.done() {
             self.visuals(env, setpoints, t);
         } else {
@@ -674,14 +750,12 @@ impl EpisodeRec {
                 lines,
             });
         }
-        // Plain data always serialises.
-        let tf = serde_json::to_vec(&FrameTransforms { transforms }).unwrap_or_default();
+        let tf = visual_json(&FrameTransforms { transforms });
         self.emit(Topic::Tf, t, tf);
-        let scene = serde_json::to_vec(&SceneUpdate {
+        let scene = visual_json(&SceneUpdate {
             deletions: [],
             entities,
-        })
-        .unwrap_or_default();
+        });
         self.emit(Topic::Drones, t, scene);
         self.events(env, t);
     }
@@ -756,13 +830,19 @@ impl Recorder {
             .map_err(|e| anyhow!("--record {}: {e}", partial.display()))?;
         let mut channels = BTreeMap::new();
         for (topic, name, schema) in TOPICS {
-            let text = schemas::json_schema(schema);
-            let sid = w
-                .add_schema(schema, "jsonschema", text.as_bytes())
-                .map_err(|e| anyhow!("--record: schema {schema}: {e}"))?;
-            let cid = w
-                .add_channel(sid, name, "json", &BTreeMap::new())
-                .map_err(|e| anyhow!("--record: channel {name}: {e}"))?;
+            let cid = if topic == Topic::Input {
+                // CBOR is self-describing: no schema record (MCAP's registry); the channel's
+                // metadata names the message type.
+                let md = BTreeMap::from([("type".to_string(), schema.to_string())]);
+                w.add_channel(0, name, "cbor", &md)
+            } else {
+                let text = schemas::json_schema(schema);
+                let sid = w
+                    .add_schema(schema, "jsonschema", text.as_bytes())
+                    .map_err(|e| anyhow!("--record: schema {schema}: {e}"))?;
+                w.add_channel(sid, name, "json", &BTreeMap::new())
+            }
+            .map_err(|e| anyhow!("--record: channel {name}: {e}"))?;
             channels.insert(topic, cid);
         }
         let (scenario_toml, airframe_toml) = scenario.to_toml();
@@ -908,6 +988,13 @@ impl Recording {
         }
         let md =
             md.ok_or_else(|| anyhow!("{p}: no `starling` metadata: not a Starling recording"))?;
+        if md.get("format").map(String::as_str) == Some(vehicle::FORMAT) {
+            bail!(
+                "{p}: a vehicle's recording (bridge-mavlink, uav {}): it has no world to replay; \
+                 open it in Foxglove, and replay the world server's recording (sim-server --record)",
+                md.get("uav").map_or("?", String::as_str)
+            );
+        }
         let get = |k: &str| {
             md.get(k)
                 .cloned()
@@ -936,7 +1023,11 @@ impl Recording {
                 continue;
             }
             let at = format!("{p}: {topic} message {}", m.sequence);
-            let v: Value = serde_json::from_slice(&m.data).map_err(|e| anyhow!("{at}: {e}"))?;
+            let v: Value = if m.channel.message_encoding == "cbor" {
+                ciborium::from_reader(&m.data[..]).map_err(|e| anyhow!("{at}: CBOR: {e}"))?
+            } else {
+                serde_json::from_slice(&m.data).map_err(|e| anyhow!("{at}: {e}"))?
+            };
             let index = v["episode"]
                 .as_u64()
                 .ok_or_else(|| anyhow!("{at}: `episode` missing"))?

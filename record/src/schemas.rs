@@ -111,6 +111,22 @@ pub fn json_schema(name: &str) -> String {
             "episode": int(), "tick": int(), "failsafe": array(int()), "landed": array(int()),
             "states": array(state()),
         })),
+        "starling.VehicleState" => object(json!({
+            "uav": int(), "episode": int(), "tick": int(),
+            "stamp_s": {"type": "number", "description": "the autopilot's timestamp, UNIX s"},
+            "flying": {"type": "boolean"},
+            "position_enu_m": array(num()), "velocity_enu_m_s": array(num()),
+            "attitude_wxyz": array(num()), "angular_velocity_flu_rad_s": array(num()),
+        })),
+        "starling.VehicleSetpoint" => object(json!({
+            "uav": int(),
+            "kind": {"type": "string", "enum": ["velocity", "attitude", "position"]},
+            "velocity_enu_m_s": array(num()),
+            "yaw_enu_rad": {"type": ["number", "null"]},
+            "yaw_rate_rad_s": {"type": ["number", "null"]},
+            "attitude_wxyz": array(num()), "thrust_normalised": num(),
+            "position_enu_m": array(num()),
+        })),
         _ => object(json!({"episode": int(), "metrics": {"type": "object"}})),
     };
     let mut s = s;

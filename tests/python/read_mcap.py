@@ -9,7 +9,15 @@ from `/starling/input` and from the `/tf` transforms of that tick.
 import json
 import sys
 
+import cbor2
 from mcap.reader import make_reader
+
+
+def decode(channel, data):
+    """A message by its channel's encoding (`json`, or `cbor` for the per-tick inputs)."""
+    if channel.message_encoding == "cbor":
+        return cbor2.loads(data)
+    return json.loads(data)
 
 
 def main(path):
@@ -29,6 +37,7 @@ def main(path):
                 "message_encoding": ch.message_encoding,
                 "summary_count": summary.statistics.channel_message_counts.get(cid, 0),
                 "count": 0,
+                "metadata": dict(ch.metadata),
             }
         last_input = {}
         last_tf = {}
@@ -40,7 +49,7 @@ def main(path):
             if channel.topic == "/starling/episode":
                 current = None
             elif channel.topic == "/starling/input":
-                m = json.loads(message.data)
+                m = decode(channel, message.data)
                 current = m["episode"]
                 last_input[current] = [s["p"] if s else None for s in m["states"]]
             elif channel.topic == "/tf" and current is not None:

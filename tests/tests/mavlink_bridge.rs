@@ -224,10 +224,13 @@ fn px4_offboard_sequence_setpoints_and_states() {
         ],
     );
     let udpin = format!("udpin:127.0.0.1:{port}");
+    let mcap = dir.join("uav2.mcap");
     let mut br = bridge(
         &dir,
         "bridge",
         &[
+            "--record",
+            mcap.to_str().expect("utf-8 path"),
             "--uav",
             "2",
             "--swarm",
@@ -489,6 +492,128 @@ fn px4_offboard_sequence_setpoints_and_states() {
     ] {
         assert!(kinds.contains(&k), "no {k:?} in {kinds:?}");
     }
+
+    // The vehicle's recording (`--record uav2.mcap`), read by the Python `mcap` package:
+    // every state published on Zenoh, every setpoint the autopilot received, the log.
+    let rec = read_vehicle_mcap(&mcap);
+    for (topic, schema) in [
+        ("/vehicles", "foxglove.SceneUpdate"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/bridge/log", "foxglove.Log"),
+        ("/starling/vehicle/state", "starling.VehicleState"),
+        ("/starling/vehicle/setpoint", "starling.VehicleSetpoint"),
+    ] {
+        let ch = &rec["channels"][topic];
+        assert_eq!(ch["schema"], schema, "{topic}: {ch}");
+        assert_eq!(ch["message_encoding"], "json", "{topic}");
+        assert_eq!(ch["schema_encoding"], "jsonschema", "{topic}");
+        assert_eq!(ch["count"], ch["summary_count"], "{topic}");
+    }
+    assert_eq!(rec["metadata"]["uav"], "2");
+    assert_eq!(rec["metadata"]["mavlink"], udpin.as_str());
+    let rstates = rec["states"].as_array().expect("states");
+    let arr = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .expect("array")
+            .iter()
+            .map(|x| x.as_f64().expect("number"))
+            .collect()
+    };
+    // Exactly the published states (stamp and position bit for bit), in order; the
+    // recording may hold a few more (a state the bridge made while a put was dropped).
+    let mut at = 0;
+    for (_, bytes, _) in &states {
+        let b = StateBatchMsg::decode(bytes).expect("state batch");
+        let s = &b.states[0];
+        let found = rstates[at..].iter().position(|r| {
+            r["stamp_s"].as_f64() == Some(s.stamp_s)
+                && arr(&r["position_enu_m"]) == s.position_enu_m
+                && arr(&r["attitude_wxyz"]) == s.attitude_wxyz
+                && r["flying"].as_bool() == Some(s.flying)
+                && r["tick"].as_u64() == Some(b.tick)
+        });
+        let k = found.unwrap_or_else(|| panic!("published state {s:?} not recorded after #{at}"));
+        at += k + 1;
+    }
+    assert!(
+        rstates.len() <= states.len() + 5,
+        "{} recorded, {} published",
+        rstates.len(),
+        states.len()
+    );
+    // Every setpoint the autopilot received (UDP on loopback: none lost), in ENU.
+    let rsps = rec["setpoints"].as_array().expect("setpoints");
+    let n_sps = sps.len() as i64;
+    assert!(
+        (rsps.len() as i64 - n_sps).abs() <= 1,
+        "{} recorded, {n_sps} received",
+        rsps.len()
+    );
+    let agent_rec = rsps
+        .iter()
+        .filter(|r| {
+            r["kind"] == "velocity"
+                && arr(&r["velocity_enu_m_s"])
+                    .iter()
+                    .zip([1.0, 2.0, 0.5])
+                    .all(|(a, b)| close(*a, b))
+                && r["yaw_rate_rad_s"].as_f64().is_some_and(|y| close(y, 0.2))
+        })
+        .count();
+    assert_eq!(agent_rec, agent.len(), "the agent's setpoints, ENU");
+    // The hold, in the swarm frame: local NED (x, y, z) from the origin (100, −50, 0).
+    let holds: Vec<&Value> = rsps.iter().filter(|r| r["kind"] == "position").collect();
+    assert!(!holds.is_empty());
+    let hp = arr(&holds[holds.len() - 1]["position_enu_m"]);
+    let want = [100.0 + p0.1, -50.0 + p0.0, -p0.2];
+    for (g, w) in hp.iter().zip(want) {
+        assert!((g - w).abs() < 1e-4, "hold {hp:?}, autopilot's {p0:?}");
+    }
+    let logs = rec["logs"].as_array().expect("logs");
+    assert!(
+        logs.iter()
+            .any(|l| l["message"] == "event Armed" && l["level"] == 2 && l["name"] == "uav2"),
+        "{logs:?}"
+    );
+    assert!(
+        logs.iter()
+            .any(|l| l["message"] == "event Failsafe" && l["level"] == 3),
+        "the agent-silence failsafe as a warning: {logs:?}"
+    );
+    let tf = &rec["last_tf"];
+    assert_eq!(tf["child_frame_id"], "uav2");
+    assert_eq!(tf["parent_frame_id"], "world");
+    // ... and the telemetry log beside it.
+    let frames = read_tlog(&dir.join("uav2.tlog"), None);
+    assert!(
+        of(&frames, "SET_POSITION_TARGET_LOCAL_NED").len() as i64 >= n_sps - 1,
+        "tlog"
+    );
+    assert!(
+        br.stderr().contains(&format!(
+            "recorded {} states, {} setpoints",
+            rstates.len(),
+            rsps.len()
+        )),
+        "{}",
+        br.stderr()
+    );
+}
+
+/// A vehicle's MCAP recording as the Python `mcap` package reads it
+/// (`tests/python/read_vehicle_mcap.py`).
+fn read_vehicle_mcap(path: &Path) -> Value {
+    assert!(path.exists(), "no {}", path.display());
+    let mut c = Command::new(python(&["mcap"]));
+    c.arg(root().join("tests/python/read_vehicle_mcap.py"))
+        .arg(path);
+    let out = run_bounded(c, LIMIT);
+    assert!(
+        out.status.success(),
+        "read_vehicle_mcap.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
 }
 
 /// Two vehicles in one process (`--vehicles`); one `bridge-mavlink command land` for the

@@ -57,7 +57,7 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
         !dir.join("run.mcap.partial").exists(),
         "the partial file is renamed when finished"
     );
-    let py = python(&["mcap"]);
+    let py = python(&["mcap", "cbor2"]);
     let o = Command::new(py)
         .arg(root().join("tests/python/read_mcap.py"))
         .arg(&file)
@@ -76,7 +76,6 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
         ("/tf", "foxglove.FrameTransforms"),
         ("/events", "foxglove.Log"),
         ("/starling/episode", "starling.Episode"),
-        ("/starling/input", "starling.TickInput"),
         ("/starling/metrics", "starling.EpisodeMetrics"),
     ] {
         assert_eq!(ch[topic]["schema"], schema, "{topic}: {ch}");
@@ -87,6 +86,13 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
             "{topic}: the summary's statistics count what is there"
         );
     }
+    // The per-tick inputs: CBOR, self-describing (no schema record), the type named in
+    // the channel's metadata.
+    let input = &ch["/starling/input"];
+    assert_eq!(input["message_encoding"], "cbor", "{input}");
+    assert!(input["schema"].is_null(), "{input}");
+    assert_eq!(input["metadata"]["type"], "starling.TickInput", "{input}");
+    assert_eq!(input["count"], input["summary_count"]);
     assert_eq!(r["metadata"]["controller"], "vasarhelyi");
     assert_eq!(r["metadata"]["seed"], "3");
     assert_eq!(r["metadata"]["source"], "trainer eval");

@@ -165,28 +165,51 @@ pub fn evaluate_recorded(
     )?;
     let batch = rayon::current_num_threads().max(1);
     let mut results = Vec::with_capacity(episodes);
-    for first in (0..episodes).step_by(batch) {
-        let done: Vec<anyhow::Result<(EpisodeResult, record::EpisodeRec)>> = (first
-            ..(first + batch).min(episodes))
-            .into_par_iter()
-            .map(|k| {
-                let mut c = maker.make(controller, scenario)?;
-                Ok(run_recorded(
-                    scenario,
-                    c.as_mut(),
-                    k,
-                    episode_seed(seed, k as u64),
-                    every,
-                ))
-            })
-            .collect();
-        for d in done {
-            let (r, rec) = d?;
-            recorder.write(rec)?;
-            results.push(r);
-        }
-    }
-    recorder.finish()?;
+    // A writer thread compresses and writes each batch, in episode order, while the next
+    // batch flies (at most one batch waits for it).
+    let (tx, rx) = std::sync::mpsc::sync_channel::<record::EpisodeRec>(batch);
+    std::thread::scope(|scope| -> anyhow::Result<()> {
+        let writer = scope.spawn(move || -> anyhow::Result<record::Recorder> {
+            for rec in rx {
+                recorder.write(rec)?;
+            }
+            Ok(recorder)
+        });
+        let flown = (|| -> anyhow::Result<()> {
+            for first in (0..episodes).step_by(batch) {
+                let done: Vec<anyhow::Result<(EpisodeResult, record::EpisodeRec)>> = (first
+                    ..(first + batch).min(episodes))
+                    .into_par_iter()
+                    .map(|k| {
+                        let mut c = maker.make(controller, scenario)?;
+                        Ok(run_recorded(
+                            scenario,
+                            c.as_mut(),
+                            k,
+                            episode_seed(seed, k as u64),
+                            every,
+                        ))
+                    })
+                    .collect();
+                for d in done {
+                    let (r, rec) = d?;
+                    if tx.send(rec).is_err() {
+                        // The writer stopped on an error, which its join reports.
+                        return Ok(());
+                    }
+                    results.push(r);
+                }
+            }
+            Ok(())
+        })();
+        drop(tx);
+        let recorder = writer
+            .join()
+            .map_err(|_| anyhow::anyhow!("--record: the writer thread panicked"))??;
+        flown?;
+        recorder.finish()?;
+        Ok(())
+    })?;
     let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
     Ok((results, summary))
 }

@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Reads a vehicle's recording (bridge-mavlink --record FILE.mcap) with the `mcap` package
+and prints one JSON object: the `starling` metadata, each channel (topic -> schema name,
+schema encoding, message encoding, count from the summary, count read), every
+/starling/vehicle/state and /starling/vehicle/setpoint message as decoded, the
+/bridge/log messages (level, message) and the last /tf transform.
+
+Independent of the Rust code: the mcap package's reader and the json module only.
+"""
+
+import json
+import sys
+
+from mcap.reader import make_reader
+
+
+def main(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        meta = {}
+        for m in reader.iter_metadata():
+            if m.name == "starling":
+                meta = dict(m.metadata)
+        channels = {}
+        for cid, ch in summary.channels.items():
+            sc = summary.schemas.get(ch.schema_id)
+            channels[ch.topic] = {
+                "schema": sc.name if sc else None,
+                "schema_encoding": sc.encoding if sc else None,
+                "message_encoding": ch.message_encoding,
+                "summary_count": summary.statistics.channel_message_counts.get(cid, 0),
+                "count": 0,
+            }
+        states, setpoints, logs, last_tf = [], [], [], None
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            channels[channel.topic]["count"] += 1
+            m = json.loads(message.data)
+            if channel.topic == "/starling/vehicle/state":
+                states.append(m)
+            elif channel.topic == "/starling/vehicle/setpoint":
+                setpoints.append(m)
+            elif channel.topic == "/bridge/log":
+                logs.append({"level": m["level"], "message": m["message"], "name": m["name"]})
+            elif channel.topic == "/tf":
+                last_tf = m["transforms"][-1]
+        print(json.dumps({
+            "metadata": meta,
+            "channels": channels,
+            "states": states,
+            "setpoints": setpoints,
+            "logs": logs,
+            "last_tf": last_tf,
+        }))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
