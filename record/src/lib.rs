@@ -1,10 +1,11 @@
 //! Flight recordings: one MCAP file per run, in the formats the field's viewer reads.
 //!
 //! `trainer eval --record FILE.mcap` and `sim-server --record FILE.mcap` write every
-//! episode of a run into one [MCAP](https://mcap.dev) file (lz4 chunks, JSON messages but
-//! for the per-tick inputs, which are CBOR: MCAP's well-known binary encoding, so that
-//! exact floats cost no decimal formatting on the tick path; a live view gets them as
-//! JSON).
+//! episode of a run into one [MCAP](https://mcap.dev) file (lz4 chunks): Foxglove's
+//! schemas in protobuf ([`pb`]: the schema records hold `FileDescriptorSet`s with
+//! Foxglove's field names and numbers), Starling's own messages in JSON, and the per-tick
+//! inputs in CBOR (MCAP's well-known binary encoding: exact floats without decimal
+//! formatting on the tick path; a live view gets them as JSON).
 //! The visual channels use Foxglove's well-known schemas, frames ENU with `world` as
 //! the root, so Foxglove (or Lichtblick) shows the swarm among its obstacles with a 3D
 //! panel and nothing else (`configs/foxglove/starling-layout.json` is such a layout):
@@ -16,18 +17,19 @@
 //! | `/tf` | `foxglove.FrameTransforms` | with `/drones`: `world` → `drone_i` |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
-//! | `/starling/input` | `starling.TickInput` (CBOR, no schema record: the channel's metadata `type`) | every tick: the exact states the model's detection ran on, the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
+//! | `/starling/input` | `starling.TickInput` (CBOR, no schema record: the channel's metadata `type`) | every tick: what it stepped on, the velocity setpoints of every drone (`actions`: `trainer eval`, the model's own physics) or the exact states the model's detection ran on (`states`: the world server), the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
 //! | `/starling/metrics` | `starling.EpisodeMetrics` | each episode's end: the metrics the run reported |
 //!
 //! A metadata record `starling` holds the scenario and airframe TOML, the controller,
 //! the root seed and which program wrote the file, so a recording is a complete record
 //! of its run: [`replay`] rebuilds each episode's environment from the metadata and
-//! feeds it the recorded inputs through [`Env::step_observed`] (the detection every run
-//! shares), which gives the metrics, events and final positions of the run exactly;
-//! it checks them against `/starling/metrics`. The states are CBOR floats (their bits) in
-//! `/starling/input` and JSON numbers in Rust's shortest round-trip form in
-//! `/starling/episode` and `/starling/metrics`, so what is read back is what was written,
-//! bit for bit; the visual channels keep 1e-4 (0.1 mm), written in fixed point.
+//! steps it on the recorded actions ([`Env::step`]) or feeds it the recorded states
+//! through [`Env::step_observed`] (the detection every run shares), which gives the
+//! metrics, events and final positions of the run exactly; it checks them against
+//! `/starling/metrics`. The inputs are CBOR floats (their bits) in `/starling/input` and
+//! JSON numbers in Rust's shortest round-trip form in `/starling/episode` and
+//! `/starling/metrics`, so what is read back is what was written, bit for bit; the
+//! visual channels' doubles are exact too.
 //!
 //! Message log times: in `trainer eval`, simulated time with episode k starting at
 //! k × (max_time_s + 10 s); in `sim-server`, UNIX time.
@@ -47,6 +49,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context};
+use flock::controllers::Action;
 use flock::dynamics::QuadState;
 use flock::env::{Env, Status};
 use flock::episode::{EpisodeResult, Trajectory};
@@ -58,16 +61,17 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 
 pub mod live;
+mod pb;
 mod schemas;
 pub mod vehicle;
 
-/// Foxglove's message types as plain structs: the per-tick channels serialise these
-/// straight to JSON (several times faster than building `serde_json::Value`s).
+/// Foxglove's message types as plain structs: the per-tick channels encode these
+/// straight to protobuf ([`pb::Pb`]; no intermediate values). Numbers are exact.
 mod fox {
     use nalgebra::{UnitQuaternion, Vector3};
     use serde::Serialize;
 
-    use super::mm;
+    use super::pb::{self, Pb};
 
     #[derive(Serialize, Clone, Copy, Default)]
     pub struct Time {
@@ -92,11 +96,17 @@ mod fox {
     }
 
     impl V3 {
+        pub const ZERO: Self = Self {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+        };
+
         pub fn of(v: &Vector3<f64>) -> Self {
             Self {
-                x: mm(v.x),
-                y: mm(v.y),
-                z: mm(v.z),
+                x: v.x,
+                y: v.y,
+                z: v.z,
             }
         }
     }
@@ -110,12 +120,34 @@ mod fox {
     }
 
     impl Q {
+        /// The rotation taking the x axis onto the unit vector `u` (the shortest one: the
+        /// half-way quaternion (1 + x·u, x × u), normalised; a half turn about z for
+        /// u = −x).
+        pub fn x_to(u: &Vector3<f64>) -> Self {
+            let (w, y, z) = (1.0 + u.x, -u.z, u.y);
+            let n = (w * w + y * y + z * z).sqrt();
+            if n < 1e-9 {
+                return Self {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 1.0,
+                    w: 0.0,
+                };
+            }
+            Self {
+                x: 0.0,
+                y: y / n,
+                z: z / n,
+                w: w / n,
+            }
+        }
+
         pub fn of(q: &UnitQuaternion<f64>) -> Self {
             Self {
-                x: mm(q.i),
-                y: mm(q.j),
-                z: mm(q.k),
-                w: mm(q.w),
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
             }
         }
     }
@@ -173,14 +205,14 @@ mod fox {
             if n.is_nan() || n <= 1e-6 {
                 return None;
             }
-            let q = UnitQuaternion::rotation_between(&Vector3::x(), v).unwrap_or_else(|| {
-                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
-            });
             Some(Self {
-                pose: Pose::of(p, &q),
-                shaft_length: mm(0.75 * n),
+                pose: Pose {
+                    position: V3::of(p),
+                    orientation: Q::x_to(&(v / n)),
+                },
+                shaft_length: 0.75 * n,
                 shaft_diameter: 0.08,
-                head_length: mm(0.25 * n),
+                head_length: 0.25 * n,
                 head_diameter: 0.2,
                 color,
             })
@@ -203,9 +235,16 @@ mod fox {
     impl Line {
         /// Segments between consecutive pairs of `points` (LINE_LIST), in `world`.
         pub fn list(points: Vec<V3>, thickness: f64, color: Color) -> Self {
+            Self::at(&Vector3::zeros(), points, thickness, color)
+        }
+
+        /// Segments between consecutive pairs of `points` given from `origin` (world
+        /// axes): a drone's rays and neighbours from the drone, whose own point is then
+        /// the empty message (2 bytes in protobuf, not 29).
+        pub fn at(origin: &Vector3<f64>, points: Vec<V3>, thickness: f64, color: Color) -> Self {
             Self {
                 kind: 2,
-                pose: Pose::of(&Vector3::zeros(), &UnitQuaternion::identity()),
+                pose: Pose::of(origin, &UnitQuaternion::identity()),
                 thickness,
                 scale_invariant: false,
                 points,
@@ -219,7 +258,7 @@ mod fox {
     #[derive(Serialize)]
     pub struct KeyValue {
         pub key: &'static str,
-        pub value: String,
+        pub value: std::borrow::Cow<'static, str>,
     }
 
     #[derive(Serialize)]
@@ -254,6 +293,193 @@ mod fox {
     pub struct FrameTransforms {
         pub transforms: Vec<FrameTransform>,
     }
+
+    // Protobuf, by Foxglove's field numbers (`pb::DEFS` declares the same).
+
+    /// `google.protobuf.Timestamp` / `Duration`: seconds 1, nanos 2.
+    impl Pb for Time {
+        fn len(&self) -> usize {
+            pb::uint_len(1, self.sec) + pb::uint_len(2, self.nsec)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_uint(b, 1, self.sec);
+            pb::put_uint(b, 2, self.nsec);
+        }
+    }
+
+    /// `foxglove.Vector3` and `foxglove.Point3`.
+    impl Pb for V3 {
+        fn len(&self) -> usize {
+            pb::f64_len(1, self.x) + pb::f64_len(2, self.y) + pb::f64_len(3, self.z)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_f64(b, 1, self.x);
+            pb::put_f64(b, 2, self.y);
+            pb::put_f64(b, 3, self.z);
+        }
+    }
+
+    impl Pb for Q {
+        fn len(&self) -> usize {
+            pb::f64_len(1, self.x)
+                + pb::f64_len(2, self.y)
+                + pb::f64_len(3, self.z)
+                + pb::f64_len(4, self.w)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_f64(b, 1, self.x);
+            pb::put_f64(b, 2, self.y);
+            pb::put_f64(b, 3, self.z);
+            pb::put_f64(b, 4, self.w);
+        }
+    }
+
+    impl Pb for Pose {
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.position) + pb::msg_len(2, &self.orientation)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msg(b, 1, &self.position);
+            pb::put_msg(b, 2, &self.orientation);
+        }
+    }
+
+    impl Pb for Color {
+        fn len(&self) -> usize {
+            pb::f64_len(1, self.r)
+                + pb::f64_len(2, self.g)
+                + pb::f64_len(3, self.b)
+                + pb::f64_len(4, self.a)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_f64(b, 1, self.r);
+            pb::put_f64(b, 2, self.g);
+            pb::put_f64(b, 3, self.b);
+            pb::put_f64(b, 4, self.a);
+        }
+    }
+
+    impl Pb for Sphere {
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.pose) + pb::msg_len(2, &self.size) + pb::msg_len(3, &self.color)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msg(b, 1, &self.pose);
+            pb::put_msg(b, 2, &self.size);
+            pb::put_msg(b, 3, &self.color);
+        }
+    }
+
+    impl Pb for Arrow {
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.pose)
+                + pb::f64_len(2, self.shaft_length)
+                + pb::f64_len(3, self.shaft_diameter)
+                + pb::f64_len(4, self.head_length)
+                + pb::f64_len(5, self.head_diameter)
+                + pb::msg_len(6, &self.color)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msg(b, 1, &self.pose);
+            pb::put_f64(b, 2, self.shaft_length);
+            pb::put_f64(b, 3, self.shaft_diameter);
+            pb::put_f64(b, 4, self.head_length);
+            pb::put_f64(b, 5, self.head_diameter);
+            pb::put_msg(b, 6, &self.color);
+        }
+    }
+
+    /// `foxglove.LinePrimitive` (no per-point colours, no indices).
+    impl Pb for Line {
+        fn len(&self) -> usize {
+            pb::uint_len(1, u64::from(self.kind))
+                + pb::msg_len(2, &self.pose)
+                + pb::f64_len(3, self.thickness)
+                + pb::uint_len(4, u64::from(self.scale_invariant))
+                + pb::msgs_len(5, &self.points)
+                + pb::msg_len(6, &self.color)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_uint(b, 1, u64::from(self.kind));
+            pb::put_msg(b, 2, &self.pose);
+            pb::put_f64(b, 3, self.thickness);
+            pb::put_uint(b, 4, u64::from(self.scale_invariant));
+            pb::put_msgs(b, 5, &self.points);
+            pb::put_msg(b, 6, &self.color);
+        }
+    }
+
+    impl Pb for KeyValue {
+        fn len(&self) -> usize {
+            pb::str_len(1, self.key) + pb::str_len(2, &self.value)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_str(b, 1, self.key);
+            pb::put_str(b, 2, &self.value);
+        }
+    }
+
+    /// `foxglove.SceneEntity`.
+    impl Pb for Entity {
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.timestamp)
+                + pb::str_len(2, self.frame_id)
+                + pb::str_len(3, &self.id)
+                + pb::msg_len(4, &self.lifetime)
+                + pb::uint_len(5, u64::from(self.frame_locked))
+                + pb::msgs_len(6, &self.metadata)
+                + pb::msgs_len(7, &self.arrows)
+                + pb::msgs_len(9, &self.spheres)
+                + pb::msgs_len(11, &self.lines)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msg(b, 1, &self.timestamp);
+            pb::put_str(b, 2, self.frame_id);
+            pb::put_str(b, 3, &self.id);
+            pb::put_msg(b, 4, &self.lifetime);
+            pb::put_uint(b, 5, u64::from(self.frame_locked));
+            pb::put_msgs(b, 6, &self.metadata);
+            pb::put_msgs(b, 7, &self.arrows);
+            pb::put_msgs(b, 9, &self.spheres);
+            pb::put_msgs(b, 11, &self.lines);
+        }
+    }
+
+    /// `foxglove.SceneUpdate` (entities only).
+    impl Pb for SceneUpdate {
+        fn len(&self) -> usize {
+            pb::msgs_len(2, &self.entities)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msgs(b, 2, &self.entities);
+        }
+    }
+
+    impl Pb for FrameTransform {
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.timestamp)
+                + pb::str_len(2, self.parent_frame_id)
+                + pb::str_len(3, &self.child_frame_id)
+                + pb::msg_len(4, &self.translation)
+                + pb::msg_len(5, &self.rotation)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msg(b, 1, &self.timestamp);
+            pb::put_str(b, 2, self.parent_frame_id);
+            pb::put_str(b, 3, &self.child_frame_id);
+            pb::put_msg(b, 4, &self.translation);
+            pb::put_msg(b, 5, &self.rotation);
+        }
+    }
+
+    impl Pb for FrameTransforms {
+        fn len(&self) -> usize {
+            pb::msgs_len(1, &self.transforms)
+        }
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msgs(b, 1, &self.transforms);
+        }
+    }
 }
 
 /// What a recording says about its run (the `starling` metadata record).
@@ -279,6 +505,20 @@ enum Topic {
     Metrics,
 }
 
+/// The `starling` metadata's `format`: 2 since the visual channels are protobuf and a
+/// tick of the model's physics records its actions.
+const FORMAT: &str = "starling-record 2";
+
+impl Topic {
+    /// One of Foxglove's well-known schemas (protobuf), not Starling's own (JSON/CBOR).
+    fn is_foxglove(self) -> bool {
+        matches!(
+            self,
+            Topic::World | Topic::Drones | Topic::Tf | Topic::Events
+        )
+    }
+}
+
 const TOPICS: [(Topic, &str, &str); 7] = [
     (Topic::World, "/world", "foxglove.SceneUpdate"),
     (Topic::Drones, "/drones", "foxglove.SceneUpdate"),
@@ -293,6 +533,15 @@ const TOPICS: [(Topic, &str, &str); 7] = [
     ),
 ];
 
+/// A run of one episode's messages, in order ([`EpisodeRec::streamed`]); `last` ends
+/// the episode.
+#[derive(Debug)]
+pub struct Part {
+    episode: usize,
+    msgs: Vec<(Topic, u64, Vec<u8>)>,
+    last: bool,
+}
+
 /// One episode's messages, built where the episode runs (a worker thread in
 /// `trainer eval`) and written by the [`Recorder`] in episode order.
 #[derive(Debug, Default)]
@@ -304,6 +553,10 @@ pub struct EpisodeRec {
     every: u64,
     events_seen: usize,
     msgs: Vec<(Topic, u64, Vec<u8>)>,
+    /// [`EpisodeRec::streamed`]: where the messages go as they are made, and after how
+    /// many bytes held.
+    stream: Option<(std::sync::mpsc::Sender<Part>, usize)>,
+    held_bytes: usize,
     /// `--foxglove`: every message also goes out live.
     live: Option<live::Live>,
     /// Whether the messages are kept for the file (`false`: live only).
@@ -314,72 +567,119 @@ fn stamp(ns: u64) -> Value {
     json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }
 
-/// A number for the visual channels: to 0.1 mm (or 1e-4), which keeps the files small.
-fn mm(x: f64) -> f64 {
-    (x * 1e4).round() / 1e4
+/// A visual message built as JSON (a world scene, a log line), in protobuf. These are
+/// this crate's own messages, which always fit their schema (`own_json_messages_fit_
+/// their_schemas` checks each kind).
+fn proto(schema: &str, v: &Value) -> Vec<u8> {
+    pb::encode_json(schema, v).unwrap_or_default()
 }
 
-/// JSON for the visual channels (`/world`, `/drones`, `/tf`, `/events`): numbers in fixed
-/// point to 1e-4, the precision [`mm`] keeps, written as integers (several times faster
-/// than the shortest round-trip form, which only the exact channels need).
-#[derive(Clone, Copy)]
-struct FixedPoint;
+/// CBOR (RFC 8949) by hand for `/starling/input`, the one message of every tick: what
+/// `serde` + `ciborium` write for a [`TickInput`] (the same map, keys and order), floats
+/// always as 64-bit (exact; no search for a shorter form), in a tenth of the time.
+/// `the_tick_input_cbor_is_what_serde_writes` checks it against ciborium's decoder.
+mod cbor {
+    use super::{StateRec, TickInput};
 
-impl serde_json::ser::Formatter for FixedPoint {
-    fn write_f64<W: ?Sized + std::io::Write>(&mut self, w: &mut W, x: f64) -> std::io::Result<()> {
-        let s = (x * 1e4).round();
-        if !s.is_finite() || s.abs() >= 9e15 {
-            // Out of fixed point's range (never in a scene): as serde_json writes it.
-            return serde_json::ser::CompactFormatter.write_f64(w, x);
-        }
-        let s = s as i64;
-        let (int, frac) = (s.unsigned_abs() / 10_000, s.unsigned_abs() % 10_000);
-        if s < 0 {
-            w.write_all(b"-")?;
-        }
-        let mut b = itoa::Buffer::new();
-        w.write_all(b.format(int).as_bytes())?;
-        if frac != 0 {
-            let mut digits = [b'.', b'0', b'0', b'0', b'0'];
-            let mut f = frac;
-            for d in digits[1..].iter_mut().rev() {
-                *d = b'0' + (f % 10) as u8;
-                f /= 10;
+    fn head(b: &mut Vec<u8>, major: u8, n: u64) {
+        let m = major << 5;
+        match n {
+            0..=23 => b.push(m | n as u8),
+            24..=0xFF => b.extend_from_slice(&[m | 24, n as u8]),
+            0x100..=0xFFFF => {
+                b.push(m | 25);
+                b.extend_from_slice(&(n as u16).to_be_bytes());
             }
-            let mut n = 5;
-            while digits[n - 1] == b'0' {
-                n -= 1;
+            0x1_0000..=0xFFFF_FFFF => {
+                b.push(m | 26);
+                b.extend_from_slice(&(n as u32).to_be_bytes());
             }
-            w.write_all(&digits[..n])?;
+            _ => {
+                b.push(m | 27);
+                b.extend_from_slice(&n.to_be_bytes());
+            }
         }
-        Ok(())
+    }
+
+    fn text(b: &mut Vec<u8>, s: &str) {
+        head(b, 3, s.len() as u64);
+        b.extend_from_slice(s.as_bytes());
+    }
+
+    fn f64s(b: &mut Vec<u8>, xs: &[f64]) {
+        head(b, 4, xs.len() as u64);
+        for x in xs {
+            b.push(0xFB);
+            b.extend_from_slice(&x.to_be_bytes());
+        }
+    }
+
+    fn uints(b: &mut Vec<u8>, xs: &[usize]) {
+        head(b, 4, xs.len() as u64);
+        for &x in xs {
+            head(b, 0, x as u64);
+        }
+    }
+
+    fn state(b: &mut Vec<u8>, s: &StateRec) {
+        head(b, 5, 5);
+        for (k, v) in [
+            ("p", &s.p[..]),
+            ("v", &s.v[..]),
+            ("q", &s.q[..]),
+            ("w", &s.w[..]),
+            ("r", &s.r[..]),
+        ] {
+            text(b, k);
+            f64s(b, v);
+        }
+    }
+
+    pub(super) fn tick_input(t: &TickInput) -> Vec<u8> {
+        let n = t.states.as_ref().map_or(0, Vec::len) + t.actions.as_ref().map_or(0, Vec::len);
+        let mut b = Vec::with_capacity(64 + 30 * n);
+        let fields = 3
+            + u64::from(!t.landed.is_empty())
+            + u64::from(t.states.is_some())
+            + u64::from(t.actions.is_some());
+        head(&mut b, 5, fields);
+        text(&mut b, "episode");
+        head(&mut b, 0, t.episode as u64);
+        text(&mut b, "tick");
+        head(&mut b, 0, t.tick);
+        text(&mut b, "failsafe");
+        uints(&mut b, t.failsafe);
+        if !t.landed.is_empty() {
+            text(&mut b, "landed");
+            uints(&mut b, t.landed);
+        }
+        if let Some(states) = &t.states {
+            text(&mut b, "states");
+            head(&mut b, 4, states.len() as u64);
+            for s in states {
+                match s {
+                    Some(s) => state(&mut b, s),
+                    None => b.push(0xF6),
+                }
+            }
+        }
+        if let Some(actions) = &t.actions {
+            text(&mut b, "actions");
+            head(&mut b, 4, actions.len() as u64);
+            for a in actions {
+                f64s(&mut b, a);
+            }
+        }
+        b
     }
 }
 
-/// A visual channel's message ([`FixedPoint`] numbers).
-fn visual_json<T: serde::Serialize + ?Sized>(v: &T) -> Vec<u8> {
-    let mut out = Vec::with_capacity(1024);
-    let mut ser = serde_json::Serializer::with_formatter(&mut out, FixedPoint);
-    // Plain data and `Value`s always serialise.
-    let _ = v.serialize(&mut ser);
-    out
-}
-
-/// `/starling/input`'s encoding: CBOR (MCAP's well-known `cbor`), floats as their exact
-/// bits: no decimal formatting on the tick path.
-fn cbor<T: serde::Serialize>(v: &T) -> Vec<u8> {
-    let mut out = Vec::with_capacity(8192);
-    // Plain data always serialises into a Vec.
-    let _ = ciborium::into_writer(v, &mut out);
-    out
-}
-
 fn v3(v: &Vector3<f64>) -> Value {
-    json!({"x": mm(v.x), "y": mm(v.y), "z": mm(v.z)})
+    json!({"x": v.x, "y": v.y, "z": v.z})
 }
 
 fn quat(q: &UnitQuaternion<f64>) -> Value {
-    json!({"x": mm(q.i), "y": mm(q.j), "z": mm(q.k), "w": mm(q.w)})
+    json!({"x": q.i, "y": q.j, "z": q.k, "w": q.w})
 }
 
 fn pose(p: &Vector3<f64>, q: &UnitQuaternion<f64>) -> Value {
@@ -415,7 +715,9 @@ fn state_rec(s: &QuadState) -> StateRec {
     }
 }
 
-/// `/starling/input`.
+/// `/starling/input`: what the tick stepped on, one of `states` (observed vehicles, or
+/// a server's physics) and `actions` (the model's own physics: the velocity setpoints
+/// `Env::step` took, every drone's, ENU m/s).
 #[derive(serde::Serialize)]
 struct TickInput<'a> {
     episode: usize,
@@ -424,7 +726,10 @@ struct TickInput<'a> {
     /// Drones that landed (touched down) before the step, not by a failsafe.
     #[serde(skip_serializing_if = "<[usize]>::is_empty")]
     landed: &'a [usize],
-    states: Vec<Option<StateRec>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    states: Option<Vec<Option<StateRec>>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    actions: Option<Vec<[f64; 3]>>,
 }
 
 fn state_from_json(v: &Value, at: &str) -> anyhow::Result<QuadState> {
@@ -589,19 +894,54 @@ impl EpisodeRec {
         self
     }
 
+    /// Hands the messages to `tx` in [`Part`]s of about `bytes` as they are made (the
+    /// rest at [`EpisodeRec::close`]), for [`Recorder::write_parts`]: episodes flying in
+    /// parallel are then written while they fly, not after.
+    pub fn streamed(mut self, tx: std::sync::mpsc::Sender<Part>, bytes: usize) -> Self {
+        self.stream = Some((tx, bytes.max(1)));
+        self
+    }
+
+    /// The end of a streamed episode: its last messages go out. (A writer that stopped
+    /// on an error reports it when it is joined.)
+    pub fn close(&mut self) {
+        self.send(true);
+    }
+
+    fn send(&mut self, last: bool) {
+        if let Some((tx, _)) = &self.stream {
+            let _ = tx.send(Part {
+                episode: self.episode,
+                msgs: std::mem::take(&mut self.msgs),
+                last,
+            });
+            self.held_bytes = 0;
+        }
+    }
+
+    /// A message kept for the file.
+    fn keep(&mut self, topic: Topic, t: u64, bytes: Vec<u8>) {
+        self.held_bytes += bytes.len();
+        self.msgs.push((topic, t, bytes));
+        if self.stream.as_ref().is_some_and(|s| self.held_bytes >= s.1) {
+            self.send(false);
+        }
+    }
+
     /// One message: to the live view, and kept for the file.
     fn emit(&mut self, topic: Topic, t: u64, bytes: Vec<u8>) {
         if let Some(l) = &self.live {
             l.publish(topic, t, &bytes);
         }
         if !self.drop_after_live {
-            self.msgs.push((topic, t, bytes));
+            self.keep(topic, t, bytes);
         }
     }
 
     fn push(&mut self, topic: Topic, t: u64, v: &Value) {
         let bytes = match topic {
-            Topic::World | Topic::Events => visual_json(v),
+            Topic::World => proto("foxglove.SceneUpdate", v),
+            Topic::Events => proto("foxglove.Log", v),
             // A Value always serialises.
             _ => serde_json::to_vec(v).unwrap_or_default(),
         };
@@ -651,20 +991,10 @@ impl EpisodeRec {
             tick: k,
             failsafe,
             landed,
-            states,
+            states: Some(states),
+            actions: None,
         };
-        // The file gets CBOR; a live view JSON (what Foxglove's WebSocket clients read).
-        if let Some(l) = &self.live {
-            // Plain data always serialises.
-            l.publish(
-                Topic::Input,
-                t,
-                &serde_json::to_vec(&input).unwrap_or_default(),
-            );
-        }
-        if !self.drop_after_live {
-            self.msgs.push((Topic::Input, t, cbor(&input)));
-        }
+        self.input(&input, t);
         if k % self.every == 0 || env.done() {
             self.visuals(env, setpoints, t);
         } else {
@@ -672,91 +1002,48 @@ impl EpisodeRec {
         }
     }
 
-    fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
-        use fox::*;
-        let ts = Time::of(t);
-        let sc = env.scenario();
-        let se = &sc.config.sensing;
-        let fov = se.theta_scan_deg.to_radians();
-        let r = sc.airframe.collision_radius_m();
-        let n = env.states().len();
-        let mut entities = Vec::with_capacity(n);
-        let mut transforms = Vec::with_capacity(n);
-        for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
-            let p = s.position_enu;
-            let id = format!("drone_{i}");
-            transforms.push(FrameTransform {
-                timestamp: ts,
-                parent_frame_id: "world",
-                child_frame_id: id.clone(),
-                translation: V3::of(&p),
-                rotation: Q::of(&s.attitude),
-            });
-            let c = match st {
-                Status::Flying => Color::new(0.15, 0.45, 1.0, 1.0),
-                Status::Arrived(_) => Color::new(0.1, 0.8, 0.2, 1.0),
-                Status::Crashed(_) => Color::new(0.95, 0.1, 0.1, 1.0),
-                Status::Landed(_) => Color::new(0.5, 0.5, 0.5, 1.0),
-            };
-            let mut arrows = Vec::with_capacity(2);
-            arrows.extend(Arrow::along(
-                &p,
-                &s.velocity_enu,
-                Color::new(0.15, 0.45, 1.0, 0.8),
-            ));
-            if let Some(sp) = setpoints.and_then(|x| x.get(i)) {
-                arrows.extend(Arrow::along(&p, sp, Color::new(1.0, 0.55, 0.0, 0.8)));
-            }
-            let mut lines = Vec::new();
-            let o = &env.observations()[i];
-            let flying = *st == Status::Flying;
-            if flying && !o.rays_m.is_empty() {
-                let mut pts = Vec::with_capacity(2 * o.rays_m.len());
-                for (k, d) in o.rays_m.iter().enumerate() {
-                    let a = ray_angle(o.yaw_rad, fov, se.rays, k);
-                    pts.push(V3::of(&p));
-                    pts.push(V3::of(&(p + Vector3::new(a.cos(), a.sin(), 0.0) * *d)));
-                }
-                lines.push(Line::list(pts, 0.02, Color::new(1.0, 0.2, 0.6, 0.5)));
-            }
-            if flying && !o.neighbours.is_empty() {
-                let mut pts = Vec::with_capacity(2 * o.neighbours.len());
-                for nb in &o.neighbours {
-                    pts.push(V3::of(&p));
-                    pts.push(V3::of(&(p + nb.rel_position_enu)));
-                }
-                lines.push(Line::list(pts, 0.03, Color::new(0.2, 0.9, 0.9, 0.4)));
-            }
-            entities.push(Entity {
-                timestamp: ts,
-                frame_id: "world",
-                id,
-                lifetime: Time::default(),
-                frame_locked: false,
-                metadata: [KeyValue {
-                    key: "status",
-                    value: format!("{st:?}"),
-                }],
-                spheres: [Sphere {
-                    pose: Pose::of(&p, &s.attitude),
-                    size: V3 {
-                        x: 2.0 * r,
-                        y: 2.0 * r,
-                        z: 2.0 * r,
-                    },
-                    color: c,
-                }],
-                arrows,
-                lines,
-            });
+    /// One tick of the model's own physics, after `env.step(actions)`: the actions are
+    /// the input (a twentieth of the states' bytes), which [`replay`] steps again.
+    pub fn tick_actions(&mut self, env: &Env, actions: &[Action]) {
+        let k = env.tick();
+        let t = self.now_ns(k);
+        let input = TickInput {
+            episode: self.episode,
+            tick: k,
+            failsafe: &[],
+            landed: &[],
+            states: None,
+            actions: Some(actions.iter().map(|a| a.velocity_enu.into()).collect()),
+        };
+        self.input(&input, t);
+        if k % self.every == 0 || env.done() {
+            let setpoints: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
+            self.visuals(env, Some(&setpoints), t);
+        } else {
+            self.events(env, t);
         }
-        let tf = visual_json(&FrameTransforms { transforms });
-        self.emit(Topic::Tf, t, tf);
-        let scene = visual_json(&SceneUpdate {
-            deletions: [],
-            entities,
-        });
-        self.emit(Topic::Drones, t, scene);
+    }
+
+    fn input(&mut self, input: &TickInput, t: u64) {
+        // The file gets CBOR; a live view JSON (what Foxglove's WebSocket clients read).
+        if let Some(l) = &self.live {
+            // Plain data always serialises.
+            l.publish(
+                Topic::Input,
+                t,
+                &serde_json::to_vec(input).unwrap_or_default(),
+            );
+        }
+        if !self.drop_after_live {
+            self.keep(Topic::Input, t, cbor::tick_input(input));
+        }
+    }
+
+    fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
+        use pb::Pb;
+        let (tf, scene) = drone_scene(env, setpoints, t);
+        self.emit(Topic::Tf, t, tf.encode());
+        self.emit(Topic::Drones, t, scene.encode());
         self.events(env, t);
     }
 
@@ -800,6 +1087,116 @@ impl EpisodeRec {
     }
 }
 
+/// The drones' transforms and scene at log time `t`.
+fn drone_scene(
+    env: &Env,
+    setpoints: Option<&[Vector3<f64>]>,
+    t: u64,
+) -> (fox::FrameTransforms, fox::SceneUpdate) {
+    use fox::*;
+    use std::borrow::Cow;
+    let ts = Time::of(t);
+
+    let sc = env.scenario();
+    let se = &sc.config.sensing;
+    let fov = se.theta_scan_deg.to_radians();
+    let r = sc.airframe.collision_radius_m();
+    let n = env.states().len();
+    let mut entities = Vec::with_capacity(n);
+    let mut transforms = Vec::with_capacity(n);
+    // Each ray's direction from the heading (one sine and cosine per drone, not per ray).
+    let offsets: Vec<(f64, f64)> = (0..se.rays)
+        .map(|k| {
+            let a = ray_angle(0.0, fov, se.rays, k);
+            (a.cos(), a.sin())
+        })
+        .collect();
+    for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
+        let p = s.position_enu;
+        let id = format!("drone_{i}");
+        transforms.push(FrameTransform {
+            timestamp: ts,
+            parent_frame_id: "world",
+            child_frame_id: id.clone(),
+            translation: V3::of(&p),
+            rotation: Q::of(&s.attitude),
+        });
+        let c = match st {
+            Status::Flying => Color::new(0.15, 0.45, 1.0, 1.0),
+            Status::Arrived(_) => Color::new(0.1, 0.8, 0.2, 1.0),
+            Status::Crashed(_) => Color::new(0.95, 0.1, 0.1, 1.0),
+            Status::Landed(_) => Color::new(0.5, 0.5, 0.5, 1.0),
+        };
+        let mut arrows = Vec::with_capacity(2);
+        arrows.extend(Arrow::along(
+            &p,
+            &s.velocity_enu,
+            Color::new(0.15, 0.45, 1.0, 0.8),
+        ));
+        if let Some(sp) = setpoints.and_then(|x| x.get(i)) {
+            arrows.extend(Arrow::along(&p, sp, Color::new(1.0, 0.55, 0.0, 0.8)));
+        }
+        let mut lines = Vec::new();
+        let o = &env.observations()[i];
+        let flying = *st == Status::Flying;
+        if flying && !o.rays_m.is_empty() {
+            let mut pts = Vec::with_capacity(2 * o.rays_m.len());
+            let (sy, cy) = o.yaw_rad.sin_cos();
+            for (d, (co, so)) in o.rays_m.iter().zip(&offsets) {
+                pts.push(V3::ZERO);
+                pts.push(V3 {
+                    x: (cy * co - sy * so) * d,
+                    y: (sy * co + cy * so) * d,
+                    z: 0.0,
+                });
+            }
+            lines.push(Line::at(&p, pts, 0.02, Color::new(1.0, 0.2, 0.6, 0.5)));
+        }
+        if flying && !o.neighbours.is_empty() {
+            let mut pts = Vec::with_capacity(2 * o.neighbours.len());
+            for nb in &o.neighbours {
+                pts.push(V3::ZERO);
+                pts.push(V3::of(&nb.rel_position_enu));
+            }
+            lines.push(Line::at(&p, pts, 0.03, Color::new(0.2, 0.9, 0.9, 0.4)));
+        }
+        entities.push(Entity {
+            timestamp: ts,
+            frame_id: "world",
+            id,
+            lifetime: Time::default(),
+            frame_locked: false,
+            metadata: [KeyValue {
+                key: "status",
+                // The tick of an arrival, crash or landing with it.
+                value: match st {
+                    Status::Flying => Cow::Borrowed("Flying"),
+                    _ => Cow::Owned(format!("{st:?}")),
+                },
+            }],
+            spheres: [Sphere {
+                // A sphere looks the same at any attitude (the attitude is in /tf).
+                pose: Pose::of(&p, &UnitQuaternion::identity()),
+                size: V3 {
+                    x: 2.0 * r,
+                    y: 2.0 * r,
+                    z: 2.0 * r,
+                },
+                color: c,
+            }],
+            arrows,
+            lines,
+        });
+    }
+    (
+        FrameTransforms { transforms },
+        SceneUpdate {
+            deletions: [],
+            entities,
+        },
+    )
+}
+
 /// Writes a recording: [`Recorder::create`], then each episode's [`EpisodeRec`] in
 /// order, then [`Recorder::finish`].
 pub struct Recorder {
@@ -835,6 +1232,11 @@ impl Recorder {
                 // metadata names the message type.
                 let md = BTreeMap::from([("type".to_string(), schema.to_string())]);
                 w.add_channel(0, name, "cbor", &md)
+            } else if topic.is_foxglove() {
+                let sid = w
+                    .add_schema(schema, "protobuf", &pb::descriptor_set(schema))
+                    .map_err(|e| anyhow!("--record: schema {schema}: {e}"))?;
+                w.add_channel(sid, name, "protobuf", &BTreeMap::new())
             } else {
                 let text = schemas::json_schema(schema);
                 let sid = w
@@ -852,7 +1254,7 @@ impl Recorder {
         md.insert("seed".to_string(), meta.seed.to_string());
         md.insert("scenario_toml".to_string(), scenario_toml);
         md.insert("airframe_toml".to_string(), airframe_toml);
-        md.insert("format".to_string(), "starling-record 1".to_string());
+        md.insert("format".to_string(), FORMAT.to_string());
         w.write_metadata(&mcap::records::Metadata {
             name: "starling".to_string(),
             metadata: md,
@@ -869,7 +1271,44 @@ impl Recorder {
 
     /// Writes one episode's messages.
     pub fn write(&mut self, ep: EpisodeRec) -> anyhow::Result<()> {
-        for (topic, t, bytes) in ep.msgs {
+        self.write_msgs(ep.msgs)
+    }
+
+    /// Writes the [`Part`]s of episodes `first`, `first + 1`, ... as they come, in
+    /// episode order: the parts of the lowest unfinished episode go straight to the file,
+    /// those of later episodes wait for it. Returns when every sender is gone; an
+    /// episode left unfinished then is an error.
+    pub fn write_parts(
+        &mut self,
+        rx: std::sync::mpsc::Receiver<Part>,
+        first: usize,
+    ) -> anyhow::Result<()> {
+        let mut next = first;
+        let mut waiting: BTreeMap<usize, Vec<Part>> = BTreeMap::new();
+        for p in rx {
+            if p.episode != next {
+                waiting.entry(p.episode).or_default().push(p);
+                continue;
+            }
+            let mut last = p.last;
+            self.write_msgs(p.msgs)?;
+            while last {
+                next += 1;
+                last = false;
+                for q in waiting.remove(&next).unwrap_or_default() {
+                    last = q.last;
+                    self.write_msgs(q.msgs)?;
+                }
+            }
+        }
+        if let Some(e) = waiting.keys().next() {
+            bail!("--record: episode {e} waited for episode {next}, which never ended");
+        }
+        Ok(())
+    }
+
+    fn write_msgs(&mut self, msgs: Vec<(Topic, u64, Vec<u8>)>) -> anyhow::Result<()> {
+        for (topic, t, bytes) in msgs {
             self.seq = self.seq.wrapping_add(1);
             let header = mcap::records::MessageHeader {
                 channel_id: self.channels[&topic],
@@ -936,8 +1375,38 @@ pub struct RecordedTick {
     pub failsafe: Vec<usize>,
     /// Drones that touched down before the step.
     pub landed: Vec<usize>,
-    /// The states stepped on.
-    pub states: Vec<Option<QuadState>>,
+    /// What the step took.
+    pub input: Stepped,
+}
+
+/// What a recorded tick stepped on.
+#[derive(Debug)]
+pub enum Stepped {
+    /// Observed states (`Env::step_observed`).
+    States(Vec<Option<QuadState>>),
+    /// Every drone's action (`Env::step`: the model's own physics).
+    Actions(Vec<Action>),
+}
+
+fn actions(v: &Value, n: usize, at: &str) -> anyhow::Result<Vec<Action>> {
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == n)
+        .ok_or_else(|| anyhow!("{at}: `actions` must hold one per drone ({n})"))?;
+    a.iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let c: Option<Vec<f64>> = x.as_array().filter(|c| c.len() == 3).and_then(|c| {
+                c.iter()
+                    .map(|x| x.as_f64().filter(|x| x.is_finite()))
+                    .collect()
+            });
+            let c = c.ok_or_else(|| anyhow!("{at}: action {i} is not 3 finite numbers"))?;
+            Ok(Action {
+                velocity_enu: Vector3::new(c[0], c[1], c[2]),
+            })
+        })
+        .collect()
 }
 
 fn ids(v: &Value, at: &str) -> anyhow::Result<Vec<usize>> {
@@ -994,6 +1463,13 @@ impl Recording {
                  open it in Foxglove, and replay the world server's recording (sim-server --record)",
                 md.get("uav").map_or("?", String::as_str)
             );
+        }
+        match md.get("format").map(String::as_str) {
+            Some(FORMAT) => {}
+            f => bail!(
+                "{p}: recorded in format {}; this build reads `{FORMAT}` (record the run again)",
+                f.map_or("(none)".to_string(), |f| format!("`{f}`"))
+            ),
         }
         let get = |k: &str| {
             md.get(k)
@@ -1073,10 +1549,19 @@ impl Recording {
                             Value::Null => Vec::new(),
                             l => ids(l, &at)?,
                         };
+                        let input = match (&v["states"], &v["actions"]) {
+                            (Value::Null, a @ Value::Array(_)) => {
+                                Stepped::Actions(actions(a, n, &at)?)
+                            }
+                            (s @ Value::Array(_), Value::Null) => {
+                                Stepped::States(states(s, n, &at)?)
+                            }
+                            _ => bail!("{at}: one of `states` and `actions` must be given"),
+                        };
                         ep.ticks.push(RecordedTick {
                             failsafe: ids(&v["failsafe"], &at)?,
                             landed,
-                            states: states(&v["states"], n, &at)?,
+                            input,
                         });
                     } else {
                         ep.metrics = Some(v["metrics"].clone());
@@ -1123,7 +1608,7 @@ pub fn replay(rec: &Recording) -> anyhow::Result<Vec<EpisodeResult>> {
         for RecordedTick {
             failsafe,
             landed,
-            states: observed,
+            input,
         } in &e.ticks
         {
             if env.done() {
@@ -1153,7 +1638,10 @@ pub fn replay(rec: &Recording) -> anyhow::Result<Vec<EpisodeResult>> {
                 }
                 env.land(i);
             }
-            env.step_observed(observed);
+            match input {
+                Stepped::States(observed) => env.step_observed(observed),
+                Stepped::Actions(a) => env.step(a),
+            }
             if let Some(t) = traj.as_mut() {
                 t.observe(&env);
             }
@@ -1220,6 +1708,182 @@ mod tests {
         let v: Value = serde_json::from_str(r#"{"p":[0,0,"x"]}"#).expect("parse");
         let e = state_from_json(&v, "here").expect_err("not a number");
         assert!(e.to_string().contains("`p`"), "{e}");
+    }
+
+    /// The messages built as JSON (world scene, log lines) fit their protobuf schemas,
+    /// and the hand-written encoding of the drones' scene and transforms equals the
+    /// table-driven encoding of the same messages as JSON (two encoders, one wire).
+    #[test]
+    fn own_json_messages_fit_their_schemas() {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
+        let sc = Scenario::load(&path).expect("scenario");
+        let mut env = Env::new(&sc, 11);
+        let mut rec = EpisodeRec::new(&sc, 0, 0, false, 1);
+        rec.start(&env, &[], None);
+        let actions = vec![
+            Action {
+                velocity_enu: Vector3::new(1.0, -0.5, 0.25),
+            };
+            sc.config.agents
+        ];
+        for _ in 0..3 {
+            env.step(&actions);
+            rec.tick_actions(&env, &actions);
+        }
+        let e = Event {
+            tick: 3,
+            agent: 1,
+            kind: EventKind::Arrival,
+            position_enu: [1.0, 2.0, 3.0],
+        };
+        rec.runtime_event(&e, 0.02);
+        let world = world_scene(env.world(), &stamp(5));
+        pb::encode_json("foxglove.SceneUpdate", &world).expect("world scene");
+        let by_topic = |t: Topic| rec.msgs.iter().filter(move |m| m.0 == t).map(|m| &m.2);
+        assert_eq!(by_topic(Topic::World).count(), 1);
+        assert!(by_topic(Topic::World).all(|b| !b.is_empty()));
+        assert!(by_topic(Topic::Events).all(|b| !b.is_empty()));
+        assert_eq!(by_topic(Topic::Drones).count(), 4);
+        // The last scene and transforms, again, through serde's JSON and the table.
+        use pb::Pb;
+        let sp: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
+        let (tf, scene) = drone_scene(&env, Some(&sp), rec.now_ns(env.tick()));
+        assert_eq!(Some(&tf.encode()), by_topic(Topic::Tf).next_back());
+        assert_eq!(Some(&scene.encode()), by_topic(Topic::Drones).next_back());
+        assert_eq!(
+            pb::encode_json(
+                "foxglove.FrameTransforms",
+                &serde_json::to_value(&tf).expect("JSON")
+            )
+            .expect("tf"),
+            tf.encode()
+        );
+        assert_eq!(
+            pb::encode_json(
+                "foxglove.SceneUpdate",
+                &serde_json::to_value(&scene).expect("JSON")
+            )
+            .expect("scene"),
+            scene.encode()
+        );
+        assert!(
+            scene.entities.iter().any(|e| !e.lines.is_empty()),
+            "rays drawn"
+        );
+    }
+
+    /// The hand-written CBOR of a tick's input decodes (with ciborium's decoder) to what
+    /// serde writes for it, float bits included, in every shape: states with a missing
+    /// drone, actions, failsafes and landings, counts past CBOR's one-byte forms.
+    #[test]
+    fn the_tick_input_cbor_is_what_serde_writes() {
+        let s = QuadState {
+            position_enu: Vector3::new(0.1 + 0.2, -1e-300, 76.644_796_437_849_62),
+            velocity_enu: Vector3::new(1.0 / 3.0, -0.0, f64::MAX),
+            attitude: UnitQuaternion::from_euler_angles(0.1, -0.2, 2.9),
+            angular_velocity_flu: Vector3::new(f64::MIN_POSITIVE, 1e17, -3.5),
+            rotor_speed_rad_s: [612.345_678_901_234_5, 0.0, 1e-7, 0.5],
+        };
+        let failsafe: Vec<usize> = (0..30).chain([300, 70_000]).collect();
+        let many: Vec<[f64; 3]> = (0..300).map(|i| [i as f64 * 0.1, -0.7, 1e-9]).collect();
+        let inputs = [
+            TickInput {
+                episode: 3,
+                tick: 1,
+                failsafe: &[],
+                landed: &[],
+                states: Some(vec![Some(state_rec(&s)), None, Some(state_rec(&s))]),
+                actions: None,
+            },
+            TickInput {
+                episode: 70_000,
+                tick: 5_000_000_000,
+                failsafe: &failsafe,
+                landed: &[2, 24],
+                states: None,
+                actions: Some(many),
+            },
+        ];
+        for t in &inputs {
+            let bytes = cbor::tick_input(t);
+            let got: Value = ciborium::from_reader(&bytes[..]).expect("CBOR");
+            let want = serde_json::to_value(t).expect("JSON");
+            // As text: shortest round-trip decimals, so -0.0 and 0.0 differ too.
+            assert_eq!(got.to_string(), want.to_string());
+        }
+    }
+
+    /// Parts of episodes that fly in parallel reach the file in episode order, each
+    /// episode's in the order made; an episode that never ends is an error.
+    #[test]
+    fn parts_are_written_in_episode_order() {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
+        let sc = Scenario::load(&path).expect("scenario");
+        let dir = std::env::temp_dir().join(format!("starling-parts-{}", std::process::id()));
+        let meta = RunMeta {
+            source: "test".into(),
+            controller: "none".into(),
+            seed: 1,
+        };
+        let part = |episode: usize, t: u64, last: bool| Part {
+            episode,
+            msgs: vec![(Topic::Events, t, vec![])],
+            last,
+        };
+        let file = dir.join("p.mcap");
+        let mut r = Recorder::create(&file, &sc, &meta).expect("create");
+        let (tx, rx) = std::sync::mpsc::channel();
+        for p in [
+            part(1, 10, false),
+            part(2, 20, true),
+            part(0, 1, false),
+            part(1, 11, true),
+            part(0, 2, true),
+        ] {
+            tx.send(p).expect("send");
+        }
+        drop(tx);
+        r.write_parts(rx, 0).expect("write");
+        r.finish().expect("finish");
+        let bytes = std::fs::read(&file).expect("read");
+        let times: Vec<u64> = mcap::MessageStream::new(&bytes)
+            .expect("mcap")
+            .map(|m| m.expect("message").log_time)
+            .collect();
+        assert_eq!(times, [1, 2, 10, 11, 20]);
+        let mut r = Recorder::create(&dir.join("q.mcap"), &sc, &meta).expect("create");
+        let (tx, rx) = std::sync::mpsc::channel();
+        tx.send(part(1, 10, true)).expect("send");
+        tx.send(part(0, 1, false)).expect("send");
+        drop(tx);
+        let e = r.write_parts(rx, 0).expect_err("episode 0 never ended");
+        assert_eq!(
+            e.to_string(),
+            "--record: episode 1 waited for episode 0, which never ended"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// An arrow's orientation takes the x axis onto its direction (checked by rotating
+    /// x with it), the degenerate −x included.
+    #[test]
+    fn arrow_orientations_point_along_their_vector() {
+        for v in [
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 2.0, 0.0),
+            Vector3::new(-1.0, 1e-12, 0.0),
+            Vector3::new(-1.0, 0.0, 0.0),
+            Vector3::new(0.3, -0.4, 1.2),
+            Vector3::new(-2.0, 0.1, -0.5),
+        ] {
+            let u = v / v.norm();
+            let q = fox::Q::x_to(&u);
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z));
+            let got = q * Vector3::x();
+            assert!((got - u).norm() < 1e-9, "{v:?}: {got:?}");
+        }
     }
 
     /// Every schema is a JSON object titled with its name.

@@ -3,11 +3,12 @@
 //! to `ws://HOST:PORT` while a run is flying and shows what a recording would.
 //!
 //! - On connection the server sends `serverInfo` (no optional capabilities) and one
-//!   `advertise` of every channel of a recording ([`crate::TOPICS`]: JSON messages,
-//!   their JSON schemas); a client `subscribe`s to channel ids and `unsubscribe`s by its
-//!   subscription ids; each message then arrives as a binary Message Data frame (opcode
-//!   1, the subscription id as u32, the log time in ns as u64, both little-endian, then
-//!   the JSON).
+//!   `advertise` of every channel of a recording ([`crate::TOPICS`]: Foxglove's
+//!   schemas in protobuf, the schema a base64 `FileDescriptorSet`; Starling's own in
+//!   JSON with their JSON schemas); a client `subscribe`s to channel ids and
+//!   `unsubscribe`s by its subscription ids; each message then arrives as a binary
+//!   Message Data frame (opcode 1, the subscription id as u32, the log time in ns as
+//!   u64, both little-endian, then the message).
 //! - `/world` and `/starling/episode` are latched: a client that subscribes mid-episode
 //!   first gets the episode's scene and start.
 //! - Publishing never waits: [`Live::publish`] offers the message to the bounded queue
@@ -34,7 +35,7 @@ use tokio_tungstenite::tungstenite::handshake::server::{ErrorResponse, Request, 
 use tokio_tungstenite::tungstenite::http::{HeaderValue, StatusCode};
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::{schemas, Topic, TOPICS};
+use crate::{pb, schemas, Topic, TOPICS};
 
 /// The subprotocol spoken.
 pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
@@ -225,14 +226,25 @@ fn advertise() -> Value {
     let channels: Vec<Value> = TOPICS
         .iter()
         .map(|(t, name, schema)| {
-            json!({
-                "id": channel_id(*t),
-                "topic": name,
-                "encoding": "json",
-                "schemaName": schema,
-                "schema": schemas::json_schema(schema),
-                "schemaEncoding": "jsonschema",
-            })
+            if t.is_foxglove() {
+                json!({
+                    "id": channel_id(*t),
+                    "topic": name,
+                    "encoding": "protobuf",
+                    "schemaName": schema,
+                    "schema": pb::base64(&pb::descriptor_set(schema)),
+                    "schemaEncoding": "protobuf",
+                })
+            } else {
+                json!({
+                    "id": channel_id(*t),
+                    "topic": name,
+                    "encoding": "json",
+                    "schemaName": schema,
+                    "schema": schemas::json_schema(schema),
+                    "schemaEncoding": "jsonschema",
+                })
+            }
         })
         .collect();
     json!({"op": "advertise", "channels": channels})
@@ -455,8 +467,14 @@ mod tests {
         let mut ids: Vec<u64> = ch.iter().map(|c| c["id"].as_u64().unwrap()).collect();
         ids.dedup();
         assert_eq!(ids, (1..=TOPICS.len() as u64).collect::<Vec<_>>());
+        let scene = pb::base64(&pb::descriptor_set("foxglove.SceneUpdate"));
         assert!(ch.iter().any(|c| c["topic"] == "/drones"
             && c["schemaName"] == "foxglove.SceneUpdate"
-            && c["schema"].as_str().unwrap().contains("entities")));
+            && c["encoding"] == "protobuf"
+            && c["schemaEncoding"] == "protobuf"
+            && c["schema"] == scene.as_str()));
+        assert!(ch.iter().any(|c| c["topic"] == "/starling/metrics"
+            && c["encoding"] == "json"
+            && c["schema"].as_str().unwrap().contains("metrics")));
     }
 }

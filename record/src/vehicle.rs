@@ -11,7 +11,8 @@
 //! | `/starling/vehicle/setpoint` | `starling.VehicleSetpoint` | every setpoint streamed to the autopilot that went out (velocity, attitude or position, swarm-frame ENU) |
 //!
 //! Log times are UNIX time when the bridge made the message. The `starling` metadata
-//! record says which vehicle and link (`format` = `starling-vehicle-record 1`); a vehicle
+//! record says which vehicle and link (`format` = `starling-vehicle-record 2`: Foxglove's
+//! schemas in protobuf, Starling's own in JSON); a vehicle
 //! recording has no world, so `trainer replay` refuses it and says so. The file is written
 //! as `FILE.partial` and renamed when the bridge stops (an unfinished file keeps its
 //! chunks but no summary).
@@ -26,10 +27,11 @@ use anyhow::{anyhow, Context};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::fox::{self, Color, Pose, Time, V3};
+use super::pb::{self, Pb};
 use super::schemas;
 
 /// The `format` of a vehicle recording's metadata.
-pub const FORMAT: &str = "starling-vehicle-record 1";
+pub const FORMAT: &str = "starling-vehicle-record 2";
 
 /// The visual channels' rate limit: at most one scene per this many nanoseconds.
 const VISUAL_PERIOD_NS: u64 = 100_000_000;
@@ -186,12 +188,18 @@ impl VehicleRecorder {
             .map_err(|e| anyhow!("{}: {e}", partial.display()))?;
         let mut channels = BTreeMap::new();
         for (ch, name, schema) in CHANNELS {
-            let text = schemas::json_schema(schema);
-            let sid = w
-                .add_schema(schema, "jsonschema", text.as_bytes())
-                .map_err(|e| anyhow!("schema {schema}: {e}"))?;
+            // Foxglove's schemas in protobuf, as in the world server's recording.
+            let (enc, sid) = if schema.starts_with("foxglove.") {
+                let sid = w.add_schema(schema, "protobuf", &pb::descriptor_set(schema));
+                ("protobuf", sid)
+            } else {
+                let text = schemas::json_schema(schema);
+                let sid = w.add_schema(schema, "jsonschema", text.as_bytes());
+                ("json", sid)
+            };
+            let sid = sid.map_err(|e| anyhow!("schema {schema}: {e}"))?;
             let cid = w
-                .add_channel(sid, name, "json", &BTreeMap::new())
+                .add_channel(sid, name, enc, &BTreeMap::new())
                 .map_err(|e| anyhow!("channel {name}: {e}"))?;
             channels.insert(ch, cid);
         }
@@ -334,7 +342,7 @@ impl VehicleRecorder {
             frame_locked: false,
             metadata: [fox::KeyValue {
                 key: "setpoint",
-                value: status.to_string(),
+                value: status.into(),
             }],
             spheres: [fox::Sphere {
                 pose: Pose::of(&p, &q),
@@ -348,14 +356,11 @@ impl VehicleRecorder {
             arrows,
             lines,
         };
-        // Plain data always serialises.
-        let tf = serde_json::to_vec(&tf).unwrap_or_default();
-        let scene = serde_json::to_vec(&fox::SceneUpdate {
+        let scene = fox::SceneUpdate {
             deletions: [],
             entities: vec![entity],
-        })
-        .unwrap_or_default();
-        (tf, scene)
+        };
+        (tf.encode(), scene.encode())
     }
 
     /// A setpoint that went out to the autopilot.
@@ -387,15 +392,19 @@ impl VehicleRecorder {
             file: &'a str,
             line: u32,
         }
-        let bytes = serde_json::to_vec(&Log {
+        let log = serde_json::to_value(Log {
             timestamp: Time::of(t),
             level: level as u8,
             message: line,
             name: &self.id,
             file: "",
             line: 0,
-        })
-        .unwrap_or_default();
+        });
+        // Plain data always serialises, and a Log fits its schema (tested).
+        let bytes = log.map_or_else(
+            |_| Vec::new(),
+            |v| pb::encode_json("foxglove.Log", &v).unwrap_or_default(),
+        );
         self.write(&mut g, Ch::Log, t, &bytes);
     }
 
@@ -480,6 +489,18 @@ mod tests {
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
             topics.insert(m.channel.topic.clone());
+            if m.channel.topic == "/bridge/log" {
+                // foxglove.Log in protobuf: level 3 (field 2), message (field 3), name
+                // (field 4), in that order.
+                assert_eq!(m.channel.message_encoding, "protobuf");
+                let d = &m.data[..];
+                let at = |x: &[u8]| d.windows(x.len()).position(|w| w == x).unwrap();
+                assert!(at(&[0x10, 3, 0x1A, 9]) < at(b"link lost"));
+                assert!(at(b"link lost") < at(&[0x22, 4, b'u', b'a', b'v', b'3']));
+            }
+            if m.channel.message_encoding == "protobuf" {
+                continue;
+            }
             let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
             match m.channel.topic.as_str() {
                 "/starling/vehicle/state" => states.push(v),
@@ -487,12 +508,6 @@ mod tests {
                     assert_eq!(v["kind"], "position");
                     assert_eq!(v["uav"], 3);
                     assert_eq!(v["position_enu_m"][2], 3.0);
-                }
-                "/bridge/log" => {
-                    assert_eq!(
-                        (v["level"].as_u64(), v["name"].as_str()),
-                        (Some(3), Some("uav3"))
-                    );
                 }
                 _ => {}
             }

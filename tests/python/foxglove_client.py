@@ -21,6 +21,7 @@ Prints CONNECTED on stderr once subscribed.
 """
 
 import argparse
+import base64
 import json
 import socket
 import struct
@@ -29,6 +30,8 @@ import time
 
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
+
+from starling_mcap import Decoder, schema_record
 
 SUBPROTOCOL = "foxglove.websocket.v1"
 
@@ -86,6 +89,18 @@ def main():
     adv = json.loads(ws.recv(timeout=10))
     assert adv["op"] == "advertise", adv
     channels = {c["id"]: c for c in adv["channels"]}
+    # Protobuf channels carry their FileDescriptorSet in base64 (the protocol's rule).
+    schemas = {
+        cid: schema_record(
+            cid,
+            c["schemaName"],
+            c["schemaEncoding"],
+            base64.b64decode(c["schema"]) if c["schemaEncoding"] == "protobuf"
+            else c["schema"].encode(),
+        )
+        for cid, c in channels.items()
+    }
+    decode = Decoder()
     subs = [{"id": 100 + cid, "channelId": cid} for cid in channels]
     ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
     print("CONNECTED", file=sys.stderr, flush=True)
@@ -114,8 +129,9 @@ def main():
         if op != 1 or sub - 100 not in channels:
             bad.append(f"opcode {op}, subscription {sub}")
             continue
-        topic = channels[sub - 100]["topic"]
-        payload = json.loads(m[13:])
+        cid = sub - 100
+        topic = channels[cid]["topic"]
+        payload = decode(schemas[cid], channels[cid]["encoding"], m[13:], cid)
         counts[topic] = counts.get(topic, 0) + 1
         if t_ns < times.get(topic, 0):
             bad.append(f"{topic}: time went back")
@@ -123,13 +139,13 @@ def main():
         if topic == "/starling/input":
             ticks.add((payload["episode"], payload["tick"]))
         elif topic == "/world":
-            for e in payload["entities"]:
-                if e["id"] == "obstacles" and (e.get("cylinders") or e.get("cubes")):
+            for e in payload.entities:
+                if e.id == "obstacles" and (len(e.cylinders) or len(e.cubes)):
                     world_obstacles = True
         elif topic == "/tf":
-            for tr in payload["transforms"]:
-                if tr["child_frame_id"] == "drone_0":
-                    last_tf = tr["translation"]
+            for tr in payload.transforms:
+                if tr.child_frame_id == "drone_0":
+                    last_tf = {k: getattr(tr.translation, k) for k in "xyz"}
     with open(a.out, "w") as f:
         json.dump(
             {

@@ -2,22 +2,17 @@
 
 Prints one JSON object: the `starling` metadata, every channel (topic, schema name,
 schema encoding, message encoding, message count from the messages read and from the
-summary's statistics), and per episode the drones' positions at its last recorded tick
-from `/starling/input` and from the `/tf` transforms of that tick.
+summary's statistics), what the per-tick inputs held (`actions` or `states`, and how
+many per tick), and per episode the drones' positions at its last recorded tick from
+the `/tf` transforms (protobuf, decoded through the file's own FileDescriptorSet).
 """
 
 import json
 import sys
 
-import cbor2
 from mcap.reader import make_reader
 
-
-def decode(channel, data):
-    """A message by its channel's encoding (`json`, or `cbor` for the per-tick inputs)."""
-    if channel.message_encoding == "cbor":
-        return cbor2.loads(data)
-    return json.loads(data)
+from starling_mcap import Decoder
 
 
 def main(path):
@@ -39,7 +34,8 @@ def main(path):
                 "count": 0,
                 "metadata": dict(ch.metadata),
             }
-        last_input = {}
+        decode = Decoder()
+        inputs = {"actions": 0, "states": 0, "per_tick": []}
         last_tf = {}
         current = None
         # File order: each tick's /starling/input, then its /tf; an episode's first
@@ -49,19 +45,23 @@ def main(path):
             if channel.topic == "/starling/episode":
                 current = None
             elif channel.topic == "/starling/input":
-                m = decode(channel, message.data)
+                m = decode.message(schema, channel, message.data)
                 current = m["episode"]
-                last_input[current] = [s["p"] if s else None for s in m["states"]]
+                kind = "actions" if "actions" in m else "states"
+                inputs[kind] += 1
+                n = len(m[kind])
+                if n not in inputs["per_tick"]:
+                    inputs["per_tick"].append(n)
             elif channel.topic == "/tf" and current is not None:
-                m = json.loads(message.data)
+                m = decode.message(schema, channel, message.data)
                 last_tf[current] = {
-                    t["child_frame_id"]: [t["translation"][k] for k in "xyz"]
-                    for t in m["transforms"]
+                    t.child_frame_id: [t.translation.x, t.translation.y, t.translation.z]
+                    for t in m.transforms
                 }
         print(json.dumps({
             "metadata": meta,
             "channels": channels,
-            "final_positions": {str(k): v for k, v in last_input.items()},
+            "inputs": inputs,
             "final_tf": {str(k): v for k, v in last_tf.items()},
         }))
 

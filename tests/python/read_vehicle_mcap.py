@@ -5,13 +5,16 @@ schema encoding, message encoding, count from the summary, count read), every
 /starling/vehicle/state and /starling/vehicle/setpoint message as decoded, the
 /bridge/log messages (level, message) and the last /tf transform.
 
-Independent of the Rust code: the mcap package's reader and the json module only.
+Independent of the Rust code: the mcap package's reader, json, and Google's protobuf
+for Foxglove's channels (through the file's own FileDescriptorSet).
 """
 
 import json
 import sys
 
 from mcap.reader import make_reader
+
+from starling_mcap import Decoder
 
 
 def main(path):
@@ -32,18 +35,25 @@ def main(path):
                 "summary_count": summary.statistics.channel_message_counts.get(cid, 0),
                 "count": 0,
             }
+        decode = Decoder()
         states, setpoints, logs, last_tf = [], [], [], None
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             channels[channel.topic]["count"] += 1
-            m = json.loads(message.data)
+            m = decode.message(schema, channel, message.data)
             if channel.topic == "/starling/vehicle/state":
                 states.append(m)
             elif channel.topic == "/starling/vehicle/setpoint":
                 setpoints.append(m)
             elif channel.topic == "/bridge/log":
-                logs.append({"level": m["level"], "message": m["message"], "name": m["name"]})
+                logs.append({"level": m.level, "message": m.message, "name": m.name})
             elif channel.topic == "/tf":
-                last_tf = m["transforms"][-1]
+                t = m.transforms[-1]
+                last_tf = {
+                    "parent_frame_id": t.parent_frame_id,
+                    "child_frame_id": t.child_frame_id,
+                    "translation": {k: getattr(t.translation, k) for k in "xyz"},
+                    "rotation": {k: getattr(t.rotation, k) for k in "xyzw"},
+                }
         print(json.dumps({
             "metadata": meta,
             "channels": channels,

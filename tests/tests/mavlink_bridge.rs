@@ -505,8 +505,15 @@ fn px4_offboard_sequence_setpoints_and_states() {
     ] {
         let ch = &rec["channels"][topic];
         assert_eq!(ch["schema"], schema, "{topic}: {ch}");
-        assert_eq!(ch["message_encoding"], "json", "{topic}");
-        assert_eq!(ch["schema_encoding"], "jsonschema", "{topic}");
+        // Foxglove's schemas in protobuf (decoded through the file's descriptors),
+        // Starling's own in JSON.
+        let (msg, sch) = if schema.starts_with("foxglove.") {
+            ("protobuf", "protobuf")
+        } else {
+            ("json", "jsonschema")
+        };
+        assert_eq!(ch["message_encoding"], msg, "{topic}");
+        assert_eq!(ch["schema_encoding"], sch, "{topic}");
         assert_eq!(ch["count"], ch["summary_count"], "{topic}");
     }
     assert_eq!(rec["metadata"]["uav"], "2");
@@ -604,7 +611,7 @@ fn px4_offboard_sequence_setpoints_and_states() {
 /// (`tests/python/read_vehicle_mcap.py`).
 fn read_vehicle_mcap(path: &Path) -> Value {
     assert!(path.exists(), "no {}", path.display());
-    let mut c = Command::new(python(&["mcap"]));
+    let mut c = Command::new(python(&["mcap", "mcap_protobuf", "cbor2"]));
     c.arg(root().join("tests/python/read_vehicle_mcap.py"))
         .arg(path);
     let out = run_bounded(c, LIMIT);

@@ -57,7 +57,7 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
         !dir.join("run.mcap.partial").exists(),
         "the partial file is renamed when finished"
     );
-    let py = python(&["mcap", "cbor2"]);
+    let py = python(&["mcap", "mcap_protobuf", "cbor2"]);
     let o = Command::new(py)
         .arg(root().join("tests/python/read_mcap.py"))
         .arg(&file)
@@ -79,8 +79,15 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
         ("/starling/metrics", "starling.EpisodeMetrics"),
     ] {
         assert_eq!(ch[topic]["schema"], schema, "{topic}: {ch}");
-        assert_eq!(ch[topic]["schema_encoding"], "jsonschema", "{topic}");
-        assert_eq!(ch[topic]["message_encoding"], "json", "{topic}");
+        // Foxglove's schemas in protobuf (the reader decodes them through the file's
+        // own FileDescriptorSet), Starling's own in JSON.
+        let (msg, sch) = if schema.starts_with("foxglove.") {
+            ("protobuf", "protobuf")
+        } else {
+            ("json", "jsonschema")
+        };
+        assert_eq!(ch[topic]["schema_encoding"], sch, "{topic}");
+        assert_eq!(ch[topic]["message_encoding"], msg, "{topic}");
         assert_eq!(
             ch[topic]["count"], ch[topic]["summary_count"],
             "{topic}: the summary's statistics count what is there"
@@ -111,6 +118,11 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
     let events = csv_rows(&out.join("events.csv")).len() as u64;
     let count = |t: &str| ch[t]["count"].as_u64().expect("count");
     assert_eq!(count("/starling/input"), ticks.iter().sum::<u64>());
+    // The model's own physics: every tick's input is its actions, one per drone.
+    let inputs = &r["inputs"];
+    assert_eq!(inputs["actions"], count("/starling/input"), "{inputs}");
+    assert_eq!(inputs["states"], 0, "{inputs}");
+    assert_eq!(inputs["per_tick"], serde_json::json!([5]), "{inputs}");
     assert_eq!(count("/drones"), frames);
     assert_eq!(count("/tf"), frames);
     assert_eq!(count("/world"), 2);
@@ -118,31 +130,21 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
     assert_eq!(count("/starling/metrics"), 2);
     assert_eq!(count("/events"), events);
     assert!(events > 0, "the episodes logged events (arrivals at least)");
-    // Final poses, decoded by the independent reader, equal final_positions.csv: the
-    // recorded states bit for bit, the /tf translations to their 0.1 mm.
+    // Final poses, decoded by the independent reader, equal final_positions.csv bit for
+    // bit: the last tick's /tf translations (protobuf doubles).
     for row in csv_rows(&out.join("final_positions.csv")) {
         let (e, i) = (&row[0], row[1].parse::<usize>().expect("agent"));
         let want: Vec<f64> = row[2..5]
             .iter()
             .map(|x| x.parse().expect("number"))
             .collect();
-        let got: Vec<f64> = r["final_positions"][e][i]
-            .as_array()
-            .expect("position")
-            .iter()
-            .map(|x| x.as_f64().expect("number"))
-            .collect();
-        assert_eq!(got, want, "episode {e} drone {i}");
         let tf: Vec<f64> = r["final_tf"][e][format!("drone_{i}")]
             .as_array()
             .expect("tf")
             .iter()
             .map(|x| x.as_f64().expect("number"))
             .collect();
-        assert!(
-            tf.iter().zip(&want).all(|(a, b)| (a - b).abs() <= 0.5e-4),
-            "episode {e} drone {i} (/tf): {tf:?} vs {want:?}"
-        );
+        assert_eq!(tf, want, "episode {e} drone {i} (/tf)");
     }
 }
 
@@ -218,7 +220,7 @@ fn a_live_foxglove_viewer_sees_the_run_and_a_frozen_one_does_not_stall_it() {
     bin("agent", "agent");
     bin("trainer", "trainer");
     let sim_bin = bin("sim-server", "sim-server");
-    let py = python(&["websockets"]);
+    let py = python(&["websockets", "mcap_protobuf", "cbor2"]);
     let port = wire::free_tcp_port();
     let client = |mode: &str| {
         let mut c = Command::new(&py);
@@ -286,11 +288,11 @@ fn a_live_foxglove_viewer_sees_the_run_and_a_frozen_one_does_not_stall_it() {
         .map(|c| c.to_string())
         .collect();
     for want in [
-        r#"["/drones","foxglove.SceneUpdate","json"]"#,
-        r#"["/events","foxglove.Log","json"]"#,
+        r#"["/drones","foxglove.SceneUpdate","protobuf"]"#,
+        r#"["/events","foxglove.Log","protobuf"]"#,
         r#"["/starling/input","starling.TickInput","json"]"#,
-        r#"["/tf","foxglove.FrameTransforms","json"]"#,
-        r#"["/world","foxglove.SceneUpdate","json"]"#,
+        r#"["/tf","foxglove.FrameTransforms","protobuf"]"#,
+        r#"["/world","foxglove.SceneUpdate","protobuf"]"#,
     ] {
         assert!(channels.iter().any(|c| c == want), "{want} in {channels:?}");
     }
@@ -303,14 +305,15 @@ fn a_live_foxglove_viewer_sees_the_run_and_a_frozen_one_does_not_stall_it() {
         seen * 10 >= ticks * 9,
         "the reader saw {seen} of {ticks} ticks"
     );
-    // Its last /tf of drone 0 is drone 0's final position (to the scene's 0.1 mm).
+    // Its last /tf of drone 0 (protobuf, decoded through the advertised descriptors)
+    // is drone 0's final position, bit for bit.
     let fin = csv_rows(&out.join("final_positions.csv"));
     let row = fin.iter().find(|row| row[1] == "0").expect("drone 0");
     let tf = &r["last_tf_drone_0"];
     for (k, axis) in ["x", "y", "z"].iter().enumerate() {
         let want: f64 = row[2 + k].parse().expect("number");
         let got = tf[axis].as_f64().expect("tf");
-        assert!((got - want).abs() <= 0.5e-4, "{axis}: {got} vs {want}");
+        assert_eq!(got, want, "{axis}");
     }
     // The frozen viewer cost messages, counted, not the run.
     let err = sim.stderr();

@@ -107,7 +107,8 @@ fn run_recorded(
     index: usize,
     seed: u64,
     every: u64,
-) -> (EpisodeResult, record::EpisodeRec) {
+    tx: std::sync::mpsc::Sender<record::Part>,
+) -> EpisodeResult {
     let mut env = flock::env::Env::new(scenario, seed);
     let mut rec = record::EpisodeRec::new(
         scenario,
@@ -115,10 +116,10 @@ fn run_recorded(
         record::EpisodeRec::sim_t0_ns(scenario, index),
         false,
         every,
-    );
+    )
+    .streamed(tx, PART_BYTES);
     rec.start(&env, &[], None);
     let mut actions = vec![controllers::Action::default(); scenario.config.agents];
-    let mut setpoints = vec![nalgebra::Vector3::zeros(); scenario.config.agents];
     let mut traj =
         (index == 0).then(|| flock::episode::Trajectory::new(5, scenario.control_dt_s()));
     if let Some(t) = traj.as_mut() {
@@ -126,22 +127,25 @@ fn run_recorded(
     }
     while !env.done() {
         controller.act(env.observations(), &mut actions);
-        for (s, a) in setpoints.iter_mut().zip(&actions) {
-            *s = a.velocity_enu;
-        }
         env.step(&actions);
-        rec.tick(&env, None, &[], &[], Some(&setpoints));
+        rec.tick_actions(&env, &actions);
         if let Some(t) = traj.as_mut() {
             t.observe(&env);
         }
     }
     let r = EpisodeResult::from_env(index, &env, traj, &[]);
     rec.end(&env, &r.metrics);
-    (r, rec)
+    rec.close();
+    r
 }
 
-/// [`evaluate`] with every episode recorded into `path`: episodes fly in parallel, a
-/// batch of one per core at a time, and are written in order.
+/// An episode's messages go to the writer in parts of about this many bytes.
+const PART_BYTES: usize = 1 << 20;
+
+/// [`evaluate`] with every episode recorded into `path`: one worker per core takes the
+/// next episode as it finishes one, and hands its messages to a writer thread as they are
+/// made; the writer writes them in episode order (the lowest unfinished episode straight
+/// away, a later one when its turn comes), so the file is written while the episodes fly.
 pub fn evaluate_recorded(
     scenario: &Scenario,
     controller: &str,
@@ -163,53 +167,57 @@ pub fn evaluate_recorded(
             seed,
         },
     )?;
-    let batch = rayon::current_num_threads().max(1);
-    let mut results = Vec::with_capacity(episodes);
-    // A writer thread compresses and writes each batch, in episode order, while the next
-    // batch flies (at most one batch waits for it).
-    let (tx, rx) = std::sync::mpsc::sync_channel::<record::EpisodeRec>(batch);
-    std::thread::scope(|scope| -> anyhow::Result<()> {
+    let workers = rayon::current_num_threads().clamp(1, episodes);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let (tx, rx) = std::sync::mpsc::channel::<record::Part>();
+    let mut results: Vec<(usize, EpisodeResult)> = std::thread::scope(|scope| {
         let writer = scope.spawn(move || -> anyhow::Result<record::Recorder> {
-            for rec in rx {
-                recorder.write(rec)?;
-            }
+            recorder.write_parts(rx, 0)?;
             Ok(recorder)
         });
-        let flown = (|| -> anyhow::Result<()> {
-            for first in (0..episodes).step_by(batch) {
-                let done: Vec<anyhow::Result<(EpisodeResult, record::EpisodeRec)>> = (first
-                    ..(first + batch).min(episodes))
-                    .into_par_iter()
-                    .map(|k| {
+        let flyers: Vec<_> = (0..workers)
+            .map(|_| {
+                let tx = tx.clone();
+                let (next, maker) = (&next, &maker);
+                scope.spawn(move || -> anyhow::Result<Vec<(usize, EpisodeResult)>> {
+                    let mut done = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if k >= episodes {
+                            return Ok(done);
+                        }
                         let mut c = maker.make(controller, scenario)?;
-                        Ok(run_recorded(
-                            scenario,
-                            c.as_mut(),
-                            k,
-                            episode_seed(seed, k as u64),
-                            every,
-                        ))
-                    })
-                    .collect();
-                for d in done {
-                    let (r, rec) = d?;
-                    if tx.send(rec).is_err() {
-                        // The writer stopped on an error, which its join reports.
-                        return Ok(());
+                        let seed_k = episode_seed(seed, k as u64);
+                        let r = run_recorded(scenario, c.as_mut(), k, seed_k, every, tx.clone());
+                        done.push((k, r));
                     }
-                    results.push(r);
-                }
-            }
-            Ok(())
-        })();
+                })
+            })
+            .collect();
         drop(tx);
+        let mut all = Vec::with_capacity(episodes);
+        let mut failed = None;
+        for f in flyers {
+            match f.join() {
+                Ok(Ok(d)) => all.extend(d),
+                Ok(Err(e)) => failed = failed.or(Some(e)),
+                Err(_) => failed = failed.or(Some(anyhow::anyhow!("an episode panicked"))),
+            }
+        }
+        if let Some(e) = failed {
+            // The writer then sees an episode that never ended; the flight's error is
+            // the one to report.
+            let _ = writer.join();
+            return Err(e);
+        }
         let recorder = writer
             .join()
             .map_err(|_| anyhow::anyhow!("--record: the writer thread panicked"))??;
-        flown?;
         recorder.finish()?;
-        Ok(())
+        Ok(all)
     })?;
+    results.sort_by_key(|(k, _)| *k);
+    let results: Vec<EpisodeResult> = results.into_iter().map(|(_, r)| r).collect();
     let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
     Ok((results, summary))
 }
