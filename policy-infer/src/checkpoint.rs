@@ -117,7 +117,14 @@ pub fn metadata_path(path: &Path) -> PathBuf {
 pub fn read_metadata(path: &Path) -> Result<(PathBuf, Metadata)> {
     let json_path = metadata_path(path);
     let text = std::fs::read(&json_path).map_err(io(&json_path))?;
-    let meta: Metadata = serde_json::from_slice(&text).map_err(|e| CheckpointError::Metadata {
+    let meta = parse_metadata(&json_path, &text)?;
+    Ok((json_path, meta))
+}
+
+/// [`read_metadata`] of bytes already read (`json_path` names them in errors).
+pub fn parse_metadata(json_path: &Path, text: &[u8]) -> Result<Metadata> {
+    let json_path = json_path.to_path_buf();
+    let meta: Metadata = serde_json::from_slice(text).map_err(|e| CheckpointError::Metadata {
         path: json_path.clone(),
         msg: e.to_string(),
     })?;
@@ -137,13 +144,19 @@ pub fn read_metadata(path: &Path) -> Result<(PathBuf, Metadata)> {
             expected: OBS_LAYOUT_VERSION,
         });
     }
-    Ok((json_path, meta))
+    Ok(meta)
 }
 
 /// Reads `path`, checking that it has `bytes` bytes and FNV-1a 64 checksum `fnv`
 /// (a truncated, torn or corrupt file is an error naming it).
 pub fn read_checked(path: &Path, bytes: u64, fnv: &str) -> Result<Vec<u8>> {
     let data = std::fs::read(path).map_err(io(path))?;
+    check_bytes(path, &data, bytes, fnv)?;
+    Ok(data)
+}
+
+/// The check of [`read_checked`] on bytes already read.
+pub fn check_bytes(path: &Path, data: &[u8], bytes: u64, fnv: &str) -> Result<()> {
     if data.len() as u64 != bytes {
         return Err(CheckpointError::Truncated {
             path: path.to_path_buf(),
@@ -151,7 +164,7 @@ pub fn read_checked(path: &Path, bytes: u64, fnv: &str) -> Result<Vec<u8>> {
             actual: data.len() as u64,
         });
     }
-    let sum = fnv64(&data);
+    let sum = fnv64(data);
     if sum != fnv {
         return Err(CheckpointError::Checksum {
             path: path.to_path_buf(),
@@ -159,7 +172,7 @@ pub fn read_checked(path: &Path, bytes: u64, fnv: &str) -> Result<Vec<u8>> {
             actual: sum,
         });
     }
-    Ok(data)
+    Ok(())
 }
 
 /// Reads the weights file of `meta` (beside `json_path`), checking the size and
@@ -291,7 +304,22 @@ impl ActorCheckpoint {
     pub fn load(path: &Path) -> Result<Self> {
         let (json_path, meta) = read_metadata(path)?;
         let (weights, data) = read_weights(&json_path, &meta)?;
-        let st = SafeTensors::deserialize(&data).map_err(|e| CheckpointError::Weights {
+        Self::from_parts(meta, &weights, &data)
+    }
+
+    /// [`ActorCheckpoint::load`] of files already read: the metadata JSON (`json_path`
+    /// names it in errors) and the weights file's bytes, with the same checks.
+    pub fn from_bytes(json_path: &Path, meta_json: &[u8], weights: &[u8]) -> Result<Self> {
+        let meta = parse_metadata(json_path, meta_json)?;
+        let base = json_path.parent().unwrap_or(Path::new("."));
+        let path = base.join(&meta.weights_file);
+        check_bytes(&path, weights, meta.weights_bytes, &meta.weights_fnv64)?;
+        Self::from_parts(meta, &path, weights)
+    }
+
+    fn from_parts(meta: Metadata, weights: &Path, data: &[u8]) -> Result<Self> {
+        let weights = weights.to_path_buf();
+        let st = SafeTensors::deserialize(data).map_err(|e| CheckpointError::Weights {
             path: weights.clone(),
             msg: e.to_string(),
         })?;
