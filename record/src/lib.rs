@@ -1889,7 +1889,7 @@ mod tests {
     /// Every schema is a JSON object titled with its name.
     #[test]
     fn schemas_are_json_titled_with_their_names() {
-        for (_, _, name) in TOPICS {
+        for &(_, _, name) in TOPICS.iter().filter(|t| !t.0.is_foxglove()) {
             let v: Value = serde_json::from_str(&schemas::json_schema(name)).expect("JSON");
             assert_eq!(v["title"], name);
             assert_eq!(v["type"], "object");

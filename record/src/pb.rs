@@ -547,9 +547,7 @@ fn visit(name: &str, order: &mut Vec<&'static MsgDef>) {
             visit(m, order);
         }
     }
-    if !order.iter().any(|x| x.name == name) {
-        order.push(d);
-    }
+    order.push(d);
 }
 
 /// `foxglove.Pose` → (`foxglove`, `Pose`); file `foxglove/Pose.proto` (Google's

@@ -1,5 +1,5 @@
-//! JSON Schemas of the recorded messages: Foxglove's well-known types (the fields
-//! this crate writes, as Foxglove's schema reference defines them) and Starling's own.
+//! JSON Schemas of Starling's own recorded messages (Foxglove's well-known types are
+//! protobuf: [`crate::pb`]).
 
 use serde_json::{json, Value};
 
@@ -11,63 +11,12 @@ fn int() -> Value {
     json!({"type": "integer"})
 }
 
-fn string() -> Value {
-    json!({"type": "string"})
-}
-
 fn object(props: Value) -> Value {
     json!({"type": "object", "properties": props})
 }
 
 fn array(items: Value) -> Value {
     json!({"type": "array", "items": items})
-}
-
-fn time() -> Value {
-    object(json!({"sec": int(), "nsec": int()}))
-}
-
-fn vector3() -> Value {
-    object(json!({"x": num(), "y": num(), "z": num()}))
-}
-
-fn quaternion() -> Value {
-    object(json!({"x": num(), "y": num(), "z": num(), "w": num()}))
-}
-
-fn pose() -> Value {
-    object(json!({"position": vector3(), "orientation": quaternion()}))
-}
-
-fn color() -> Value {
-    object(json!({"r": num(), "g": num(), "b": num(), "a": num()}))
-}
-
-fn scene_entity() -> Value {
-    object(json!({
-        "timestamp": time(),
-        "frame_id": string(),
-        "id": string(),
-        "lifetime": time(),
-        "frame_locked": {"type": "boolean"},
-        "metadata": array(object(json!({"key": string(), "value": string()}))),
-        "arrows": array(object(json!({
-            "pose": pose(), "shaft_length": num(), "shaft_diameter": num(),
-            "head_length": num(), "head_diameter": num(), "color": color(),
-        }))),
-        "cubes": array(object(json!({"pose": pose(), "size": vector3(), "color": color()}))),
-        "spheres": array(object(json!({"pose": pose(), "size": vector3(), "color": color()}))),
-        "cylinders": array(object(json!({
-            "pose": pose(), "size": vector3(), "bottom_scale": num(), "top_scale": num(),
-            "color": color(),
-        }))),
-        "lines": array(object(json!({
-            "type": {"type": "integer", "enum": [0, 1, 2]},
-            "pose": pose(), "thickness": num(), "scale_invariant": {"type": "boolean"},
-            "points": array(vector3()), "color": color(), "colors": array(color()),
-            "indices": array(int()),
-        }))),
-    }))
 }
 
 fn state() -> Value {
@@ -84,23 +33,6 @@ fn state() -> Value {
 /// The JSON Schema (as text) of message type `name`.
 pub fn json_schema(name: &str) -> String {
     let s = match name {
-        "foxglove.SceneUpdate" => object(json!({
-            "deletions": array(object(json!({
-                "timestamp": time(), "type": {"type": "integer", "enum": [0, 1]}, "id": string(),
-            }))),
-            "entities": array(scene_entity()),
-        })),
-        "foxglove.FrameTransforms" => object(json!({
-            "transforms": array(object(json!({
-                "timestamp": time(), "parent_frame_id": string(), "child_frame_id": string(),
-                "translation": vector3(), "rotation": quaternion(),
-            }))),
-        })),
-        "foxglove.Log" => object(json!({
-            "timestamp": time(),
-            "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5]},
-            "message": string(), "name": string(), "file": string(), "line": int(),
-        })),
         "starling.Episode" => object(json!({
             "episode": int(),
             "seed": {"type": "string", "description": "episode seed (u64, decimal)"},
@@ -110,6 +42,11 @@ pub fn json_schema(name: &str) -> String {
         "starling.TickInput" => object(json!({
             "episode": int(), "tick": int(), "failsafe": array(int()), "landed": array(int()),
             "states": array(state()),
+            "actions": {
+                "type": "array",
+                "description": "velocity setpoints ENU (m/s), one per drone (the model's own physics; else `states`)",
+                "items": array(num()),
+            },
         })),
         "starling.VehicleState" => object(json!({
             "uav": int(), "episode": int(), "tick": int(),

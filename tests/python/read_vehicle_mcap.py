@@ -14,27 +14,13 @@ import sys
 
 from mcap.reader import make_reader
 
-from starling_mcap import Decoder
+from starling_mcap import Decoder, describe
 
 
 def main(path):
     with open(path, "rb") as f:
         reader = make_reader(f)
-        summary = reader.get_summary()
-        meta = {}
-        for m in reader.iter_metadata():
-            if m.name == "starling":
-                meta = dict(m.metadata)
-        channels = {}
-        for cid, ch in summary.channels.items():
-            sc = summary.schemas.get(ch.schema_id)
-            channels[ch.topic] = {
-                "schema": sc.name if sc else None,
-                "schema_encoding": sc.encoding if sc else None,
-                "message_encoding": ch.message_encoding,
-                "summary_count": summary.statistics.channel_message_counts.get(cid, 0),
-                "count": 0,
-            }
+        meta, channels = describe(reader)
         decode = Decoder()
         states, setpoints, logs, last_tf = [], [], [], None
         for schema, channel, message in reader.iter_messages(log_time_order=True):

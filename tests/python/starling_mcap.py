@@ -42,3 +42,26 @@ class Decoder:
 def schema_record(channel_id, name, encoding, data):
     """An MCAP schema record for a channel advertised over the WebSocket protocol."""
     return Schema(id=channel_id, name=name, encoding=encoding, data=data)
+
+
+def describe(reader):
+    """A file's `starling` metadata and its channels by topic: schema name and encoding,
+    message encoding, channel metadata, the summary's message count, and `count` (0, for
+    the caller to count the messages it reads)."""
+    summary = reader.get_summary()
+    meta = {}
+    for m in reader.iter_metadata():
+        if m.name == "starling":
+            meta = dict(m.metadata)
+    channels = {}
+    for cid, ch in summary.channels.items():
+        sc = summary.schemas.get(ch.schema_id)
+        channels[ch.topic] = {
+            "schema": sc.name if sc else None,
+            "schema_encoding": sc.encoding if sc else None,
+            "message_encoding": ch.message_encoding,
+            "summary_count": summary.statistics.channel_message_counts.get(cid, 0),
+            "count": 0,
+            "metadata": dict(ch.metadata),
+        }
+    return meta, channels

@@ -19,6 +19,7 @@ use bridge_mavlink::convert::drone_state_from_odometry;
 use flock::scenario::Scenario;
 use mav::mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
 use mav::mavlink::{MavlinkVersion, Message};
+use policy_infer::checkpoint::fnv64;
 use policy_infer::ActorCheckpoint;
 use starling_tests::{fresh_dir, root};
 use wire::{
@@ -508,17 +509,6 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
 
 // --- the checkpoint loader ---------------------------------------------------------------
 
-/// FNV-1a 64 as the checkpoint's metadata records it (hex): a mutated weights file keeps a
-/// matching checksum, so the loader's tensor checks are what the input meets.
-fn fnv64(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
 #[test]
 fn checkpoints_with_mutations_load_or_are_refused() {
     let src = root().join("policies/flock-mappo");
@@ -528,7 +518,7 @@ fn checkpoints_with_mutations_load_or_are_refused() {
     assert_eq!(
         v["weights_fnv64"].as_str(),
         Some(fnv64(&weights).as_str()),
-        "the checksum is FNV-1a 64 as written here"
+        "the metadata records the weights' checksum"
     );
     // From files, as the agent and trainer load them: missing metadata, then the real one.
     let dir = fresh_dir("fuzz", "checkpoint");
@@ -547,7 +537,7 @@ fn checkpoints_with_mutations_load_or_are_refused() {
             (mutate_text(&mut rng, &meta), weights.clone())
         } else {
             // The safetensors header (a length, then JSON) and the first tensors, with the
-            // metadata's size and checksum made to match.
+            // metadata's size and checksum made to match, so the tensor checks meet them.
             let cut = 600.min(weights.len());
             let mut w = mutate(&mut rng, &weights[..cut]);
             w.extend_from_slice(&weights[cut..]);
