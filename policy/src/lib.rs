@@ -11,6 +11,7 @@
 //!
 //! | module | owns |
 //! |---|---|
+//! | [`act`] | the training networks' tanh: vectorised, the same bits on every CPU |
 //! | [`net`] | parameter-shared actor, deep-set centralised critic (candle); the plain-number actor re-exported |
 //! | [`gaussian`] | diagonal Gaussian log-density, entropy, sampling |
 //! | [`norm`] | running mean/variance: observation and value normalisation (`policy_infer::norm`) |
@@ -33,6 +34,7 @@
 //! assert!(mu.iter().all(|x| x.abs() < 1e-6)); // zero biases: zero mean at zero input
 //! ```
 
+pub mod act;
 pub mod checkpoint;
 pub mod error;
 pub mod gaussian;

@@ -26,6 +26,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use flock::rng::Rng;
 pub use policy_infer::actor::{ActorWeights, Dense, MeanOutput, NetConfig};
 
+use crate::act::{add_bias, tanh, tanh_bias};
 use crate::error::Result;
 use crate::init::orthogonal;
 
@@ -84,7 +85,12 @@ pub struct ActorCritic {
 }
 
 fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
-    x.matmul(&w.t()?)?.broadcast_add(b)
+    add_bias(&x.matmul(&w.t()?)?, b)
+}
+
+/// tanh(x Wᵀ + b), the bias and tanh in one pass ([`tanh_bias`]).
+fn linear_tanh(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    tanh_bias(&x.matmul(&w.t()?)?, b)
 }
 
 impl ActorCritic {
@@ -163,12 +169,12 @@ impl ActorCritic {
 
     /// Action means (B × A, units of v_max) for normalised observations (B × D).
     pub fn actor_mean(&self, obs: &Tensor) -> Result<Tensor> {
-        let h = linear(obs, self.t("actor.l0.weight"), self.t("actor.l0.bias"))?.tanh()?;
-        let h = linear(&h, self.t("actor.l1.weight"), self.t("actor.l1.bias"))?.tanh()?;
+        let h = linear_tanh(obs, self.t("actor.l0.weight"), self.t("actor.l0.bias"))?;
+        let h = linear_tanh(&h, self.t("actor.l1.weight"), self.t("actor.l1.bias"))?;
         let mu = linear(&h, self.t("actor.mu.weight"), self.t("actor.mu.bias"))?;
         Ok(match self.config.mean_output {
             MeanOutput::Linear => mu,
-            MeanOutput::Tanh => mu.tanh()?,
+            MeanOutput::Tanh => tanh(&mu)?,
         })
     }
 
@@ -183,7 +189,7 @@ impl ActorCritic {
         let dev = obs.device();
         let b = obs.dim(0)?;
         let e = self.config.embed;
-        let phi = linear(obs, self.t("critic.phi.weight"), self.t("critic.phi.bias"))?.tanh()?;
+        let phi = linear_tanh(obs, self.t("critic.phi.weight"), self.t("critic.phi.bias"))?;
         let phi = Tensor::cat(&[&phi, &Tensor::zeros((1, e), DType::F32, dev)?], 0)?;
         let idx = Tensor::from_slice(&groups.pad_index, groups.pad_index.len(), dev)?;
         let pooled = phi
@@ -195,8 +201,8 @@ impl ActorCritic {
         let sg = Tensor::from_slice(&groups.sample_group, b, dev)?;
         let per = pooled.index_select(&sg, 0)?;
         let x = Tensor::cat(&[obs, &per], 1)?;
-        let h = linear(&x, self.t("critic.l0.weight"), self.t("critic.l0.bias"))?.tanh()?;
-        let h = linear(&h, self.t("critic.l1.weight"), self.t("critic.l1.bias"))?.tanh()?;
+        let h = linear_tanh(&x, self.t("critic.l0.weight"), self.t("critic.l0.bias"))?;
+        let h = linear_tanh(&h, self.t("critic.l1.weight"), self.t("critic.l1.bias"))?;
         Ok(linear(&h, self.t("critic.v.weight"), self.t("critic.v.bias"))?.squeeze(1)?)
     }
 

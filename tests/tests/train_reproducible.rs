@@ -186,10 +186,11 @@ const RECIPE_STAGE1: &[&str] = &[
 ];
 
 /// The recipe's first two updates, every column but the timings, equal the committed
-/// reference (`tests/data/train-mappo-first-updates.csv`, made with this code on a
-/// different machine's caches than most CI runners). The shipped policies' own
-/// `metrics.csv` predate the cache-independent update (their update 2 differs on CPUs with
-/// other cache sizes); retrained policies make their first rows this reference.
+/// reference (`tests/data/train-mappo-first-updates.csv`, made with the release build on
+/// a 2-core Xeon; this test runs the debug build, so it also checks that the optimisation
+/// level changes no bit). The shipped policies' own `metrics.csv` predate the
+/// cache-independent update and Starling's own tanh (`policy::act`), so their update 2
+/// differs; retrained policies make their first rows this reference.
 #[test]
 fn the_recipe_s_first_two_updates_match_the_reference() {
     let out = fresh_dir("train-reproducible", "recipe");

@@ -15,6 +15,7 @@ use std::collections::{BTreeMap, HashMap};
 
 use candle_core::{DType, Device, Tensor, Var};
 use flock::rng::Rng;
+use policy::act::{add_bias, tanh_bias};
 use policy::init::orthogonal;
 use policy::net::Groups;
 
@@ -34,7 +35,11 @@ pub struct QCritic {
 }
 
 fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
-    x.matmul(&w.t()?)?.broadcast_add(b)
+    add_bias(&x.matmul(&w.t()?)?, b)
+}
+
+fn linear_tanh(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    tanh_bias(&x.matmul(&w.t()?)?, b)
 }
 
 impl QCritic {
@@ -135,7 +140,7 @@ impl QCritic {
 
     /// ψ([o, a]) of every row (B × E).
     fn psi(&self, oa: &Tensor) -> candle_core::Result<Tensor> {
-        linear(oa, self.t("q.psi.weight"), self.t("q.psi.bias"))?.tanh()
+        linear_tanh(oa, self.t("q.psi.weight"), self.t("q.psi.bias"))
     }
 
     /// Per row, the mean of `rows` (B × E) over its group (B × E).
@@ -156,8 +161,8 @@ impl QCritic {
 
     fn head(&self, oa: &Tensor, pooled: &Tensor) -> candle_core::Result<Tensor> {
         let x = Tensor::cat(&[oa, pooled], 1)?;
-        let h = linear(&x, self.t("q.l0.weight"), self.t("q.l0.bias"))?.tanh()?;
-        let h = linear(&h, self.t("q.l1.weight"), self.t("q.l1.bias"))?.tanh()?;
+        let h = linear_tanh(&x, self.t("q.l0.weight"), self.t("q.l0.bias"))?;
+        let h = linear_tanh(&h, self.t("q.l1.weight"), self.t("q.l1.bias"))?;
         linear(&h, self.t("q.out.weight"), self.t("q.out.bias"))?.squeeze(1)
     }
 
