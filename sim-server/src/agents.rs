@@ -35,13 +35,15 @@ pub fn agent_binary() -> anyhow::Result<PathBuf> {
 }
 
 impl Agents {
-    /// Starts `n` agents connecting to `endpoint`.
+    /// Starts `n` agents connecting to `endpoint`; with `config`, agent i reads the zenoh
+    /// configuration file `config` with `{id}` replaced by i.
     pub fn spawn(
         n: usize,
         endpoint: &str,
         swarm: &str,
         prefix: &str,
         controller: &str,
+        config: Option<&str>,
     ) -> anyhow::Result<Self> {
         let bin = agent_binary()?;
         let mut children = Vec::with_capacity(n);
@@ -49,6 +51,13 @@ impl Agents {
             let mut cmd = Command::new(&bin);
             if std::env::var_os("ZENOH_RUNTIME").is_none() {
                 cmd.env("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME);
+            }
+            if let Some(t) = config {
+                let file = t.replace("{id}", &i.to_string());
+                if !std::path::Path::new(&file).is_file() {
+                    anyhow::bail!("--agent-zenoh-config: agent {i}'s file {file} does not exist");
+                }
+                cmd.arg("--zenoh-config").arg(file);
             }
             let child = cmd
                 .args([

@@ -112,9 +112,20 @@ pub struct Args {
     /// A zenoh JSON5 configuration file (TLS, access control, ...).
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
+    /// Insert zenoh access control for this run's agents into the session's
+    /// configuration (with `--zenoh-config` setting up mutual TLS): the agent of drone i,
+    /// whose certificate's common name is `agent-<i>`, may put only on its own setpoint
+    /// key; everything not allowed is denied (`wire::lockdown`). Agents only: not with
+    /// MAVLink bridges (`--mavlink-base-port`, `--vehicles external`).
+    #[arg(long, requires = "zenoh_config")]
+    pub zenoh_acl: bool,
     /// Start one agent process per drone.
     #[arg(long, requires = "controller")]
     pub spawn_agents: bool,
+    /// With `--spawn-agents`: agent i's zenoh configuration file, `{id}` replaced by i
+    /// (e.g. `certs/agent-{id}.json5`, with that agent's TLS certificate and key).
+    #[arg(long, value_name = "TEMPLATE", requires = "spawn_agents")]
+    pub agent_zenoh_config: Option<String>,
     /// Controller of the spawned agents (reynolds, olfati-saber, vasarhelyi, or
     /// policy:PATH, a trained checkpoint each agent loads).
     #[arg(long)]
@@ -238,6 +249,20 @@ fn main() -> anyhow::Result<()> {
     }
     if let Some(f) = &args.foxglove {
         record::live::parse_addr(f)?;
+    }
+    if args.zenoh_acl && (args.mavlink_base_port.is_some() || args.vehicles != Vehicles::Model) {
+        anyhow::bail!(
+            "--zenoh-acl gives access to agents only: MAVLink bridges (--mavlink-base-port, \
+             --vehicles external) would be denied; write their rules into --zenoh-config"
+        );
+    }
+    if let Some(t) = &args.agent_zenoh_config {
+        if !t.contains("{id}") {
+            anyhow::bail!(
+                "--agent-zenoh-config {t}: the template must contain {{id}} (each agent has its \
+                 own file, e.g. certs/agent-{{id}}.json5)"
+            );
+        }
     }
     match args.vehicles {
         Vehicles::Model => {}

@@ -126,9 +126,15 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         connect: args.connect.clone(),
         config_file: args.zenoh_config.clone(),
     };
-    let config = opts
+    let mut config = opts
         .to_config()
         .map_err(|e| anyhow!("zenoh configuration: {e}"))?;
+    if args.zenoh_acl {
+        let acl = wire::lockdown::agent_acl(&keys, n as u32);
+        config
+            .insert_json5("access_control", &acl)
+            .map_err(|e| anyhow!("--zenoh-acl: {e}"))?;
+    }
     let session = zenoh::open(config)
         .await
         .map_err(|e| anyhow!("opening the zenoh session: {e}"))?;
@@ -237,7 +243,14 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .map_err(|e| anyhow!("declaring the liveliness token: {e}"))?;
 
     let agents = match (&args.spawn_agents, &args.controller) {
-        (true, Some(c)) => Some(Agents::spawn(n, &listen[0], &args.swarm, &args.prefix, c)?),
+        (true, Some(c)) => Some(Agents::spawn(
+            n,
+            &listen[0],
+            &args.swarm,
+            &args.prefix,
+            c,
+            args.agent_zenoh_config.as_deref(),
+        )?),
         _ => None,
     };
 

@@ -10,6 +10,7 @@
 //! | [`cells`] | the horizontal grid that state batches travel in |
 //! | [`msg`] | the message types ([`StateBatchMsg`], [`SetpointMsg`], …) |
 //! | [`codec`] | the versioned binary layout ([`WireMsg`]), byte tables and Python `struct` formats |
+//! | [`lockdown`] | the router's access control for mutual-TLS deployments (who may write which key) |
 //! | [`session`] | zenoh session options with Starling's defaults (loopback, no multicast) |
 //!
 //! ```
@@ -37,6 +38,7 @@ pub mod cells;
 pub mod codec;
 mod error;
 pub mod keys;
+pub mod lockdown;
 pub mod msg;
 pub mod session;
 

@@ -40,8 +40,8 @@ use zenoh::config::EndPoint;
 use crate::WireError;
 
 /// Transport protocols compiled into this build (zenoh features `transport_tcp`,
-/// `transport_udp`).
-pub const PROTOCOLS: &[&str] = &["tcp", "udp"];
+/// `transport_udp`, `transport_tls`).
+pub const PROTOCOLS: &[&str] = &["tcp", "udp", "tls"];
 
 /// zenoh session mode.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -372,6 +372,7 @@ mod tests {
             "tcp/[::1]:7447",
             "tcp/localhost:7447",
             "tcp/my-host.example.org:65535",
+            "tls/127.0.0.1:7447",
         ] {
             assert_eq!(parse_endpoint(ok).unwrap(), ok);
         }
@@ -391,7 +392,7 @@ mod tests {
             ("tcp/bad_host:1", "host"),
             ("tcp/a..b:1", "host"),
             ("foo/1.2.3.4:5", "not supported"),
-            ("tls/127.0.0.1:7447", "not supported"),
+            ("quic/127.0.0.1:7447", "not supported"),
             ("tcp/127.0.0.1 :7447", "whitespace"),
             ("tcp/\"x\":1", "quotes"),
             ("garbage", "missing protocol"),
