@@ -44,7 +44,7 @@ pub fn tanh_f32(x: f32) -> f32 {
     // A comparison, not `min`: NaN stays NaN.
     let a = if a > CLAMP { CLAMP } else { a };
     // e^{2a} = 2^k e^r, |r| ≤ ln2 / 2, e^r by its Taylor series to degree 7
-    // (truncation < 3e-9 relative).
+    // (truncation < 6e-9 relative).
     let y = 2.0 * a;
     let k = (y * std::f32::consts::LOG2_E + ROUND) - ROUND;
     let r = (y - k * LN2_HI) - k * LN2_LO;
@@ -57,7 +57,7 @@ pub fn tanh_f32(x: f32) -> f32 {
     p = p * r + 1.0;
     p = p * r + 1.0;
     // 2^k from its bits, without a float-to-integer cast (which does not vectorise):
-    // the mantissa of 2²³ + 127 + k is k + 127 (0 ≤ k ≤ 27), moved into the exponent.
+    // the mantissa of 2²³ + 127 + k is k + 127 (0 ≤ k ≤ 26), moved into the exponent.
     let e = p * f32::from_bits((k + (8_388_608.0 + 127.0)).to_bits() << 23);
     let large = 1.0 - 2.0 / (e + 1.0);
     // tanh a = a − a³/3 + 2a⁵/15 − 17a⁷/315 + …, to a¹⁵ (the next term is < 3e-9 of a
