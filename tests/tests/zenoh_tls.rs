@@ -312,29 +312,28 @@ fn fifo() -> zenoh::handlers::FifoChannel {
 }
 
 /// A client that must not get in: its session fails to open, or it hears nothing of the
-/// swarm for 2 s while the swarm flies. Returns what happened, for the message.
-async fn shut_out(config: String, swarm: &str) -> String {
+/// swarm for 2 s while the swarm flies. Returns what happened and how many of the swarm's
+/// samples it heard (the caller asserts none).
+async fn shut_out(config: String, swarm: &str) -> (String, usize) {
     // zenoh retries a refused link until its connect timeout; a session that has not
     // opened after 10 s is as shut out as one that failed.
     let session = match tokio::time::timeout(Duration::from_secs(10), open(config)).await {
-        Err(_) => return "no session within 10 s".to_string(),
-        Ok(Err(e)) => return format!("refused: {e}"),
+        Err(_) => return ("no session within 10 s".to_string(), 0),
+        Ok(Err(e)) => return (format!("refused: {e}"), 0),
         Ok(Ok(s)) => s,
     };
     let keys = Keys::new(wire::DEFAULT_PREFIX, swarm).expect("keys");
-    let sub = session
+    let Ok(sub) = session
         .declare_subscriber(format!("{}/{}/**", keys.prefix(), keys.swarm()))
         .with(fifo())
         .await
-        .expect("a local subscriber");
+    else {
+        return ("opened, but could not subscribe".to_string(), 0);
+    };
     tokio::time::sleep(Duration::from_secs(2)).await;
     let heard = sub.drain().count();
     let _ = tokio::time::timeout(Duration::from_secs(5), session.close()).await;
-    assert_eq!(
-        heard, 0,
-        "a client that should be shut out heard {heard} samples"
-    );
-    "opened, heard nothing".to_string()
+    ("opened".to_string(), heard)
 }
 
 fn runtime() -> tokio::runtime::Runtime {
@@ -377,11 +376,23 @@ fn a_locked_down_deployment_flies_as_before_and_keeps_intruders_out() {
     let no_cert = shut_out_in_thread(None);
     let foreign = shut_out_in_thread(Some(d.rogue_ca.issue("agent-2", "rogue-agent-2")));
     let attack = runtime().block_on(attack_drone_4(&d, swarm, &done));
-    let verdict = |rx: std::sync::mpsc::Receiver<String>| {
-        rx.recv_timeout(Duration::from_secs(30))
-            .unwrap_or_else(|_| "no session after 30 s".to_string())
+    // A client still trying after 30 s is shut out; one whose thread died is a failure.
+    let verdict = |rx: std::sync::mpsc::Receiver<(String, usize)>, who: &str| {
+        let (what, heard) = match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(v) => v,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                ("no session after 30 s".to_string(), 0)
+            }
+            Err(e) => panic!("the client with {who}: its thread ended without a verdict ({e})"),
+        };
+        assert_eq!(
+            heard, 0,
+            "the client with {who} got in ({what}) and heard {heard} samples"
+        );
+        what
     };
-    let (no_cert, foreign) = (verdict(no_cert), verdict(foreign));
+    let no_cert = verdict(no_cert, "no certificate");
+    let foreign = verdict(foreign, "another CA's certificate");
     let o = run.join().expect("sim-server thread");
     let s = sim_json(&o);
     eprintln!(
