@@ -336,6 +336,23 @@ async fn shut_out(config: String, swarm: &str) -> (String, usize) {
     ("opened".to_string(), heard)
 }
 
+/// Runs the sim-server on its own thread; the flag turns true when its process has ended.
+fn spawn_sim(
+    sim: Command,
+) -> (
+    std::thread::JoinHandle<std::process::Output>,
+    Arc<AtomicBool>,
+) {
+    let done = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&done);
+    let run = std::thread::spawn(move || {
+        let o = run_bounded(sim, LIMIT);
+        flag.store(true, Ordering::Relaxed);
+        o
+    });
+    (run, done)
+}
+
 fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -351,15 +368,7 @@ fn a_locked_down_deployment_flies_as_before_and_keeps_intruders_out() {
     let reference = eval_reference(&d.dir);
     let out = d.dir.join("sim");
     let sim = sim_command(&d, swarm, true, &out);
-    let done = Arc::new(AtomicBool::new(false));
-    let run = {
-        let done = Arc::clone(&done);
-        std::thread::spawn(move || {
-            let o = run_bounded(sim, LIMIT);
-            done.store(true, Ordering::Relaxed);
-            o
-        })
-    };
+    let (run, done) = spawn_sim(sim);
 
     // Each client in its own thread and runtime: a session that keeps retrying a refused
     // link must not hold up the others.
@@ -426,15 +435,7 @@ fn without_the_acl_agent_3s_certificate_moves_drone_4() {
     let reference = eval_reference(&d.dir);
     let out = d.dir.join("sim");
     let sim = sim_command(&d, swarm, false, &out);
-    let done = Arc::new(AtomicBool::new(false));
-    let run = {
-        let done = Arc::clone(&done);
-        std::thread::spawn(move || {
-            let o = run_bounded(sim, LIMIT);
-            done.store(true, Ordering::Relaxed);
-            o
-        })
-    };
+    let (run, done) = spawn_sim(sim);
     std::thread::sleep(Duration::from_millis(1500));
     let attack = runtime().block_on(attack_drone_4(&d, swarm, &done));
     let o = run.join().expect("sim-server thread");
