@@ -41,30 +41,7 @@ pub fn bin(package: &str, name: &str) -> PathBuf {
         let mut cmd = Command::new(cargo);
         cmd.current_dir(root())
             .args(["build", "--quiet", "--workspace", "--bins"]);
-        // `cargo test` gives this process the test crate's CARGO_MANIFEST_DIR,
-        // CARGO_PKG_*, OUT_DIR, …; build scripts that rerun on those (ring does) would
-        // see them change between this nested build and a plain `cargo build` and
-        // rebuild half the dependency tree (zenoh included) each time.
-        for (k, _) in std::env::vars_os() {
-            let k = k.to_string_lossy();
-            let set_by_cargo_test = k.starts_with("CARGO_PKG_")
-                || k.starts_with("CARGO_BIN_EXE_")
-                || matches!(
-                    k.as_ref(),
-                    "CARGO_MANIFEST_DIR"
-                        | "CARGO_MANIFEST_PATH"
-                        | "CARGO_MANIFEST_LINKS"
-                        | "CARGO_CRATE_NAME"
-                        | "CARGO_BIN_NAME"
-                        | "CARGO_PRIMARY_PACKAGE"
-                        | "CARGO_TARGET_TMPDIR"
-                        | "CARGO_RUSTC_CURRENT_DIR"
-                        | "OUT_DIR"
-                );
-            if set_by_cargo_test {
-                cmd.env_remove(k.as_ref());
-            }
-        }
+        without_cargo_test_env(&mut cmd);
         if release {
             cmd.arg("--release");
         }
@@ -79,6 +56,34 @@ pub fn bin(package: &str, name: &str) -> PathBuf {
         path.display()
     );
     path
+}
+
+/// Removes from `cmd` the variables `cargo test` gives this process (the test crate's
+/// CARGO_MANIFEST_DIR, CARGO_PKG_*, OUT_DIR, …), for a nested cargo build: build
+/// scripts that rerun on those (ring does) would see them change between the nested
+/// build and a plain `cargo build` and rebuild half the dependency tree (zenoh
+/// included) each time.
+pub fn without_cargo_test_env(cmd: &mut Command) {
+    for (k, _) in std::env::vars_os() {
+        let k = k.to_string_lossy();
+        let set_by_cargo_test = k.starts_with("CARGO_PKG_")
+            || k.starts_with("CARGO_BIN_EXE_")
+            || matches!(
+                k.as_ref(),
+                "CARGO_MANIFEST_DIR"
+                    | "CARGO_MANIFEST_PATH"
+                    | "CARGO_MANIFEST_LINKS"
+                    | "CARGO_CRATE_NAME"
+                    | "CARGO_BIN_NAME"
+                    | "CARGO_PRIMARY_PACKAGE"
+                    | "CARGO_TARGET_TMPDIR"
+                    | "CARGO_RUSTC_CURRENT_DIR"
+                    | "OUT_DIR"
+            );
+        if set_by_cargo_test {
+            cmd.env_remove(k.as_ref());
+        }
+    }
 }
 
 /// The rows of a CSV file the binaries write (header skipped, fields split on commas).

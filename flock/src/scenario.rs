@@ -344,6 +344,7 @@ fn resolve_base(
     mut table: toml::Table,
     path: &Path,
     chain: &mut Vec<PathBuf>,
+    read: &dyn Fn(&Path) -> Result<String, ConfigError>,
 ) -> Result<toml::Table, ConfigError> {
     let Some(base) = table.remove("base") else {
         return Ok(table);
@@ -359,7 +360,8 @@ fn resolve_base(
     let base_path = dir.join(&base);
     let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
-        _ => false,
+        // Not on disk (an embedded scenario): the paths as written.
+        _ => a == b,
     };
     if chain.iter().any(|p| same(p, &base_path)) {
         return Err(ConfigError::invalid(
@@ -375,7 +377,7 @@ fn resolve_base(
             format!("more than {MAX_BASE_DEPTH} bases in a chain"),
         ));
     }
-    let mut base_table: toml::Table = parse_toml(&read_text(&base_path)?, &base_path)?;
+    let mut base_table: toml::Table = parse_toml(&read(&base_path)?, &base_path)?;
     // A relative airframe file of the base is relative to the base's folder.
     if let Some(toml::Value::String(af)) = base_table.get_mut("airframe") {
         if af.ends_with(".toml") && Path::new(af.as_str()).is_relative() {
@@ -386,7 +388,7 @@ fn resolve_base(
         }
     }
     chain.push(base_path.clone());
-    let mut merged = resolve_base(base_table, &base_path, chain)?;
+    let mut merged = resolve_base(base_table, &base_path, chain, read)?;
     merge_into(&mut merged, table);
     Ok(merged)
 }
@@ -424,6 +426,18 @@ impl Scenario {
     /// Parses and validates scenario text; `path` names it in errors and anchors a
     /// relative airframe path and a relative `base`.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        Self::parse_with_reader(text, path, &read_text)
+    }
+
+    /// Like [`Scenario::parse`], but every `base` file is read with `read` (given the
+    /// base's path, `path`'s folder joined with the `base` value) instead of from disk:
+    /// scenarios embedded in a program (the Python package's named scenarios) overlay
+    /// each other the same way files do.
+    pub fn parse_with_reader(
+        text: &str,
+        path: &Path,
+        read: &dyn Fn(&Path) -> Result<String, ConfigError>,
+    ) -> Result<Self, ConfigError> {
         let table: toml::Table = parse_toml(text, path)?;
         if !table.contains_key("base") {
             // A plain file: parsed from its text, so errors carry line numbers.
@@ -431,7 +445,7 @@ impl Scenario {
             return Self::from_config(config, path);
         }
         let mut chain = vec![path.to_path_buf()];
-        let merged = resolve_base(table, path, &mut chain)?;
+        let merged = resolve_base(table, path, &mut chain, read)?;
         let bases: Vec<String> = chain[1..].iter().map(|p| p.display().to_string()).collect();
         let config: ScenarioConfig =
             toml::Value::Table(merged)
