@@ -525,8 +525,9 @@ impl VecCore {
                             ended = Some((slot.swarm.episode, slot.swarm.env.seed(), m));
                         }
                     }
+                    // Acts at the next step: flies, and its episode goes on.
                     for (a, st) in active.iter_mut().zip(slot.swarm.env.status()) {
-                        *a = *st == Status::Flying;
+                        *a = *st == Status::Flying && !slot.ended;
                     }
                     slot.swarm.write_observations(obs);
                     (flown, ended)

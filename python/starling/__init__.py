@@ -17,7 +17,7 @@ from __future__ import annotations
 from . import _starling
 from ._starling import OBS_LAYOUT_VERSION
 from .baseline import Baseline, baseline
-from .parallel import StarlingParallelEnv, parallel_env, env
+from .parallel import STATUS_NAMES, StarlingParallelEnv, parallel_env, env
 from .vector import VecEnv
 
 
@@ -38,6 +38,7 @@ def reward_names() -> list[str]:
 
 __all__ = [
     "OBS_LAYOUT_VERSION",
+    "STATUS_NAMES",
     "Baseline",
     "StarlingParallelEnv",
     "VecEnv",

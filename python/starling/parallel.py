@@ -12,7 +12,8 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from . import _starling
 from ._common import action_space, check_seed, observation_space, overrides_json, root_seed
 
-STATUS = ("flying", "arrived", "collided", "landed")
+#: ``infos[agent]["status"]`` codes: index → name.
+STATUS_NAMES = ("flying", "arrived", "collided", "landed")
 
 
 class StarlingParallelEnv(ParallelEnv):
@@ -30,11 +31,15 @@ class StarlingParallelEnv(ParallelEnv):
       Non-finite actions hover the drone. Actions of agents that are no longer in
       ``agents`` are ignored.
     - Reward: the sum of the weighted terms (goal, collision, separation, cohesion,
-      alignment, corridor); ``infos[agent]["reward_terms"]`` has each term, and
-      ``infos[agent]["status"]`` the drone's status. When the episode ends, the
-      infos of that step carry ``"episode"``: the episode's metrics (success,
-      collision and deconfliction rates, corridor conformance, …, as ``trainer eval``
-      reports them).
+      alignment, corridor). Every agent's infos, at reset and at every step, have the
+      same numeric keys (what TorchRL's ``PettingZooWrapper`` needs):
+      ``"status"`` (int: 0 flying, 1 arrived, 2 collided, 3 landed;
+      :data:`STATUS_NAMES`) and ``"reward_terms"`` (float64 array of the weighted
+      terms and their total, in the order of :func:`starling.reward_names`; zeros at
+      reset). When the episode ends, the infos of that step also carry ``"episode"``: the episode's
+      metrics (success, collision and deconfliction rates, corridor conformance, …,
+      as ``trainer eval`` reports them), unless ``metrics_in_infos=False``;
+      :attr:`episode_metrics` has them either way.
     - Seeds: ``reset(seed=S)`` starts episode 0 of root seed ``S``; each later
       ``reset()`` the next episode: episode k is ``trainer eval --seed S``'s episode k.
       ``options`` is accepted for the API and unused.
@@ -50,6 +55,7 @@ class StarlingParallelEnv(ParallelEnv):
         action_frame: str = "heading",
         render_mode: str | None = None,
         render_size: tuple[int, int] = (640, 480),
+        metrics_in_infos: bool = True,
         **overrides,
     ):
         if render_mode not in (None, "rgb_array"):
@@ -57,6 +63,7 @@ class StarlingParallelEnv(ParallelEnv):
         if agents is not None:
             agents = check_seed(agents, "agents")
         self.native = _starling.Env(scenario, agents, overrides_json(overrides), action_frame, root_seed(seed))
+        self.metrics_in_infos = bool(metrics_in_infos)
         self.render_mode = render_mode
         self.render_size = tuple(render_size)
         n = self.native.agents
@@ -66,7 +73,7 @@ class StarlingParallelEnv(ParallelEnv):
         self.observation_spaces = {a: observation_space(self.native) for a in self.possible_agents}
         self.action_spaces = {a: action_space(self.native) for a in self.possible_agents}
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(6 * n,), dtype=np.float32)
-        self._reward_names = list(_starling.reward_names())
+        self._n_terms = len(_starling.reward_names())
         self._started = False
 
     def observation_space(self, agent):
@@ -78,6 +85,15 @@ class StarlingParallelEnv(ParallelEnv):
     @property
     def root_seed(self) -> int:
         return self.native.root_seed
+
+    @property
+    def episode_metrics(self) -> dict:
+        """The metrics of the episode so far (final once it is over), with its index
+        and seed."""
+        m = json.loads(self.native.metrics_json())
+        m["episode"] = self.native.episode
+        m["seed"] = self.native.episode_seed
+        return m
 
     @property
     def episode(self) -> int:
@@ -96,7 +112,7 @@ class StarlingParallelEnv(ParallelEnv):
         obs = self.native.observations()
         return (
             {a: obs[i] for i, a in enumerate(self.possible_agents)},
-            {a: {"status": "flying"} for a in self.possible_agents},
+            {a: {"status": 0, "reward_terms": np.zeros(self._n_terms)} for a in self.possible_agents},
         )
 
     def step(self, actions):
@@ -135,14 +151,9 @@ class StarlingParallelEnv(ParallelEnv):
             r[agent] = float(rew[i])
             te[agent] = bool(status[i] != 0)
             tr[agent] = bool(status[i] == 0 and done)
-            info[agent] = {
-                "status": STATUS[status[i]],
-                "reward_terms": dict(zip(self._reward_names, terms[i].tolist())),
-            }
-        if done:
-            metrics = json.loads(self.native.metrics_json())
-            metrics["episode"] = self.native.episode
-            metrics["seed"] = self.native.episode_seed
+            info[agent] = {"status": int(status[i]), "reward_terms": terms[i]}
+        if done and self.metrics_in_infos:
+            metrics = self.episode_metrics
             for agent in self.agents:
                 info[agent]["episode"] = metrics
         self.agents = [a for a in self.agents if not (te[a] or tr[a])]

@@ -17,7 +17,8 @@ class VecEnv:
     (num_envs, agents, 3) and returns ``obs`` (float32, num_envs × agents × obs_dim),
     ``rewards`` (float64), ``terminated`` and ``truncated`` (bool; true at the step a
     drone arrives or collides, resp. at the step the time runs out for a drone still
-    flying) and ``info``: ``info["active"]`` (bool, drones flying after the step),
+    flying) and ``info``: ``info["active"]`` (bool: the drone acts at the next step —
+    it flies and its episode goes on; what to mask the next step's transitions with),
     ``info["reset"]`` (bool per env: it started a new episode at this step) and, when
     episodes ended, ``info["episodes"]``: one dict per ended episode (env, episode
     index, seed, metrics).

@@ -58,6 +58,39 @@ def pettingzoo_parallel_seed():
     assert any(not np.array_equal(oa[k], ob[k]) for k in oa), "root seeds 1 and 2 gave the same start"
 
 
+@check
+def infos_are_numeric_with_the_same_keys():
+    # TorchRL's PettingZooWrapper builds its spec from reset()'s infos and tensorises them.
+    names = starling.reward_names()
+    env = starling.parallel_env("obstacles-5", seed=3)
+    obs, infos = env.reset()
+    keys = {a: set(i) for a, i in infos.items()}
+    assert all(k == {"status", "reward_terms"} for k in keys.values()), keys
+    assert all(i["status"] == 0 and np.array_equal(i["reward_terms"], np.zeros(len(names))) for i in infos.values())
+    last = None
+    while env.agents:
+        obs, rew, te, tr, infos = env.step(goal_cruise(env, obs))
+        for a, i in infos.items():
+            assert isinstance(i["status"], int) and 0 <= i["status"] < len(starling.STATUS_NAMES)
+            assert i["reward_terms"].shape == (len(names),) and i["reward_terms"].dtype == np.float64
+            # the reward is the sum of its weighted terms (all but the `total` column)
+            terms = dict(zip(names, i["reward_terms"]))
+            assert abs(sum(v for k, v in terms.items() if k != "total") - rew[a]) < 1e-9, (a, terms, rew[a])
+            assert terms["total"] == rew[a]
+            assert (i["status"] != 0) == te[a], (a, i["status"], te[a])
+            if not (env.agents or set(i) == {"status", "reward_terms", "episode"}):
+                raise AssertionError(f"the last step's infos lack the episode: {set(i)}")
+        last = infos
+    m = next(iter(last.values()))["episode"]
+    assert m == env.episode_metrics and m["agents"] == 5
+    quiet = starling.parallel_env("obstacles-5", seed=3, metrics_in_infos=False)
+    obs, _ = quiet.reset()
+    while quiet.agents:
+        obs, _, _, _, infos = quiet.step(goal_cruise(quiet, obs))
+        assert all(set(i) == {"status", "reward_terms"} for i in infos.values())
+    assert quiet.episode_metrics == m
+
+
 def eval_files(scenario, controller, seed, episodes):
     out = OUT / f"eval-{Path(scenario).stem}-{controller}-{seed}"
     subprocess.run(
@@ -231,6 +264,7 @@ def vector_env_equals_parallel_env_with_autoreset():
                 ro, rr, rte, rtr, _ = ref.step({a: actions[e, ref.agent_index[a]] for a in ref.agents})
                 r_obs = np.stack([ro.get(a, np.zeros(v.obs_dim, np.float32)) for a in ref.possible_agents])
                 for a, i in ref.agent_index.items():
+                    assert info["active"][e, i] == (a in ref.agents), (t, e, a)
                     assert rew[e, i] == rr.get(a, 0.0), (t, e, a)
                     assert term[e, i] == rte.get(a, False) and trunc[e, i] == rtr.get(a, False), (t, e, a)
             assert np.array_equal(obs[e], r_obs), f"t={t}: env {e} observations differ"
