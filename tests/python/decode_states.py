@@ -3,7 +3,7 @@
 
 An independent peer for tests/tests/zenoh_interop.rs: it uses the eclipse-zenoh Python
 package (1.x) and decodes StateBatchMsg payloads from the byte layout documented in
-wire/src/codec.rs (written from that documentation, not from the Rust code):
+wire/src/codec/mod.rs (written from that documentation, not from the Rust code):
 
     header      "<2sBB"          magic b"ST", version 2, kind (1 = StateBatchMsg)
     batch       "<2sBBIQdiiI"    header, episode u32, tick u64, time_s f64,
