@@ -17,6 +17,7 @@
 //! | [`norm`] | running mean/variance: observation and value normalisation (`policy_infer::norm`) |
 //! | [`init`] | orthogonal initialisation from a seeded RNG |
 //! | [`optim`] | Adam with saveable state, global-norm gradient clipping |
+//! | [`plain`] | the rollout's actor and critic on plain numbers: each row's bits independent of its batch and of the CPU |
 //! | [`checkpoint`] | safetensors + JSON metadata, atomic writes, checked loads |
 //! | [`controller`] | [`PolicyController`] (`policy_infer::controller`) |
 //!
@@ -41,6 +42,7 @@ pub mod gaussian;
 pub mod init;
 pub mod net;
 pub mod optim;
+pub mod plain;
 
 pub use policy_infer::{controller, norm};
 

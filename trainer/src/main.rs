@@ -5,6 +5,8 @@
 //! trainer replay FILE.mcap [--json] [--out DIR]
 //! trainer bench --scenario FILE [--agents N] [--steps K] [--json]
 //! trainer train --scenario FILE [--algo mappo|maddpg] --out DIR [--steps N] [--seed S] [--resume] [--agents-range MIN..MAX]
+//! trainer train ... --workers N [--listen ENDPOINT] [--run NAME]   (distributed rollouts)
+//! trainer worker --connect ENDPOINT [--run NAME] [--id NAME] [--threads N]
 //! trainer curves --run DIR [--run DIR ...] --out FILE.png
 //! ```
 
@@ -36,6 +38,8 @@ enum Command {
     Replay(ReplayArgs),
     /// Train a flocking policy with MAPPO or MADDPG (see the `train` module docs for the outputs).
     Train(Box<train::TrainArgs>),
+    /// A rollout worker for `trainer train --workers N` (distributed training over Zenoh).
+    Worker(train::dist::worker::WorkerArgs),
     /// Training curves of several runs on one plot (from each run's metrics.csv).
     Curves(train::curves::CurvesArgs),
     /// Every controller on every scenario (100 episodes each, unseen seeds): a markdown
@@ -120,6 +124,7 @@ fn main() -> anyhow::Result<()> {
         Command::Eval(a) => eval::run(&a),
         Command::Bench(a) => bench::run(&a),
         Command::Replay(a) => eval::replay(&a),
+        Command::Worker(a) => train::dist::worker::run(&a),
         Command::Report(a) => {
             let path = report::run(&a)?;
             println!("wrote {}", path.display());

@@ -22,11 +22,13 @@ use policy::net::NetConfig;
 use policy::PolicyController;
 use rayon::prelude::*;
 
-use super::rollout::{episode_out, EpisodeOut, RolloutStats};
+use super::rollout::{episode_out, EpisodeOut, EpisodeSpec, RolloutStats};
 use super::{git_commit, parse_range, TrainArgs, EVAL_SEED};
 
 pub(crate) const TRAIN_STREAM: u64 = 0x5452_4149; // "TRAI"
 pub(crate) const AGENTS_STREAM: u64 = 0x4147_4E54; // "AGNT"
+/// MAPPO's action sampling: one stream per training episode.
+pub(crate) const SAMPLE_STREAM: u64 = 0x5341_4D50; // "SAMP"
 
 /// Per scenario file: its scenarios by drone count.
 pub(crate) type ScenarioSet = Vec<BTreeMap<usize, Arc<Scenario>>>;
@@ -300,18 +302,38 @@ pub(crate) fn pick_episodes(
     scen: &ScenarioSet,
     ranges: &[[usize; 2]],
 ) -> (Vec<Arc<Scenario>>, Vec<u64>) {
-    let mut scenarios = Vec::with_capacity(count);
-    let mut seeds = Vec::with_capacity(count);
-    for e in 0..count as u64 {
-        let k = first + e;
-        let mut pick = Rng::new(derive_seed(seed, &[AGENTS_STREAM, k]));
-        let si = pick.below(scen.len());
-        let [lo, hi] = ranges[si];
-        let n = lo + pick.below(hi - lo + 1);
-        scenarios.push(Arc::clone(&scen[si][&n]));
-        seeds.push(derive_seed(seed, &[TRAIN_STREAM, k]));
-    }
-    (scenarios, seeds)
+    episode_specs(seed, first, count, scen, ranges)
+        .into_iter()
+        .map(|s| (s.scenario, s.world_seed))
+        .unzip()
+}
+
+/// Training episodes `first .. first + count`: episode k's scenario file and drone
+/// count (from (seed, AGNT, k)), world seed (from (seed, TRAI, k)) and MAPPO's
+/// action-sampling seed (from (seed, SAMP, k)).
+pub(crate) fn episode_specs(
+    seed: u64,
+    first: u64,
+    count: usize,
+    scen: &ScenarioSet,
+    ranges: &[[usize; 2]],
+) -> Vec<EpisodeSpec> {
+    (0..count as u64)
+        .map(|e| {
+            let k = first + e;
+            let mut pick = Rng::new(derive_seed(seed, &[AGENTS_STREAM, k]));
+            let si = pick.below(scen.len());
+            let [lo, hi] = ranges[si];
+            let n = lo + pick.below(hi - lo + 1);
+            EpisodeSpec {
+                index: k,
+                file: si as u32,
+                scenario: Arc::clone(&scen[si][&n]),
+                world_seed: derive_seed(seed, &[TRAIN_STREAM, k]),
+                sample_seed: derive_seed(seed, &[SAMPLE_STREAM, k]),
+            }
+        })
+        .collect()
 }
 
 /// Checkpoint metadata of a fresh run.

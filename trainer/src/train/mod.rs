@@ -46,6 +46,7 @@
 
 mod common;
 pub mod curves;
+pub mod dist;
 pub mod maddpg;
 pub mod plot;
 pub mod ppo;
@@ -76,7 +77,6 @@ pub const SNAPSHOT_EVERY: u64 = 25;
 pub const EVAL_SEED: u64 = 1_000_003;
 
 const INIT_STREAM: u64 = 0x494E_4954; // "INIT"
-const SAMPLE_STREAM: u64 = 0x5341_4D50; // "SAMP"
 const SHUFFLE_STREAM: u64 = 0x5348_5546; // "SHUF"
 
 /// Arguments of `trainer train`.
@@ -186,6 +186,26 @@ pub struct TrainArgs {
     /// recipe's first updates against its shipped `metrics.csv`).
     #[arg(long)]
     pub stop_after_updates: Option<u64>,
+    /// Distributed rollouts (MAPPO only): split each update's episodes into this many
+    /// chunks for `trainer worker` processes (see `train::dist`); bit for bit the
+    /// same training as in one process.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub workers: Option<u64>,
+    /// With `--workers`: the endpoint workers connect to.
+    #[arg(long, requires = "workers", default_value = "tcp/127.0.0.1:7460")]
+    pub listen: String,
+    /// With `--workers`: a zenoh JSON5 configuration file to start from (TLS, access
+    /// control); `--listen` still replaces its listen endpoints.
+    #[arg(long, requires = "workers")]
+    pub zenoh_config: Option<PathBuf>,
+    /// With `--workers`: the run's name (key prefix `starling/train/<run>`; workers give
+    /// the same `--run`).
+    #[arg(long, requires = "workers", default_value = "default")]
+    pub run: String,
+    /// With `--workers`: a chunk without a result this many seconds after it was handed
+    /// out goes to another worker; with no live worker this long, the learner runs it.
+    #[arg(long, requires = "workers", default_value_t = 60.0)]
+    pub worker_timeout_s: f64,
 }
 
 /// What `--resume` needs besides the checkpoint.
@@ -291,6 +311,7 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
                 ("value-clip", a.value_clip.is_some()),
                 ("lr-decay", a.lr_decay),
                 ("stop-after-updates", a.stop_after_updates.is_some()),
+                ("workers", a.workers.is_some()),
             ]);
             let wrong = [wrong, given(&[("init-from", a.init_from.is_some())])].concat();
             if !wrong.is_empty() {
@@ -333,6 +354,10 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         count: st.value_norm[2],
     };
 
+    let learner = match a.workers {
+        None => None,
+        Some(n) => Some(start_learner(a, n as usize, &ck, &st, &scen, v_max, &h)?),
+    };
     // metrics.csv: keep rows of updates already in the checkpoint.
     let mut csv = common::open_csv(&a.out.join("metrics.csv"), CSV_HEADER, a.resume, st.updates)?;
     let bar = common::progress_bar(a.steps, st.env_steps);
@@ -340,21 +365,30 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
     let wall0 = st.wall_s;
     while st.env_steps < a.steps && a.stop_after_updates.is_none_or(|n| st.updates < n) {
         let u = st.updates;
-        let (scenarios, seeds) =
-            common::pick_episodes(st.seed, st.episodes, h.envs, &scen, &st.agents_ranges);
-        let mut rng = Rng::new(derive_seed(st.seed, &[SAMPLE_STREAM, u]));
-        let (mut batch, rs) = rollout::collect(
+        let specs = common::episode_specs(st.seed, st.episodes, h.envs, &scen, &st.agents_ranges);
+        let frozen = rollout::Frozen::of(
             &ck.net,
             &ck.obs_norm,
-            ck.meta.obs_layout_version,
             &value_norm,
-            &scenarios,
-            &seeds,
-            &h,
-            v_max,
-            &mut rng,
-            &pool,
+            ck.meta.obs_layout_version,
         )?;
+        let t_roll = Instant::now();
+        let (mut batch, rs) = match &learner {
+            None => rollout::collect(&frozen, &specs, &h, v_max, &pool)?,
+            Some(l) => {
+                // Update u + 1 (as metrics.csv numbers it) runs the parameters of u updates.
+                let params = dist::params_message(u, &ck.net, &ck.obs_norm, &value_norm)?;
+                let local = |s: &[rollout::EpisodeSpec]| {
+                    rollout::run_episodes(&frozen, s, &h, v_max, &pool)
+                };
+                let (exps, env_s, infer_s) = l.collect(u + 1, u, params, &specs, &local)?;
+                let (b, mut rs) = rollout::assemble(&exps, &frozen.obs_norm, &h);
+                rs.env_s = env_s;
+                rs.infer_s = infer_s;
+                (b, rs)
+            }
+        };
+        let rollout_s = t_roll.elapsed().as_secs_f64();
         ck.obs_norm.update(&batch.raw_obs);
         batch.raw_obs = Vec::new();
         value_norm.update(&batch.returns);
@@ -376,7 +410,7 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         let ep = common::EpisodeAverages::of(&rs.episodes);
         let (ret, succ, coll) = (ep.ret, ep.success, ep.collision);
         st.curve.push([st.env_steps as f64, ret, succ, coll]);
-        let secs = rs.env_s + rs.infer_s + update_s;
+        let secs = rollout_s + update_s;
         let row = format!(
             "{},{},{:.2},{},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{:.3},{:.3},{:.3},{:.1},{}",
             st.updates,
@@ -413,6 +447,9 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ));
     }
     bar.finish_and_clear();
+    if let Some(l) = learner {
+        l.finish();
+    }
     plot::training(
         &a.out.join("training.png"),
         &st.curve,
@@ -430,6 +467,60 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         curve: st.curve.clone(),
         eval,
     })
+}
+
+/// Starts serving rollout workers (`--workers`): the welcome carries the scenario
+/// files as this run resolved them, checked to survive their TOML round trip.
+fn start_learner(
+    a: &TrainArgs,
+    workers: usize,
+    ck: &Checkpoint,
+    st: &TrainState,
+    scen: &common::ScenarioSet,
+    v_max: f64,
+    h: &Hyper,
+) -> anyhow::Result<dist::learner::Learner> {
+    let mut scenarios = Vec::new();
+    for (file, by_n) in st.scenario_files.iter().zip(scen) {
+        let s = by_n.values().next().context("no scenario")?;
+        let (toml, airframe) = s.to_toml();
+        let back = flock::scenario::Scenario::parse_with_airframe(&toml, &airframe, &s.source)
+            .map_err(anyhow::Error::new)
+            .with_context(|| format!("--workers: {file} as TOML"))?;
+        if back.config != s.config || back.airframe != s.airframe {
+            bail!("--workers: {file} does not survive its TOML round trip, so workers could not fly it exactly");
+        }
+        scenarios.push(dist::proto::ScenarioText {
+            file: file.clone(),
+            toml,
+            airframe,
+        });
+    }
+    let welcome = dist::proto::Welcome {
+        protocol: dist::proto::PROTOCOL,
+        layout_version: ck.meta.obs_layout_version,
+        net: ck.meta.net,
+        v_max_m_s: v_max,
+        action_repeat: h.action_repeat,
+        action_smoothing: h.action_smoothing,
+        scenarios,
+        agents_ranges: st.agents_ranges.clone(),
+    };
+    if !(a.worker_timeout_s.is_finite() && a.worker_timeout_s > 0.0) {
+        bail!("--worker-timeout-s {}: must be > 0", a.worker_timeout_s);
+    }
+    let opts = dist::learner::LearnerOptions {
+        workers,
+        session: wire::session::SessionOptions {
+            mode: wire::session::Mode::Peer,
+            listen: vec![a.listen.clone()],
+            connect: Vec::new(),
+            config_file: a.zenoh_config.clone(),
+        },
+        run: a.run.clone(),
+        timeout: std::time::Duration::from_secs_f64(a.worker_timeout_s),
+    };
+    dist::learner::Learner::start(&opts, &welcome, &a.out.join("workers.log"))
 }
 
 fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {

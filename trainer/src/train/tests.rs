@@ -34,6 +34,11 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         hidden: Some(32),
         eval_episodes: 0,
         stop_after_updates: None,
+        workers: None,
+        listen: "tcp/127.0.0.1:7460".into(),
+        zenoh_config: None,
+        run: "default".into(),
+        worker_timeout_s: 60.0,
     }
 }
 
