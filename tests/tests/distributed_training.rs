@@ -1,0 +1,336 @@
+//! Distributed MAPPO training (`trainer train --workers N` + `trainer worker`) over real
+//! Zenoh sessions on 127.0.0.1, against in-process training with the same seed: the
+//! weights, the optimiser state and every non-timing column of metrics.csv must be
+//! the same bytes — with two workers, with a worker killed mid-update, with a worker
+//! that hangs past the timeout (its late result must be dropped). A worker whose build
+//! cannot produce the policy's observations, or that speaks another protocol, is
+//! refused with an error naming the mismatch.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use starling_tests::{bin, fresh_dir, root, run_bounded, Proc};
+use zenoh::Wait;
+
+const LIMIT: Duration = Duration::from_secs(300);
+
+/// 3 updates of 4 episodes of 16–20 drones, 12 s each: long enough that a worker's
+/// chunk (2 episodes) takes a good fraction of a second, so a kill lands mid-chunk.
+fn train_args(out: &Path) -> Vec<String> {
+    [
+        "train",
+        "--scenario",
+        "configs/scenarios/obstacles-20.toml",
+        "--agents-range",
+        "16..20",
+        "--steps",
+        "10000000",
+        "--envs",
+        "4",
+        "--minibatches",
+        "2",
+        "--epochs",
+        "2",
+        "--max-time-s",
+        "12",
+        "--eval-episodes",
+        "0",
+        "--seed",
+        "5",
+        "--stop-after-updates",
+        "3",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain(std::iter::once(out.display().to_string()))
+    .collect()
+}
+
+fn trainer() -> Command {
+    let mut c = Command::new(bin("trainer", "trainer"));
+    c.current_dir(root());
+    c
+}
+
+/// In-process training into `dir/inproc`.
+fn in_process(dir: &Path) -> PathBuf {
+    let out = dir.join("inproc");
+    let mut c = trainer();
+    c.args(train_args(&out));
+    let o = run_bounded(c, LIMIT);
+    assert!(
+        o.status.success(),
+        "in-process training failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+fn endpoint() -> String {
+    format!("tcp/127.0.0.1:{}", wire::free_tcp_port())
+}
+
+fn learner(dir: &Path, out: &Path, ep: &str, workers: u32, timeout_s: f64) -> Proc {
+    let mut c = trainer();
+    c.args(train_args(out)).args([
+        "--workers",
+        &workers.to_string(),
+        "--listen",
+        ep,
+        "--worker-timeout-s",
+        &timeout_s.to_string(),
+    ]);
+    Proc::start(c, dir, "learner")
+}
+
+fn worker(dir: &Path, ep: &str, id: &str) -> Proc {
+    let mut c = trainer();
+    c.args(["worker", "--connect", ep, "--id", id, "--timeout-s", "60"]);
+    Proc::start(c, dir, id)
+}
+
+/// metrics.csv without its timing columns.
+fn metrics(out: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let timing = [
+        "wall_s",
+        "env_s",
+        "infer_s",
+        "update_s",
+        "agent_steps_per_s",
+    ];
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|k| !timing.contains(&header[*k]))
+        .collect();
+    text.lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|k| f[*k]).collect::<Vec<_>>().join(",")
+        })
+        .collect()
+}
+
+/// The run in `got` trained exactly what the run in `want` trained.
+fn assert_same_training(want: &Path, got: &Path) {
+    for f in ["policy.safetensors", "train_state.safetensors"] {
+        let a = std::fs::read(want.join(f)).expect("in-process file");
+        let b = std::fs::read(got.join(f)).expect("distributed file");
+        assert!(
+            a == b,
+            "{f} differs between in-process and distributed training"
+        );
+    }
+    let (a, b) = (metrics(want), metrics(got));
+    assert_eq!(a.len(), 4, "header and 3 updates: {a:?}");
+    assert_eq!(a, b, "metrics.csv (every column but timings) differs");
+}
+
+fn log(out: &Path) -> String {
+    std::fs::read_to_string(out.join("workers.log")).unwrap_or_default()
+}
+
+/// Waits until `workers.log` has a line matching `pred`; returns it.
+fn wait_for_line(out: &Path, learner: &mut Proc, pred: impl Fn(&str) -> bool) -> String {
+    let t = Instant::now();
+    loop {
+        if let Some(l) = log(out).lines().find(|l| pred(l)) {
+            return l.to_string();
+        }
+        assert!(
+            learner.running(),
+            "the learner exited early: {}",
+            learner.stderr()
+        );
+        assert!(
+            t.elapsed() < LIMIT,
+            "no such line in workers.log:\n{}",
+            log(out)
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn two_workers_train_bit_for_bit_what_one_process_trains() {
+    let dir = fresh_dir("distributed", "two");
+    let want = in_process(&dir);
+    let out = dir.join("dist");
+    let ep = endpoint();
+    let mut l = learner(&dir, &out, &ep, 2, 60.0);
+    let mut w1 = worker(&dir, &ep, "w1");
+    let mut w2 = worker(&dir, &ep, "w2");
+    l.wait_ok(LIMIT);
+    w1.wait_ok(Duration::from_secs(30));
+    w2.wait_ok(Duration::from_secs(30));
+    assert_same_training(&want, &out);
+    let text = log(&out);
+    for w in ["w1", "w2"] {
+        assert!(
+            text.contains(&format!("to worker {w}")) && text.contains(&format!("from worker {w}")),
+            "worker {w} did no work:\n{text}"
+        );
+    }
+    assert!(
+        !text.contains("the learner runs"),
+        "the learner ran chunks itself:\n{text}"
+    );
+}
+
+#[test]
+fn a_worker_killed_mid_update_has_its_chunk_reassigned_and_training_is_unchanged() {
+    let dir = fresh_dir("distributed", "kill");
+    let want = in_process(&dir);
+    let out = dir.join("dist");
+    let ep = endpoint();
+    let mut l = learner(&dir, &out, &ep, 2, 60.0);
+    let mut victim = worker(&dir, &ep, "victim");
+    let mut other = worker(&dir, &ep, "other");
+    let line = wait_for_line(&out, &mut l, |s| {
+        s.contains("update 2: chunk") && s.ends_with("to worker victim")
+    });
+    victim.kill();
+    let chunk: String = line
+        .split("update 2: chunk ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .expect("chunk number")
+        .to_string();
+    l.wait_ok(LIMIT);
+    other.wait_ok(Duration::from_secs(30));
+    let text = log(&out);
+    assert!(
+        text.contains(&format!(
+            "worker victim left during update 2: chunk(s) [{chunk}] reassigned"
+        )),
+        "no reassignment recorded:\n{text}"
+    );
+    let after = text
+        .split("worker victim left during update 2")
+        .nth(1)
+        .unwrap_or_default();
+    assert!(
+        after.contains(&format!("update 2: chunk {chunk} (")) && after.contains("to worker other"),
+        "chunk {chunk} did not go to the other worker:\n{text}"
+    );
+    assert!(
+        !text.contains(&format!("update 2: chunk {chunk} from worker victim")),
+        "the victim finished before it was killed; the test did not test a death:\n{text}"
+    );
+    assert_same_training(&want, &out);
+}
+
+#[test]
+fn a_hung_worker_s_chunk_goes_elsewhere_after_the_timeout_and_its_late_result_is_dropped() {
+    let dir = fresh_dir("distributed", "hung");
+    let want = in_process(&dir);
+    let out = dir.join("dist");
+    let ep = endpoint();
+    let mut l = learner(&dir, &out, &ep, 2, 3.0);
+    let mut hung = worker(&dir, &ep, "hung");
+    let mut other = worker(&dir, &ep, "other");
+    wait_for_line(&out, &mut l, |s| {
+        s.contains("update 1: chunk") && s.ends_with("to worker hung")
+    });
+    let pid = hung.child.id().to_string();
+    let stop = Command::new("kill").args(["-STOP", &pid]).status();
+    assert!(stop.is_ok_and(|s| s.success()), "kill -STOP {pid}");
+    let line = wait_for_line(&out, &mut l, |s| {
+        s.contains("update 1: no result for chunk") && s.contains("from worker hung within 3.0 s")
+    });
+    let chunk: String = line
+        .split("no result for chunk ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .expect("chunk number")
+        .to_string();
+    // Once the other worker has delivered that chunk, update 1 is complete: the hung
+    // worker's result, sent when it goes on, is stale.
+    wait_for_line(&out, &mut l, |s| {
+        s.contains(&format!("update 1: chunk {chunk} from worker other"))
+    });
+    let cont = Command::new("kill").args(["-CONT", &pid]).status();
+    assert!(cont.is_ok_and(|s| s.success()), "kill -CONT {pid}");
+    wait_for_line(&out, &mut l, |s| {
+        s.contains("dropped a result from worker hung: stale: update 1 with parameters 0")
+    });
+    l.wait_ok(LIMIT);
+    other.wait_ok(Duration::from_secs(30));
+    hung.wait(Duration::from_secs(60));
+    assert_same_training(&want, &out);
+}
+
+#[test]
+fn a_worker_that_cannot_produce_the_policy_s_observations_is_refused() {
+    let dir = fresh_dir("distributed", "refuse");
+    let out = dir.join("dist");
+    let ep = endpoint();
+    // One chunk, no worker: the learner runs it itself after 3 s.
+    let mut l = learner(&dir, &out, &ep, 1, 3.0);
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("scouting/multicast/enabled", "false".into()),
+        ("scouting/gossip/enabled", "false".into()),
+        ("listen/endpoints", "[]".into()),
+        ("connect/endpoints", format!("[\"{ep}\"]")),
+    ] {
+        config.insert_json5(k, &v).expect("zenoh config");
+    }
+    let session = zenoh::open(config).wait().expect("zenoh session");
+    let ask = |id: &str, hello: String| -> Result<String, String> {
+        let t = Instant::now();
+        loop {
+            let replies = session
+                .get(format!("starling/train/default/join/{id}"))
+                .payload(hello.clone())
+                .timeout(Duration::from_secs(5))
+                .wait()
+                .expect("get");
+            if let Ok(r) = replies.recv() {
+                return match r.result() {
+                    Ok(s) => Ok(String::from_utf8_lossy(&s.payload().to_bytes()).into_owned()),
+                    Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+                };
+            }
+            assert!(t.elapsed() < Duration::from_secs(60), "no learner answered");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    let hello = |id: &str, protocol: u16, layouts: &str| {
+        format!(
+            r#"{{"protocol":{protocol},"worker":"{id}","layout_versions":{layouts},"build":"0.0.0-test"}}"#
+        )
+    };
+    let e = ask("old", hello("old", 1, "[1]")).expect_err("layout 1 must be refused");
+    assert!(
+        e.contains("observation layouts [1]") && e.contains("the policy reads layout 3"),
+        "{e}"
+    );
+    let e = ask("future", hello("future", 99, "[3]")).expect_err("protocol 99 must be refused");
+    assert!(
+        e.contains("rollout protocol 99") && e.contains("this learner 1"),
+        "{e}"
+    );
+    let e = ask("junk", "{not json".into()).expect_err("junk must be refused");
+    assert!(e.contains("not a hello"), "{e}");
+    // A matching hello is welcomed with the run's scenarios.
+    let w = ask("good", hello("good", 1, "[2, 3]")).expect("welcome");
+    let v: serde_json::Value = serde_json::from_str(&w).expect("welcome JSON");
+    assert_eq!(v["layout_version"], 3);
+    assert!(v["scenarios"][0]["toml"]
+        .as_str()
+        .is_some_and(|t| t.contains("obstacles")));
+    drop(session);
+    l.wait_ok(LIMIT);
+    let text = log(&out);
+    for w in ["old", "future", "junk"] {
+        assert!(text.contains(&format!("refused worker {w}:")), "{text}");
+    }
+    assert!(
+        text.contains("no live worker for 3.0 s: the learner runs chunk 0"),
+        "{text}"
+    );
+}
