@@ -38,7 +38,7 @@ use super::common::{step_all, Held};
 use super::ppo::{gae, Hyper};
 
 /// Samples of one update, flat (sample k: `obs[k·D..]`, `actions[k·3..]`, ...).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Batch {
     /// Observation length D.
     pub obs_dim: usize,
