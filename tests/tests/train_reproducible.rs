@@ -189,8 +189,10 @@ const RECIPE_STAGE1: &[&str] = &[
 /// reference (`tests/data/train-mappo-first-updates.csv`, made with the release build on
 /// a 2-core Xeon; this test runs the debug build, so it also checks that the optimisation
 /// level changes no bit). The shipped policies' own `metrics.csv` predate the
-/// cache-independent update and Starling's own tanh (`policy::act`), so their update 2
-/// differs; retrained policies make their first rows this reference.
+/// cache-independent update and Starling's own tanh (`policy::act`), or (the corridor
+/// policies) the rollouts' per-episode sampling streams and plain-number inference that
+/// distributed training needs (`trainer::train::rollout`), so their rows differ from
+/// update 1 or 2 on; retrained policies make their first rows this reference.
 #[test]
 fn the_recipe_s_first_two_updates_match_the_reference() {
     let out = fresh_dir("train-reproducible", "recipe");

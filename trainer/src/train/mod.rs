@@ -16,10 +16,14 @@
 //!   collision rate vs agent steps), and `eval.json` (a final evaluation).
 //!
 //! # Determinism and `--resume`
-//! Everything random derives from `--seed`: the initial weights, and per update u
-//! the action-sampling stream and the minibatch shuffle (seeded from (seed, u)),
-//! and per training episode k its world and drone count (from (seed, k)). Each
-//! update collects whole episodes, so no environment state spans two updates.
+//! Everything random derives from `--seed`: the initial weights, per update u the
+//! minibatch shuffle (seeded from (seed, u)), and per training episode k its world,
+//! drone count and action-sampling stream (from (seed, k)). Each update collects
+//! whole episodes, so no environment state spans two updates; and an episode's
+//! experience depends on nothing but its seeds and the parameters (the rollout's
+//! inference gives a row the same bits whatever shares its batch, see
+//! [`policy::plain`]), so rollout workers ([`dist`], `--workers`) running shares of
+//! an update give exactly what one process gives.
 //! Resuming therefore restores exactly: weights, Adam state, observation and value
 //! normalisers, counters and the derived RNG streams; a resumed run continues as
 //! the uninterrupted run would have (candle runs single-threaded and every
@@ -35,8 +39,9 @@
 //!
 //! # Threads
 //! `RAYON_NUM_THREADS` is set to 1 for candle (its CPU matmul would otherwise use
-//! a rayon pool for tiny per-decision matrices, 20× slower here); environments
-//! are stepped on the trainer's own pool of `--threads` threads. Letting candle
+//! a rayon pool for small matrices); rollouts do not use candle
+//! ([`policy::plain::RolloutNet`]); environments are stepped on the trainer's own
+//! pool of `--threads` threads. Letting candle
 //! use 2 threads for the PPO update's minibatches (thousands of rows) measured
 //! no faster here (≈ 85–100 µs per sample per update either way, on a loaded
 //! machine), so candle stays single-threaded; the update instead runs the parts of a
