@@ -97,6 +97,7 @@ pub struct LearnerOptions {
 /// The learner's Zenoh side.
 pub struct Learner {
     sh: Arc<Shared>,
+    told_size: std::sync::atomic::AtomicBool,
     workers: usize,
     timeout: Duration,
     _queryable: Queryable<()>,
@@ -199,6 +200,7 @@ impl Learner {
         ));
         Ok(Self {
             sh,
+            told_size: std::sync::atomic::AtomicBool::new(false),
             workers: opts.workers.max(1),
             timeout: opts.timeout,
             _queryable: queryable,
@@ -246,6 +248,13 @@ impl Learner {
                 first: at,
             });
             at += len;
+        }
+        if !self
+            .told_size
+            .swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
+            self.sh
+                .event(&format!("parameters are {} bytes per update", params.len()));
         }
         {
             let mut st = self.sh.lock();

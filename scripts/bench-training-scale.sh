@@ -1,0 +1,94 @@
+#!/usr/bin/env bash
+# Training throughput in one process vs with rollout workers over Zenoh (127.0.0.1),
+# release build, each process pinned with taskset.
+#
+#   scripts/bench-training-scale.sh        # a markdown table on stdout, raw runs in $BENCH_DIR
+#
+# Runs the first UPDATES updates of the MAPPO recipe's stage 1 (scripts/train-mappo.sh's
+# arguments, seed 0) as:
+#   inproc-1  in-process, --threads 1, pinned to core 0
+#   inproc-2  in-process, --threads 2, pinned to cores 0,1
+#   dist-N    learner (--threads 2, cores 0,1) + N workers (--threads 1), worker k pinned
+#             to core k mod nproc; for each N in WORKERS
+# and reports agent-steps/s (env_steps / wall_s of the training loop, from metrics.csv),
+# the PPO update's share of wall time, the rollout phase's share, the trajectory bytes per
+# update and the parameter message's bytes (from workers.log). Every distributed run is
+# checked to have trained the same weights as inproc-2 (byte-identical policy.safetensors).
+#
+# Knobs: UPDATES (3), WORKERS ("1 2"), BENCH_DIR (target/bench-training-scale),
+# TRAINER (target/release/trainer), SKIP_BUILD (unset).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+UPDATES=${UPDATES:-3}
+WORKERS=${WORKERS:-"1 2"}
+DIR=${BENCH_DIR:-target/bench-training-scale}
+TRAINER=${TRAINER:-target/release/trainer}
+NPROC=$(nproc)
+mkdir -p "$DIR"
+if [ -z "${SKIP_BUILD:-}" ]; then
+  cargo build --release --quiet -p trainer >&2
+fi
+
+ARGS=(train
+  --scenario configs/scenarios/obstacles-5.toml --agents-range 3..8
+  --scenario configs/scenarios/obstacles-20.toml --agents-range 10..30
+  --scenario configs/scenarios/obstacles-50.toml --agents-range 40..100
+  --steps 180000000 --seed 0 --envs 6 --minibatches 8 --ent-coef 0.001 --lr-decay
+  --eval-episodes 0 --stop-after-updates "$UPDATES")
+
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+
+# name -> "agent-steps/s | update share | rollout share"
+summary() {
+  python3 - "$1" <<'EOF'
+import csv, sys
+rows = list(csv.DictReader(open(sys.argv[1] + "/metrics.csv")))
+wall = float(rows[-1]["wall_s"])
+steps = float(rows[-1]["env_steps"])
+upd = sum(float(r["update_s"]) for r in rows)
+print(f"{steps / wall:,.0f} | {100 * upd / wall:.0f} % | {100 * (wall - upd) / wall:.0f} %")
+EOF
+}
+
+bytes_per_update() {
+  python3 - "$1" "$UPDATES" <<'EOF'
+import re, sys
+text = open(sys.argv[1] + "/workers.log").read()
+traj = sum(int(b) for b in re.findall(r"samples, (\d+) bytes\)", text))
+params = re.findall(r"parameters are (\d+) bytes", text)
+print(f"{traj / int(sys.argv[2]) / 1e6:.1f} MB | {int(params[0]) / 1e3:.0f} kB" if params else f"{traj / int(sys.argv[2]) / 1e6:.1f} MB | ?")
+EOF
+}
+
+echo "| run | cores | agent-steps/s | PPO update | rollouts (incl. transfer) | trajectories / update | parameters |"
+echo "|---|---|---|---|---|---|---|"
+for t in 1 2; do
+  out="$DIR/inproc-$t"
+  rm -rf "$out"
+  cores=$([ "$t" = 1 ] && echo 0 || echo 0,1)
+  taskset -c "$cores" "$TRAINER" "${ARGS[@]}" --threads "$t" --out "$out" >"$DIR/inproc-$t.log" 2>&1
+  echo "| inproc-$t | $cores | $(summary "$out") | – | – |"
+done
+for n in $WORKERS; do
+  out="$DIR/dist-$n"
+  rm -rf "$out"
+  port=$(free_port)
+  ep="tcp/127.0.0.1:$port"
+  taskset -c 0,1 "$TRAINER" "${ARGS[@]}" --threads 2 --out "$out" --workers "$n" --listen "$ep" \
+    >"$DIR/dist-$n-learner.log" 2>&1 &
+  learner=$!
+  pids=()
+  for k in $(seq 0 $((n - 1))); do
+    taskset -c $((k % NPROC)) "$TRAINER" worker --connect "$ep" --id "w$k" --threads 1 \
+      >"$DIR/dist-$n-w$k.log" 2>&1 &
+    pids+=($!)
+  done
+  wait "$learner"
+  for p in "${pids[@]}"; do wait "$p"; done
+  if ! cmp -s "$out/policy.safetensors" "$DIR/inproc-2/policy.safetensors"; then
+    echo "dist-$n trained other weights than inproc-2" >&2
+    exit 1
+  fi
+  echo "| dist-$n | learner 0,1; workers $(for k in $(seq 0 $((n - 1))); do printf '%s ' $((k % NPROC)); done)| $(summary "$out") | $(bytes_per_update "$out") |"
+done
