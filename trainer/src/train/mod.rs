@@ -191,11 +191,16 @@ pub struct TrainArgs {
     /// recipe's first updates against its shipped `metrics.csv`).
     #[arg(long)]
     pub stop_after_updates: Option<u64>,
-    /// Distributed rollouts (MAPPO only): split each update's episodes into this many
-    /// chunks for `trainer worker` processes (see `train::dist`); bit for bit the
-    /// same training as in one process.
+    /// Distributed rollouts (MAPPO only): serve each update's episodes to `trainer
+    /// worker` processes (see `train::dist`), waiting for this many before the first
+    /// update (up to `--worker-timeout-s`); bit for bit the same training as in one
+    /// process, however many workers come and go.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub workers: Option<u64>,
+    /// With `--workers`: episodes per chunk of work (chunks are handed out largest
+    /// first).
+    #[arg(long, requires = "workers", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub chunk_episodes: u64,
     /// With `--workers`: the endpoint workers connect to.
     #[arg(long, requires = "workers", default_value = "tcp/127.0.0.1:7460")]
     pub listen: String,
@@ -516,6 +521,7 @@ fn start_learner(
     }
     let opts = dist::learner::LearnerOptions {
         workers,
+        chunk_episodes: a.chunk_episodes as usize,
         session: wire::session::SessionOptions {
             mode: wire::session::Mode::Peer,
             listen: vec![a.listen.clone()],

@@ -35,6 +35,7 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         eval_episodes: 0,
         stop_after_updates: None,
         workers: None,
+        chunk_episodes: 1,
         listen: "tcp/127.0.0.1:7460".into(),
         zenoh_config: None,
         run: "default".into(),

@@ -36,8 +36,8 @@ enum ChunkState {
 struct Chunk {
     work: Work,
     state: ChunkState,
-    /// Its episodes in `specs` of [`Learner::collect`].
-    first: usize,
+    /// Positions of its episodes in `specs` of [`Learner::collect`].
+    at: Vec<usize>,
 }
 
 struct State {
@@ -83,8 +83,10 @@ impl Shared {
 /// How the learner serves workers.
 #[derive(Debug, Clone)]
 pub struct LearnerOptions {
-    /// Chunks per update.
+    /// Workers to wait for before the first update (up to `timeout`).
     pub workers: usize,
+    /// Episodes per chunk.
+    pub chunk_episodes: usize,
     /// The session.
     pub session: wire::session::SessionOptions,
     /// Run name (key prefix `starling/train/<run>`).
@@ -99,6 +101,7 @@ pub struct Learner {
     sh: Arc<Shared>,
     told_size: std::sync::atomic::AtomicBool,
     workers: usize,
+    chunk_episodes: usize,
     timeout: Duration,
     _queryable: Queryable<()>,
     _alive: zenoh::pubsub::Subscriber<()>,
@@ -190,8 +193,9 @@ impl Learner {
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring the liveliness subscriber: {e}"))?;
         sh.event(&format!(
-            "serving {} chunk(s) per update on {prefix}/** (listening on {})",
+            "expecting {} worker(s), {} episode(s) per chunk, on {prefix}/** (listening on {})",
             opts.workers,
+            opts.chunk_episodes,
             if opts.session.listen.is_empty() {
                 "the zenoh config's endpoints".to_string()
             } else {
@@ -202,6 +206,7 @@ impl Learner {
             sh,
             told_size: std::sync::atomic::AtomicBool::new(false),
             workers: opts.workers.max(1),
+            chunk_episodes: opts.chunk_episodes.max(1),
             timeout: opts.timeout,
             _queryable: queryable,
             _alive: alive,
@@ -221,40 +226,62 @@ impl Learner {
         specs: &[EpisodeSpec],
         local: &dyn Fn(&[EpisodeSpec]) -> anyhow::Result<Collected>,
     ) -> anyhow::Result<Collected> {
-        let n = self.workers.min(specs.len()).max(1);
-        let mut chunks = Vec::with_capacity(n);
-        let mut at = 0;
-        for c in 0..n {
-            // Contiguous shares whose sizes differ by at most one.
-            let len = specs.len() / n + usize::from(c < specs.len() % n);
-            let episodes = specs[at..at + len]
-                .iter()
-                .map(|s| WireSpec {
-                    index: s.index,
-                    file: s.file,
-                    agents: s.scenario.config.agents,
-                    world_seed: s.world_seed,
-                    sample_seed: s.sample_seed,
-                })
-                .collect();
-            chunks.push(Chunk {
+        // Chunks of `chunk_episodes` episodes, the most expensive first (drones × ticks):
+        // whoever asks gets the largest remaining, which balances the workers' loads;
+        // the experiences go back in episode order whoever ran them.
+        let mut order: Vec<usize> = (0..specs.len()).collect();
+        let cost = |s: &EpisodeSpec| s.scenario.config.agents as u64 * s.scenario.max_ticks();
+        order.sort_by(|a, b| cost(&specs[*b]).cmp(&cost(&specs[*a])).then(a.cmp(b)));
+        let chunks: Vec<Chunk> = order
+            .chunks(self.chunk_episodes.max(1))
+            .enumerate()
+            .map(|(c, at)| Chunk {
                 work: Work {
                     update,
                     version,
                     chunk: c as u32,
-                    episodes,
+                    episodes: at
+                        .iter()
+                        .map(|k| {
+                            let s = &specs[*k];
+                            WireSpec {
+                                index: s.index,
+                                file: s.file,
+                                agents: s.scenario.config.agents,
+                                world_seed: s.world_seed,
+                                sample_seed: s.sample_seed,
+                            }
+                        })
+                        .collect(),
                 },
                 state: ChunkState::Pending,
-                first: at,
-            });
-            at += len;
-        }
+                at: at.to_vec(),
+            })
+            .collect();
         if !self
             .told_size
             .swap(true, std::sync::atomic::Ordering::Relaxed)
         {
             self.sh
                 .event(&format!("parameters are {} bytes per update", params.len()));
+            // Before the first update: wait (up to the timeout) for the expected workers.
+            let t = Instant::now();
+            loop {
+                let up = self.sh.lock().alive.len();
+                if up >= self.workers {
+                    self.sh.event(&format!("{up} worker(s) up"));
+                    break;
+                }
+                if t.elapsed() > self.timeout {
+                    self.sh.event(&format!(
+                        "only {up} of {} worker(s) up after {:.1} s: starting",
+                        self.workers,
+                        self.timeout.as_secs_f64()
+                    ));
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
         }
         {
             let mut st = self.sh.lock();
@@ -316,13 +343,14 @@ impl Learner {
                 };
                 let c = st.chunks[k].work.chunk;
                 let range = index_range(&st.chunks[k].work);
-                let (first, len) = (st.chunks[k].first, st.chunks[k].work.episodes.len());
+                let mine: Vec<EpisodeSpec> =
+                    st.chunks[k].at.iter().map(|i| specs[*i].clone()).collect();
                 drop(st);
                 self.sh.event(&format!(
                     "update {update}: no live worker for {:.1} s: the learner runs chunk {c} (episodes {range}) itself",
                     self.timeout.as_secs_f64()
                 ));
-                let (exps, env_s, infer_s) = local(&specs[first..first + len])?;
+                let (exps, env_s, infer_s) = local(&mine)?;
                 st = self.sh.lock();
                 if !matches!(st.chunks[k].state, ChunkState::Done { .. }) {
                     st.chunks[k].state = ChunkState::Done {
@@ -343,7 +371,8 @@ impl Learner {
         st.update = None;
         let chunks = std::mem::take(&mut st.chunks);
         drop(st);
-        let (mut out, mut env, mut infer) = (Vec::with_capacity(specs.len()), 0.0, 0.0);
+        let mut slots: Vec<Option<Experience>> = vec![None; specs.len()];
+        let (mut env, mut infer) = (0.0, 0.0);
         for c in chunks {
             if let ChunkState::Done {
                 exps,
@@ -351,10 +380,20 @@ impl Learner {
                 infer_s,
             } = c.state
             {
-                out.extend(exps);
+                for (k, e) in c.at.iter().zip(exps) {
+                    slots[*k] = Some(e);
+                }
                 env += env_s;
                 infer += infer_s;
             }
+        }
+        let out: Vec<Experience> = slots.into_iter().flatten().collect();
+        if out.len() != specs.len() {
+            anyhow::bail!(
+                "update {update}: {} of {} episodes came back",
+                out.len(),
+                specs.len()
+            );
         }
         Ok((out, env, infer))
     }
@@ -376,12 +415,10 @@ impl Learner {
     }
 }
 
-/// "a..=b" of a chunk's episode numbers.
+/// A chunk's episode numbers, e.g. "[3, 0]".
 fn index_range(w: &Work) -> String {
-    match (w.episodes.first(), w.episodes.last()) {
-        (Some(a), Some(b)) => format!("{}..={}", a.index, b.index),
-        _ => "none".into(),
-    }
+    let v: Vec<u64> = w.episodes.iter().map(|e| e.index).collect();
+    format!("{v:?}")
 }
 
 fn reply_json<T: serde::Serialize>(q: &Query, v: &T) {
