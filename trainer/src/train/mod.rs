@@ -531,7 +531,12 @@ fn start_learner(
         run: a.run.clone(),
         timeout: std::time::Duration::from_secs_f64(a.worker_timeout_s),
     };
-    dist::learner::Learner::start(&opts, &welcome, &a.out.join("workers.log"))
+    let log = a.out.join("workers.log");
+    if !a.resume && log.exists() {
+        // A fresh run's log starts empty, as its metrics.csv does; a resumed run appends.
+        std::fs::remove_file(&log).with_context(|| format!("removing {}", log.display()))?;
+    }
+    dist::learner::Learner::start(&opts, &welcome, &log)
 }
 
 fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
