@@ -15,8 +15,13 @@
 # update and the parameter message's bytes (from workers.log). Every distributed run is
 # checked to have trained the same weights as inproc-2 (byte-identical policy.safetensors).
 #
-# Knobs: UPDATES (3), WORKERS ("1 2"), BENCH_DIR (target/bench-training-scale),
-# TRAINER (target/release/trainer), SKIP_BUILD (unset).
+# With NETNS_WORKERS="2" (root only) it also runs netns-N: the learner and each worker in
+# a network namespace of their own (the harness of tests/netns.rs: veth links to a hub
+# namespace), each worker reaching the learner through scripts/lib/delay_relay.py with
+# DELAY_MS (2) ± JITTER_MS (1) on every byte.
+#
+# Knobs: UPDATES (3), WORKERS ("1 2"), NETNS_WORKERS (""), DELAY_MS, JITTER_MS,
+# BENCH_DIR (target/bench-training-scale), TRAINER (target/release/trainer), SKIP_BUILD.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,6 +30,9 @@ WORKERS=${WORKERS:-"1 2"}
 DIR=${BENCH_DIR:-target/bench-training-scale}
 TRAINER=${TRAINER:-target/release/trainer}
 NPROC=$(nproc)
+NETNS_WORKERS=${NETNS_WORKERS:-}
+DELAY_MS=${DELAY_MS:-2}
+JITTER_MS=${JITTER_MS:-1}
 mkdir -p "$DIR"
 if [ -z "${SKIP_BUILD:-}" ]; then
   cargo build --release --quiet -p trainer >&2
@@ -91,4 +99,51 @@ for n in $WORKERS; do
     exit 1
   fi
   echo "| dist-$n | learner 0,1; workers $(for k in $(seq 0 $((n - 1))); do printf '%s ' $((k % NPROC)); done)| $(summary "$out") | $(bytes_per_update "$out") |"
+done
+
+TAG="slb$$"
+netns_down() {
+  for ns in $(ip netns list 2>/dev/null | awk '{print $1}' | grep "^$TAG" || true); do
+    ip netns pids "$ns" 2>/dev/null | xargs -r kill 2>/dev/null || true
+    ip netns del "$ns" 2>/dev/null || true
+  done
+}
+for n in $NETNS_WORKERS; do
+  trap netns_down EXIT
+  out="$DIR/netns-$n"
+  rm -rf "$out"
+  ip netns add "${TAG}hub" && ip -n "${TAG}hub" link set lo up
+  for k in $(seq 0 "$n"); do
+    ns="${TAG}n$k"
+    ip netns add "$ns"
+    ip -n "$ns" link set lo up
+    ip -n "${TAG}hub" link add "${TAG}h$k" type veth peer name "${TAG}m$k" netns "$ns"
+    ip -n "${TAG}hub" addr add "10.77.$k.1/24" dev "${TAG}h$k"
+    ip -n "$ns" addr add "10.77.$k.2/24" dev "${TAG}m$k"
+    ip -n "${TAG}hub" link set "${TAG}h$k" up
+    ip -n "$ns" link set "${TAG}m$k" up
+    ip -n "$ns" route add default via "10.77.$k.1"
+  done
+  port=$(free_port)
+  taskset -c 0,1 ip netns exec "${TAG}n0" "$TRAINER" "${ARGS[@]}" --threads 2 --out "$out" \
+    --workers "$n" --listen "tcp/10.77.0.2:$port" >"$DIR/netns-$n-learner.log" 2>&1 &
+  learner=$!
+  pids=()
+  for k in $(seq 1 "$n"); do
+    mkfifo "$DIR/relay-$k.fifo" 2>/dev/null || true
+    ip netns exec "${TAG}hub" python3 scripts/lib/delay_relay.py "10.77.$k.1:$((17000 + k))" \
+      "10.77.0.2:$port" --delay-ms "$DELAY_MS" --jitter-ms "$JITTER_MS" >"$DIR/relay-$k.fifo" &
+    read -r _ <"$DIR/relay-$k.fifo"
+    taskset -c $(((k - 1) % NPROC)) ip netns exec "${TAG}n$k" "$TRAINER" worker \
+      --connect "tcp/10.77.$k.1:$((17000 + k))" --id "m$k" --threads 1 >"$DIR/netns-$n-m$k.log" 2>&1 &
+    pids+=($!)
+  done
+  wait "$learner"
+  for p in "${pids[@]}"; do wait "$p"; done
+  if ! cmp -s "$out/policy.safetensors" "$DIR/inproc-2/policy.safetensors"; then
+    echo "netns-$n trained other weights than inproc-2" >&2
+    exit 1
+  fi
+  echo "| netns-$n (${DELAY_MS} ± ${JITTER_MS} ms) | learner 0,1; workers $(for k in $(seq 1 "$n"); do printf '%s ' $(((k - 1) % NPROC)); done)| $(summary "$out") | $(bytes_per_update "$out") |"
+  netns_down
 done

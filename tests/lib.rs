@@ -5,6 +5,8 @@
 //! tests run in) and returns its path; [`run_bounded`] runs it with a hard time
 //! limit and kills it on expiry, so no test can hang.
 
+pub mod netns;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::Mutex;

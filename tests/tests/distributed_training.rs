@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use starling_tests::netns::Net;
 use starling_tests::{bin, fresh_dir, root, run_bounded, Proc};
 use zenoh::Wait;
 
@@ -333,4 +334,58 @@ fn a_worker_that_cannot_produce_the_policy_s_observations_is_refused() {
         text.contains("no live worker for 3.0 s: the learner runs chunk 0"),
         "{text}"
     );
+}
+
+#[test]
+fn workers_on_other_machines_behind_delayed_links_train_the_same_bits() {
+    // Three "machines" (network namespaces): the learner on 0, a worker on each of 1 and
+    // 2, each worker reaching the learner through a relay that delays every byte by
+    // 2 ms ± 1 ms.
+    let mut net = match Net::create(3) {
+        Ok(n) => n,
+        Err(why) => {
+            eprintln!("skipped: {why} (network namespaces need root and `ip`)");
+            return;
+        }
+    };
+    let dir = fresh_dir("distributed", "netns");
+    let want = in_process(&dir);
+    let out = dir.join("dist");
+    let port = wire::free_tcp_port();
+    let trainer = bin("trainer", "trainer");
+    let mut c = net.command(0, &trainer);
+    c.args(train_args(&out)).args([
+        "--workers",
+        "2",
+        "--listen",
+        &format!("tcp/{}:{port}", net.addr(0)),
+    ]);
+    let mut l = Proc::start(c, &dir, "learner");
+    let mut workers = Vec::new();
+    for k in [1, 2] {
+        let relay = net
+            .relay(k, 17000 + k as u16, 0, port, 2.0, 1.0)
+            .expect("relay");
+        let mut c = net.command(k, &trainer);
+        c.args([
+            "worker",
+            "--connect",
+            &format!("tcp/{relay}"),
+            "--id",
+            &format!("m{k}"),
+        ]);
+        workers.push(Proc::start(c, &dir, &format!("m{k}")));
+    }
+    l.wait_ok(LIMIT);
+    for w in &mut workers {
+        w.wait_ok(Duration::from_secs(30));
+    }
+    assert_same_training(&want, &out);
+    let text = log(&out);
+    for w in ["m1", "m2"] {
+        assert!(
+            text.contains(&format!("from worker {w}")),
+            "{w} did no work:\n{text}"
+        );
+    }
 }

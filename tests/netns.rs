@@ -1,0 +1,186 @@
+//! A multi-machine harness on one host: network namespaces as machines, each joined to a
+//! hub namespace by its own veth pair, and delaying TCP relays in the hub between them
+//! (`scripts/lib/delay_relay.py`: this kernel has no netem, so delay and jitter come from
+//! user space). Machine k is `10.77.k.2`; the hub's side of its link is `10.77.k.1`. A
+//! relay listens on the hub side of one machine's link and forwards to another machine, so
+//! traffic between machines crosses two links and the relay's delay. `cut`/`restore` take
+//! a machine's link down and up (`ip link set … down`).
+//!
+//! Needs root and `ip`; [`Net::create`] returns `None` with the reason otherwise, and
+//! callers skip with that message. Everything is deleted on drop (namespaces with their
+//! veths, relay processes).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+/// The namespaces of one harness.
+pub struct Net {
+    tag: String,
+    machines: usize,
+    relays: Vec<Child>,
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let o = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip: {e}"))?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr).trim()
+        ))
+    }
+}
+
+impl Net {
+    /// `machines` namespaces plus the hub; `None` (with why) where they cannot be made.
+    pub fn create(machines: usize) -> Result<Net, String> {
+        let tag = format!("sl{}", std::process::id() % 100_000);
+        let net = Net {
+            tag,
+            machines,
+            relays: Vec::new(),
+        };
+        ip(&["netns", "add", &net.hub()]).map_err(|e| format!("cannot make namespaces: {e}"))?;
+        let hub = net.hub();
+        ip(&["-n", &hub, "link", "set", "lo", "up"])?;
+        for k in 0..machines {
+            let ns = net.ns(k);
+            let (a, b) = (format!("{}h{k}", net.tag), format!("{}m{k}", net.tag));
+            ip(&["netns", "add", &ns])?;
+            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+            ip(&[
+                "-n", &hub, "link", "add", &a, "type", "veth", "peer", "name", &b, "netns", &ns,
+            ])?;
+            ip(&[
+                "-n",
+                &hub,
+                "addr",
+                "add",
+                &format!("10.77.{k}.1/24"),
+                "dev",
+                &a,
+            ])?;
+            ip(&[
+                "-n",
+                &ns,
+                "addr",
+                "add",
+                &format!("10.77.{k}.2/24"),
+                "dev",
+                &b,
+            ])?;
+            ip(&["-n", &hub, "link", "set", &a, "up"])?;
+            ip(&["-n", &ns, "link", "set", &b, "up"])?;
+            ip(&[
+                "-n",
+                &ns,
+                "route",
+                "add",
+                "default",
+                "via",
+                &format!("10.77.{k}.1"),
+            ])?;
+        }
+        Ok(net)
+    }
+
+    fn hub(&self) -> String {
+        format!("{}hub", self.tag)
+    }
+
+    /// Machine k's namespace name.
+    pub fn ns(&self, k: usize) -> String {
+        format!("{}n{k}", self.tag)
+    }
+
+    /// Machine k's address.
+    pub fn addr(&self, k: usize) -> String {
+        format!("10.77.{k}.2")
+    }
+
+    /// `program` run on machine k (`ip netns exec`); add arguments to the result.
+    pub fn command(&self, k: usize, program: &std::path::Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.ns(k)]).arg(program);
+        c
+    }
+
+    /// A relay in the hub: machines on link `from` reach `to_machine:port` at
+    /// `10.77.<from>.1:listen_port`, every byte delayed by `delay_ms` ± `jitter_ms`.
+    /// Returns that endpoint address.
+    pub fn relay(
+        &mut self,
+        from: usize,
+        listen_port: u16,
+        to_machine: usize,
+        port: u16,
+        delay_ms: f64,
+        jitter_ms: f64,
+    ) -> Result<String, String> {
+        let script = crate::root().join("scripts/lib/delay_relay.py");
+        let listen = format!("10.77.{from}.1:{listen_port}");
+        let mut child = Command::new("ip")
+            .args(["netns", "exec", &self.hub(), "python3"])
+            .arg(&script)
+            .arg(&listen)
+            .arg(format!("{}:{port}", self.addr(to_machine)))
+            .args(["--delay-ms", &delay_ms.to_string()])
+            .args(["--jitter-ms", &jitter_ms.to_string()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| format!("starting the relay: {e}"))?;
+        let mut line = String::new();
+        if let Some(out) = child.stdout.take() {
+            let _ = BufReader::new(out).read_line(&mut line);
+        }
+        if line.trim() != "ready" {
+            let _ = child.kill();
+            return Err(format!("the relay on {listen} did not start"));
+        }
+        self.relays.push(child);
+        Ok(listen)
+    }
+
+    /// Takes machine k's link down.
+    pub fn cut(&self, k: usize) -> Result<(), String> {
+        ip(&[
+            "-n",
+            &self.hub(),
+            "link",
+            "set",
+            &format!("{}h{k}", self.tag),
+            "down",
+        ])
+    }
+
+    /// Brings machine k's link back up.
+    pub fn restore(&self, k: usize) -> Result<(), String> {
+        ip(&[
+            "-n",
+            &self.hub(),
+            "link",
+            "set",
+            &format!("{}h{k}", self.tag),
+            "up",
+        ])
+    }
+}
+
+impl Drop for Net {
+    fn drop(&mut self) {
+        for r in &mut self.relays {
+            let _ = r.kill();
+            let _ = r.wait();
+        }
+        for k in 0..self.machines {
+            let _ = ip(&["netns", "del", &self.ns(k)]);
+        }
+        let _ = ip(&["netns", "del", &self.hub()]);
+    }
+}
