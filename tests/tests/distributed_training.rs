@@ -389,3 +389,82 @@ fn workers_on_other_machines_behind_delayed_links_train_the_same_bits() {
         );
     }
 }
+
+#[test]
+fn a_worker_cut_off_for_two_seconds_loses_its_chunk_and_rejoins() {
+    // The learner on machine 0, workers on 1 and 2 behind delayed relays; machine 1's
+    // link goes down for 2 s right after it is handed a chunk of update 2. With a 1 s
+    // worker timeout the chunk goes to machine 2; when the link is back, machine 1's
+    // late result is dropped and it works on.
+    let mut net = match Net::create(3) {
+        Ok(n) => n,
+        Err(why) => {
+            eprintln!("skipped: {why} (network namespaces need root and `ip`)");
+            return;
+        }
+    };
+    let dir = fresh_dir("distributed", "cut");
+    let want = in_process(&dir);
+    let out = dir.join("dist");
+    let port = wire::free_tcp_port();
+    let trainer = bin("trainer", "trainer");
+    let mut c = net.command(0, &trainer);
+    c.args(train_args(&out)).args([
+        "--workers",
+        "2",
+        "--listen",
+        &format!("tcp/{}:{port}", net.addr(0)),
+        "--worker-timeout-s",
+        "1",
+    ]);
+    let mut l = Proc::start(c, &dir, "learner");
+    let mut workers = Vec::new();
+    for k in [1, 2] {
+        let relay = net
+            .relay(k, 17000 + k as u16, 0, port, 2.0, 1.0)
+            .expect("relay");
+        let mut c = net.command(k, &trainer);
+        c.args([
+            "worker",
+            "--connect",
+            &format!("tcp/{relay}"),
+            "--id",
+            &format!("m{k}"),
+        ]);
+        workers.push(Proc::start(c, &dir, &format!("m{k}")));
+    }
+    let line = wait_for_line(&out, &mut l, |s| {
+        s.contains("update 2: chunk") && s.ends_with("to worker m1")
+    });
+    net.cut(1).expect("cut");
+    let t = Instant::now();
+    let chunk: String = line
+        .split("update 2: chunk ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .expect("chunk number")
+        .to_string();
+    std::thread::sleep(Duration::from_secs(2));
+    net.restore(1).expect("restore");
+    let cut_s = t.elapsed().as_secs_f64();
+    l.wait_ok(LIMIT);
+    for w in &mut workers {
+        w.wait_ok(Duration::from_secs(60));
+    }
+    let text = log(&out);
+    assert!(
+        text.contains(&format!(
+            "update 2: no result for chunk {chunk} from worker m1 within 1.0 s: reassigned"
+        )),
+        "no reassignment after the cut ({cut_s:.1} s):\n{text}"
+    );
+    let after = text
+        .split(&format!("no result for chunk {chunk} from worker m1"))
+        .nth(1)
+        .unwrap_or_default();
+    assert!(
+        after.contains("to worker m1") || after.contains("from worker m1"),
+        "m1 did not work again after the link came back:\n{text}"
+    );
+    assert_same_training(&want, &out);
+}
