@@ -6,12 +6,37 @@
 //! traffic between machines crosses two links and the relay's delay. `cut`/`restore` take
 //! a machine's link down and up (`ip link set … down`).
 //!
-//! Needs root and `ip`; [`Net::create`] returns `None` with the reason otherwise, and
-//! callers skip with that message. Everything is deleted on drop (namespaces with their
-//! veths, relay processes).
+//! Needs root and `ip`: [`Net::create`] returns `Err` with the reason when the first
+//! namespace cannot be made (callers skip with that message); any later failure is a
+//! panic, never a skip. Everything is deleted on drop (namespaces with their veths,
+//! relay processes).
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Harnesses made by this process (their names must differ).
+static MADE: AtomicUsize = AtomicUsize::new(0);
+
+/// A relayed link's impairments.
+#[derive(Debug, Clone, Copy)]
+pub struct Link {
+    /// Mean one-way delay (ms).
+    pub delay_ms: f64,
+    /// Uniform jitter (± ms).
+    pub jitter_ms: f64,
+    /// Share of chunks held one retransmission timeout (200 ms) more.
+    pub loss: f64,
+}
+
+impl Link {
+    /// 2 ms ± 1 ms and 1 % loss: the harness's default link.
+    pub const WAN: Link = Link {
+        delay_ms: 2.0,
+        jitter_ms: 1.0,
+        loss: 0.01,
+    };
+}
 
 /// The namespaces of one harness.
 pub struct Net {
@@ -38,15 +63,30 @@ fn ip(args: &[&str]) -> Result<(), String> {
 
 impl Net {
     /// `machines` namespaces plus the hub; `None` (with why) where they cannot be made.
+    ///
+    /// # Panics
+    /// If a namespace, link or address cannot be set up once the first namespace exists.
     pub fn create(machines: usize) -> Result<Net, String> {
-        let tag = format!("sl{}", std::process::id() % 100_000);
+        let tag = format!(
+            "sl{}x{}",
+            std::process::id() % 100_000,
+            MADE.fetch_add(1, Ordering::Relaxed)
+        );
+        let hub = format!("{tag}hub");
+        ip(&["netns", "add", &hub]).map_err(|e| format!("cannot make namespaces: {e}"))?;
         let net = Net {
             tag,
             machines,
             relays: Vec::new(),
         };
-        ip(&["netns", "add", &net.hub()]).map_err(|e| format!("cannot make namespaces: {e}"))?;
-        let hub = net.hub();
+        if let Err(e) = net.build() {
+            panic!("setting up the namespaces: {e}");
+        }
+        Ok(net)
+    }
+
+    fn build(&self) -> Result<(), String> {
+        let (net, machines, hub) = (self, self.machines, self.hub());
         ip(&["-n", &hub, "link", "set", "lo", "up"])?;
         for k in 0..machines {
             let ns = net.ns(k);
@@ -86,7 +126,7 @@ impl Net {
                 &format!("10.77.{k}.1"),
             ])?;
         }
-        Ok(net)
+        Ok(())
     }
 
     fn hub(&self) -> String {
@@ -111,16 +151,16 @@ impl Net {
     }
 
     /// A relay in the hub: machines on link `from` reach `to_machine:port` at
-    /// `10.77.<from>.1:listen_port`, every byte delayed by `delay_ms` ± `jitter_ms`.
-    /// Returns that endpoint address.
+    /// `10.77.<from>.1:listen_port`, every byte delayed by `link.delay_ms` ±
+    /// `link.jitter_ms`, and a share `link.loss` of the chunks held a retransmission
+    /// timeout more (TCP's loss: late, never gone). Returns that endpoint address.
     pub fn relay(
         &mut self,
         from: usize,
         listen_port: u16,
         to_machine: usize,
         port: u16,
-        delay_ms: f64,
-        jitter_ms: f64,
+        link: Link,
     ) -> Result<String, String> {
         let script = crate::root().join("scripts/lib/delay_relay.py");
         let listen = format!("10.77.{from}.1:{listen_port}");
@@ -129,8 +169,13 @@ impl Net {
             .arg(&script)
             .arg(&listen)
             .arg(format!("{}:{port}", self.addr(to_machine)))
-            .args(["--delay-ms", &delay_ms.to_string()])
-            .args(["--jitter-ms", &jitter_ms.to_string()])
+            .args(["--delay-ms", &link.delay_ms.to_string()])
+            .args(["--jitter-ms", &link.jitter_ms.to_string()])
+            .args(["--loss", &link.loss.to_string()])
+            .args([
+                "--seed",
+                &(from as u64 * 7919 + listen_port as u64).to_string(),
+            ])
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

@@ -73,9 +73,7 @@ impl Layer {
             while j0 + J <= o {
                 let mut acc = [[0.0f32; J]; R];
                 for k in 0..i {
-                    let w: &[f32; J] = self.wt[k * o + j0..k * o + j0 + J]
-                        .try_into()
-                        .unwrap_or(&[0.0; J]);
+                    let w = &self.wt[k * o + j0..k * o + j0 + J];
                     for (r, a) in acc.iter_mut().enumerate() {
                         let xk = xs[r * i + k];
                         for (aj, wj) in a.iter_mut().zip(w) {

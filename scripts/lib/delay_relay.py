@@ -2,12 +2,15 @@
 """A TCP relay that delays every byte it forwards: the link model of the network-namespace
 harness (this kernel has no netem).
 
-    delay_relay.py LISTEN_HOST:PORT TARGET_HOST:PORT [--delay-ms D] [--jitter-ms J] [--seed S]
+    delay_relay.py LISTEN_HOST:PORT TARGET_HOST:PORT [--delay-ms D] [--jitter-ms J]
+                   [--loss P] [--rto-ms R] [--seed S]
 
 Each chunk read from one side is written to the other after D ms plus a uniform draw in
 [-J, +J] ms (clamped at 0), never before the chunk read before it (TCP keeps its order, so
-jitter shows up as bunching, not reordering). Prints one line "ready" on stdout once it
-listens. Stdlib only.
+jitter shows up as bunching, not reordering). With --loss P, each chunk is with
+probability P also held R ms (default 200, Linux's minimum retransmission timeout): over
+TCP a lost segment arrives late, when retransmitted, never not at all, and everything
+behind it waits. Prints one line "ready" on stdout once it listens. Stdlib only.
 """
 
 import argparse
@@ -22,7 +25,7 @@ def parse(hp):
     return host, int(port)
 
 
-async def pump(reader, writer, delay, jitter, rng, stats, key):
+async def pump(reader, writer, delay, jitter, loss, rto, rng, stats, key):
     queue = asyncio.Queue()
     last_due = 0.0
 
@@ -46,6 +49,9 @@ async def pump(reader, writer, delay, jitter, rng, stats, key):
             if not data:
                 break
             d = max(0.0, delay + rng.uniform(-jitter, jitter))
+            if loss > 0 and rng.random() < loss:
+                d += rto
+                stats["lost"] += 1
             due = max(time.monotonic() + d, last_due)
             last_due = due
             stats[key] += len(data)
@@ -65,12 +71,15 @@ async def main():
     ap.add_argument("target")
     ap.add_argument("--delay-ms", type=float, default=2.0)
     ap.add_argument("--jitter-ms", type=float, default=1.0)
+    ap.add_argument("--loss", type=float, default=0.0)
+    ap.add_argument("--rto-ms", type=float, default=200.0)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
     rng = random.Random(a.seed)
     delay, jitter = a.delay_ms / 1000.0, a.jitter_ms / 1000.0
     thost, tport = parse(a.target)
-    stats = {"up": 0, "down": 0}
+    loss, rto = a.loss, a.rto_ms / 1000.0
+    stats = {"up": 0, "down": 0, "lost": 0}
 
     async def handle(creader, cwriter):
         try:
@@ -80,8 +89,8 @@ async def main():
             cwriter.close()
             return
         await asyncio.gather(
-            pump(creader, twriter, delay, jitter, rng, stats, "up"),
-            pump(treader, cwriter, delay, jitter, rng, stats, "down"),
+            pump(creader, twriter, delay, jitter, loss, rto, rng, stats, "up"),
+            pump(treader, cwriter, delay, jitter, loss, rto, rng, stats, "down"),
         )
 
     host, port = parse(a.listen)

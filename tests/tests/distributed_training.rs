@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use starling_tests::netns::Net;
+use starling_tests::netns::{Link, Net};
 use starling_tests::{bin, fresh_dir, root, run_bounded, Proc};
 use zenoh::Wait;
 
@@ -340,7 +340,7 @@ fn a_worker_that_cannot_produce_the_policy_s_observations_is_refused() {
 fn workers_on_other_machines_behind_delayed_links_train_the_same_bits() {
     // Three "machines" (network namespaces): the learner on 0, a worker on each of 1 and
     // 2, each worker reaching the learner through a relay that delays every byte by
-    // 2 ms ± 1 ms.
+    // 2 ms ± 1 ms, with 1 % of chunks held 200 ms more (TCP's loss).
     let mut net = match Net::create(3) {
         Ok(n) => n,
         Err(why) => {
@@ -364,7 +364,7 @@ fn workers_on_other_machines_behind_delayed_links_train_the_same_bits() {
     let mut workers = Vec::new();
     for k in [1, 2] {
         let relay = net
-            .relay(k, 17000 + k as u16, 0, port, 2.0, 1.0)
+            .relay(k, 17000 + k as u16, 0, port, Link::WAN)
             .expect("relay");
         let mut c = net.command(k, &trainer);
         c.args([
@@ -421,7 +421,7 @@ fn a_worker_cut_off_for_two_seconds_loses_its_chunk_and_rejoins() {
     let mut workers = Vec::new();
     for k in [1, 2] {
         let relay = net
-            .relay(k, 17000 + k as u16, 0, port, 2.0, 1.0)
+            .relay(k, 17000 + k as u16, 0, port, Link::WAN)
             .expect("relay");
         let mut c = net.command(k, &trainer);
         c.args([
