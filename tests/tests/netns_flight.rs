@@ -3,7 +3,9 @@
 //! traffic to the sim-server through a relay that delays every byte by 2 ms ± 1 ms, with 1 % of chunks held 200 ms more (TCP's loss).
 //! Lockstep still reproduces `trainer eval` bit for bit; a machine whose link is cut for
 //! 2 s has its drones fall to failsafe, and they rejoin when the link returns, with
-//! every event on disk. Skipped with a message where namespaces cannot be made.
+//! every event on disk; a real-time run (at 2× the control rate) reaches the success of
+//! `trainer eval` on the same seed within one drone. Skipped with a message where
+//! namespaces cannot be made.
 
 use std::path::Path;
 use std::process::Command;
@@ -38,14 +40,7 @@ fn agents(net: &Net, dir: &Path, k: usize, relay: &str, ids: &[u32], swarm: &str
 fn sim_server(net: &Net, port: u16, swarm: &str, out: &Path, args: &[&str]) -> Command {
     let mut c = net.command(0, &bin("sim-server", "sim-server"));
     c.args(["--listen", &format!("tcp/{}:{port}", net.addr(0))])
-        .args([
-            "--swarm",
-            swarm,
-            "--lockstep",
-            "--json",
-            "--wait-agents-s",
-            "120",
-        ])
+        .args(["--swarm", swarm, "--json", "--wait-agents-s", "120"])
         .args(args)
         .arg("--out")
         .arg(out);
@@ -93,7 +88,7 @@ fn lockstep_across_delayed_links_matches_trainer_eval_bit_for_bit() {
             port,
             swarm,
             &sim_out,
-            &[&common[..], &["--agent-timeout-s", "30"]].concat(),
+            &[&common[..], &["--lockstep", "--agent-timeout-s", "30"]].concat(),
         ),
         &dir,
         "sim-server",
@@ -180,6 +175,7 @@ fn a_machine_cut_off_for_two_seconds_falls_to_failsafe_and_rejoins() {
                 "1",
                 "--seed",
                 "3",
+                "--lockstep",
                 "--agent-timeout-s",
                 "0.5",
                 "--max-speed",
@@ -233,5 +229,74 @@ fn a_machine_cut_off_for_two_seconds_falls_to_failsafe_and_rejoins() {
             .filter(|e| e.2 == "failsafe" || e.2 == "agent_rejoined")
             .map(|e| (e.0, e.1, e.2.as_str()))
             .collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn real_time_across_delayed_links_reaches_trainer_eval_s_success() {
+    let Some(mut net) = make_net() else { return };
+    let dir = fresh_dir("netns-flight", "realtime");
+    let (sim_out, eval_out) = (dir.join("sim"), dir.join("eval"));
+    let common = [
+        "--scenario",
+        "configs/scenarios/obstacles-5.toml",
+        "--agents",
+        "6",
+        "--controller",
+        "reynolds",
+        "--episodes",
+        "1",
+        "--seed",
+        "11",
+    ];
+    let port = wire::free_tcp_port();
+    let [r1, r2] = relays(&mut net, port);
+    let swarm = "netns-realtime";
+    let mut sim = Proc::start(
+        sim_server(
+            &net,
+            port,
+            swarm,
+            &sim_out,
+            &[
+                &common[..],
+                &["--realtime", "--speed", "2", "--agent-timeout-s", "1"],
+            ]
+            .concat(),
+        ),
+        &dir,
+        "sim-server",
+    );
+    let mut all = agents(&net, &dir, 1, &r1, &[0, 1, 2], swarm);
+    all.extend(agents(&net, &dir, 2, &r2, &[3, 4, 5], swarm));
+    sim.wait_ok(LIMIT);
+    let s = json_line(&sim);
+    let mut eval = Command::new(bin("trainer", "trainer"));
+    eval.current_dir(root())
+        .arg("eval")
+        .args(common)
+        .arg("--json")
+        .arg("--out")
+        .arg(&eval_out);
+    let o = run_bounded(eval, LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).expect("eval JSON");
+    let (rt, ev) = (
+        s["success_rate"].as_f64().expect("success_rate"),
+        e["success_rate"].as_f64().expect("success_rate"),
+    );
+    eprintln!(
+        "real time ×2 across 2 ± 1 ms links: success {rt} (trainer eval {ev}), latency p50 {} ms, p99 {} ms, missed deadlines {}, failsafe {}",
+        s["latency_p50_ms"], s["latency_p99_ms"], s["missed_deadlines"], s["failsafe_events"]
+    );
+    assert_eq!(s["mode"], "realtime", "{s}");
+    assert_eq!(
+        s["failsafe_events"], 0,
+        "no drone may fall to failsafe: {s}"
+    );
+    assert!(
+        rt >= ev - 1.0 / 6.0 - 1e-9,
+        "real-time success {rt} is more than one drone below trainer eval's {ev}: {s}"
     );
 }
