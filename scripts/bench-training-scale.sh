@@ -18,9 +18,10 @@
 # With NETNS_WORKERS="2" (root only) it also runs netns-N: the learner and each worker in
 # a network namespace of their own (the harness of tests/netns.rs: veth links to a hub
 # namespace), each worker reaching the learner through scripts/lib/delay_relay.py with
-# DELAY_MS (2) ± JITTER_MS (1) on every byte.
+# DELAY_MS (2) ± JITTER_MS (1) on every byte and LOSS (0.01) of the chunks held a further
+# 200 ms (TCP's loss).
 #
-# Knobs: UPDATES (3), WORKERS ("1 2"), NETNS_WORKERS (""), DELAY_MS, JITTER_MS,
+# Knobs: UPDATES (3), WORKERS ("1 2"), NETNS_WORKERS (""), DELAY_MS, JITTER_MS, LOSS,
 # BENCH_DIR (target/bench-training-scale), TRAINER (target/release/trainer), SKIP_BUILD.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,6 +34,7 @@ NPROC=$(nproc)
 NETNS_WORKERS=${NETNS_WORKERS:-}
 DELAY_MS=${DELAY_MS:-2}
 JITTER_MS=${JITTER_MS:-1}
+LOSS=${LOSS:-0.01}
 mkdir -p "$DIR"
 if [ -z "${SKIP_BUILD:-}" ]; then
   cargo build --release --quiet -p trainer >&2
@@ -132,7 +134,7 @@ for n in $NETNS_WORKERS; do
   for k in $(seq 1 "$n"); do
     mkfifo "$DIR/relay-$k.fifo" 2>/dev/null || true
     ip netns exec "${TAG}hub" python3 scripts/lib/delay_relay.py "10.77.$k.1:$((17000 + k))" \
-      "10.77.0.2:$port" --delay-ms "$DELAY_MS" --jitter-ms "$JITTER_MS" >"$DIR/relay-$k.fifo" &
+      "10.77.0.2:$port" --delay-ms "$DELAY_MS" --jitter-ms "$JITTER_MS" --loss "$LOSS" --seed "$k" >"$DIR/relay-$k.fifo" &
     read -r _ <"$DIR/relay-$k.fifo"
     taskset -c $(((k - 1) % NPROC)) ip netns exec "${TAG}n$k" "$TRAINER" worker \
       --connect "tcp/10.77.$k.1:$((17000 + k))" --id "m$k" --threads 1 >"$DIR/netns-$n-m$k.log" 2>&1 &
@@ -144,6 +146,6 @@ for n in $NETNS_WORKERS; do
     echo "netns-$n trained other weights than inproc-2" >&2
     exit 1
   fi
-  echo "| netns-$n (${DELAY_MS} ± ${JITTER_MS} ms) | learner 0,1; workers $(for k in $(seq 1 "$n"); do printf '%s ' $(((k - 1) % NPROC)); done)| $(summary "$out") | $(bytes_per_update "$out") |"
+  echo "| netns-$n (${DELAY_MS} ± ${JITTER_MS} ms, loss $LOSS) | learner 0,1; workers $(for k in $(seq 1 "$n"); do printf '%s ' $(((k - 1) % NPROC)); done)| $(summary "$out") | $(bytes_per_update "$out") |"
   netns_down
 done
