@@ -236,7 +236,7 @@ impl Held {
 
     /// Steps up to `repeat` control ticks (fewer if the episode ends) with the held
     /// setpoints, accumulating each drone's reward and reward terms.
-    fn step(&mut self, repeat: u32) {
+    pub(crate) fn step(&mut self, repeat: u32) {
         for _ in 0..repeat {
             if self.env.done() {
                 break;

@@ -34,7 +34,9 @@ use policy::net::ActorCritic;
 use policy::norm::RunningMeanStd;
 use policy::plain::RolloutNet;
 
-use super::common::{step_all, Held};
+use rayon::prelude::*;
+
+use super::common::Held;
 use super::ppo::{gae, Hyper};
 
 /// Samples of one update, flat (sample k: `obs[k·D..]`, `actions[k·3..]`, ...).
@@ -244,9 +246,118 @@ pub fn episode_out(env: &Env, drone_terms: &[[f64; 7]]) -> EpisodeOut {
 /// inference.
 pub type Collected = (Vec<Experience>, f64, f64);
 
+/// One running episode of a rollout: its environment, sampling stream, experience
+/// so far and the sample awaiting each drone's reward.
+struct Running<'a> {
+    held: Held,
+    layout: ObsLayout,
+    rng: Rng,
+    exp: Experience,
+    pending: Vec<Option<usize>>,
+    decision: u32,
+    env_s: f64,
+    infer_s: f64,
+    policy: &'a Frozen,
+}
+
+impl Running<'_> {
+    /// One decision of every flying drone (inference on this episode's drones alone,
+    /// which gives the bits a batch of all episodes would: see [`policy::plain`]), then
+    /// `repeat` control ticks, then the decisions' rewards, ends and bootstraps.
+    fn advance(&mut self, h: &Hyper, v_max_m_s: f64) {
+        if self.held.env.done() {
+            return;
+        }
+        let t0 = Instant::now();
+        let d = self.policy.net.obs_dim();
+        let mut raw = vec![0.0f32; d];
+        let mut norm = vec![0.0f32; d];
+        let mut who = Vec::new();
+        let mut x = Vec::new();
+        let mut raws = Vec::new();
+        for (i, st) in self.held.env.status().iter().enumerate() {
+            if *st != Status::Flying {
+                continue;
+            }
+            self.layout
+                .write(&self.held.env.observations()[i], &mut raw);
+            self.policy.obs_norm.normalize(&raw, &mut norm);
+            raws.extend_from_slice(&raw);
+            x.extend_from_slice(&norm);
+            who.push(i);
+        }
+        if who.is_empty() {
+            return;
+        }
+        let mu = self.policy.net.actor_means(&x);
+        let v = self.policy.net.values(&x, &vec![0; who.len()], 1);
+        let log_std = &self.policy.net.log_std;
+        let mut a = [0.0f32; 3];
+        for (k, &i) in who.iter().enumerate() {
+            let m = &mu[k * 3..k * 3 + 3];
+            gaussian::sample_f32(m, log_std, &mut self.rng, &mut a);
+            let ex = &mut self.exp;
+            let idx = ex.logp.len();
+            ex.logp.push(gaussian::log_prob_f32(m, log_std, &a));
+            ex.actions.extend_from_slice(&a);
+            ex.values
+                .push(self.policy.value_norm.denormalize_scalar(f64::from(v[k])) as f32);
+            ex.rewards.push(0.0);
+            ex.decision.push(self.decision);
+            ex.drone.push(i as u32);
+            ex.raw_obs.extend_from_slice(&raws[k * d..(k + 1) * d]);
+            self.held.decide(i, &a, v_max_m_s, h.action_smoothing);
+            self.pending[i] = Some(idx);
+        }
+        let t1 = Instant::now();
+        self.infer_s += (t1 - t0).as_secs_f64();
+        self.held.step(h.action_repeat.max(1));
+        let t2 = Instant::now();
+        self.env_s += (t2 - t1).as_secs_f64();
+        // Close the decisions: rewards, terminals, truncations.
+        let mut trunc = Vec::new();
+        for (i, p) in self.pending.iter_mut().enumerate() {
+            let Some(idx) = *p else { continue };
+            self.exp.rewards[idx] = self.held.acc[i] as f32;
+            self.held.acc[i] = 0.0;
+            match self.held.env.status()[i] {
+                Status::Flying if self.held.env.done() => {
+                    trunc.push(i);
+                    self.exp.end[i] = End::Truncated;
+                    *p = None;
+                }
+                Status::Flying => {}
+                _ => {
+                    self.exp.end[i] = End::Terminal; // bootstrap 0
+                    *p = None;
+                }
+            }
+        }
+        // Bootstrap values of the trajectories cut by the timeout (the critic pooled
+        // over this episode's truncated drones).
+        if !trunc.is_empty() {
+            let mut x = Vec::with_capacity(trunc.len() * d);
+            for &i in &trunc {
+                self.layout
+                    .write(&self.held.env.observations()[i], &mut raw);
+                self.policy.obs_norm.normalize(&raw, &mut norm);
+                x.extend_from_slice(&norm);
+            }
+            let v = self.policy.net.values(&x, &vec![0; trunc.len()], 1);
+            for (k, &i) in trunc.iter().enumerate() {
+                self.exp.bootstrap[i] =
+                    self.policy.value_norm.denormalize_scalar(f64::from(v[k])) as f32;
+            }
+        }
+        self.infer_s += t2.elapsed().as_secs_f64();
+        self.decision += 1;
+    }
+}
+
 /// Runs `specs` to their end with the policy sampled (each episode from its own
-/// stream), stepping environments on `pool`; returns each episode's experience in the
-/// order of `specs`, and the seconds spent stepping and in inference.
+/// stream); the episodes advance in parallel on `pool`, each with its own inference.
+/// Returns each episode's experience in the order of `specs`, and the seconds spent
+/// stepping and in inference (summed over the pool's threads).
 pub fn run_episodes(
     policy: &Frozen,
     specs: &[EpisodeSpec],
@@ -254,168 +365,64 @@ pub fn run_episodes(
     v_max_m_s: f64,
     pool: &rayon::ThreadPool,
 ) -> anyhow::Result<Collected> {
-    // Per environment: scenarios may differ in corridor size, which scales the
-    // observation (its length is the same for all).
-    let layouts: Vec<ObsLayout> = specs
-        .iter()
-        .map(|s| super::common::layout(&s.scenario, policy.layout_version))
-        .collect::<anyhow::Result<_>>()?;
     let d = policy.net.obs_dim();
-    if let Some(l) = layouts.iter().find(|l| l.len() != d) {
-        anyhow::bail!(
-            "the policy reads {d} observation entries, the scenario writes {}",
-            l.len()
-        );
+    let mut runs = Vec::with_capacity(specs.len());
+    for s in specs {
+        // Scenarios may differ in corridor size, which scales the observation (its
+        // length is the same for all).
+        let layout = super::common::layout(&s.scenario, policy.layout_version)?;
+        if layout.len() != d {
+            anyhow::bail!(
+                "the policy reads {d} observation entries, the scenario writes {}",
+                layout.len()
+            );
+        }
+        let held = Held::new(&s.scenario, s.world_seed);
+        let n = s.scenario.config.agents;
+        let exp = Experience {
+            index: s.index,
+            agents: n as u32,
+            obs_dim: d,
+            decision: Vec::new(),
+            drone: Vec::new(),
+            raw_obs: Vec::new(),
+            actions: Vec::new(),
+            logp: Vec::new(),
+            values: Vec::new(),
+            rewards: Vec::new(),
+            end: vec![End::None; n],
+            bootstrap: vec![0.0; n],
+            agent_steps: 0,
+            // Replaced by the finished episode's outcome.
+            out: episode_out(&held.env, &held.terms),
+        };
+        runs.push(Running {
+            held,
+            layout,
+            rng: Rng::new(s.sample_seed),
+            exp,
+            pending: vec![None; n],
+            decision: 0,
+            env_s: 0.0,
+            infer_s: 0.0,
+            policy,
+        });
     }
-    let mut slots: Vec<Held> = specs
-        .iter()
-        .map(|s| Held::new(&s.scenario, s.world_seed))
-        .collect();
-    let mut rngs: Vec<Rng> = specs.iter().map(|s| Rng::new(s.sample_seed)).collect();
-    let mut exp: Vec<Experience> = specs
-        .iter()
-        .zip(&slots)
-        .map(|(s, slot)| {
-            let n = s.scenario.config.agents;
-            Experience {
-                index: s.index,
-                agents: n as u32,
-                obs_dim: d,
-                decision: Vec::new(),
-                drone: Vec::new(),
-                raw_obs: Vec::new(),
-                actions: Vec::new(),
-                logp: Vec::new(),
-                values: Vec::new(),
-                rewards: Vec::new(),
-                end: vec![End::None; n],
-                bootstrap: vec![0.0; n],
-                agent_steps: 0,
-                // Replaced by the finished episode's outcome.
-                out: episode_out(&slot.env, &slot.terms),
-            }
+    while runs.iter().any(|r| !r.held.env.done()) {
+        pool.install(|| runs.par_iter_mut().for_each(|r| r.advance(h, v_max_m_s)));
+    }
+    let (mut env_s, mut infer_s) = (0.0, 0.0);
+    let exps = runs
+        .into_iter()
+        .map(|mut r| {
+            env_s += r.env_s;
+            infer_s += r.infer_s;
+            r.exp.agent_steps = r.held.steps;
+            r.exp.out = episode_out(&r.held.env, &r.held.terms);
+            r.exp
         })
         .collect();
-    // Per environment, the pending sample (index into its experience) of each drone.
-    let mut pending: Vec<Vec<Option<usize>>> = specs
-        .iter()
-        .map(|s| vec![None; s.scenario.config.agents])
-        .collect();
-    let (mut env_s, mut infer_s) = (0.0, 0.0);
-    let repeat = h.action_repeat.max(1);
-    let log_std = policy.net.log_std.clone();
-    let mut raw = vec![0.0f32; d];
-    let mut norm = vec![0.0f32; d];
-    let mut decision: u32 = 0;
-    let mut who: Vec<(usize, usize)> = Vec::new();
-    let mut x: Vec<f32> = Vec::new();
-    let mut raws: Vec<f32> = Vec::new();
-    let mut group: Vec<u32> = Vec::new();
-    loop {
-        let t0 = Instant::now();
-        // Gather the flying drones of running environments.
-        who.clear();
-        x.clear();
-        raws.clear();
-        group.clear();
-        let mut groups = 0u32;
-        for (e, s) in slots.iter().enumerate() {
-            if s.env.done() {
-                continue;
-            }
-            let before = who.len();
-            for (i, st) in s.env.status().iter().enumerate() {
-                if *st != Status::Flying {
-                    continue;
-                }
-                layouts[e].write(&s.env.observations()[i], &mut raw);
-                policy.obs_norm.normalize(&raw, &mut norm);
-                raws.extend_from_slice(&raw);
-                x.extend_from_slice(&norm);
-                who.push((e, i));
-                group.push(groups);
-            }
-            if who.len() > before {
-                groups += 1;
-            }
-        }
-        if who.is_empty() {
-            break;
-        }
-        let mu = policy.net.actor_means(&x);
-        let v = policy.net.values(&x, &group, groups as usize);
-        let mut a = [0.0f32; 3];
-        for (k, &(e, i)) in who.iter().enumerate() {
-            let m = &mu[k * 3..k * 3 + 3];
-            gaussian::sample_f32(m, &log_std, &mut rngs[e], &mut a);
-            let ex = &mut exp[e];
-            let idx = ex.logp.len();
-            ex.logp.push(gaussian::log_prob_f32(m, &log_std, &a));
-            ex.actions.extend_from_slice(&a);
-            ex.values
-                .push(policy.value_norm.denormalize_scalar(f64::from(v[k])) as f32);
-            ex.rewards.push(0.0);
-            ex.decision.push(decision);
-            ex.drone.push(i as u32);
-            ex.raw_obs.extend_from_slice(&raws[k * d..(k + 1) * d]);
-            slots[e].decide(i, &a, v_max_m_s, h.action_smoothing);
-            pending[e][i] = Some(idx);
-        }
-        let t1 = Instant::now();
-        infer_s += (t1 - t0).as_secs_f64();
-        // Step every running environment `repeat` ticks, in parallel.
-        step_all(pool, &mut slots, repeat);
-        let t2 = Instant::now();
-        env_s += (t2 - t1).as_secs_f64();
-        // Close the decisions: rewards, terminals, truncations.
-        let mut trunc: Vec<(usize, usize)> = Vec::new();
-        for (e, (s, pend)) in slots.iter_mut().zip(&mut pending).enumerate() {
-            for (i, p) in pend.iter_mut().enumerate() {
-                let Some(idx) = *p else { continue };
-                exp[e].rewards[idx] = s.acc[i] as f32;
-                s.acc[i] = 0.0;
-                match s.env.status()[i] {
-                    Status::Flying if s.env.done() => {
-                        trunc.push((e, i));
-                        exp[e].end[i] = End::Truncated;
-                        *p = None;
-                    }
-                    Status::Flying => {}
-                    _ => {
-                        exp[e].end[i] = End::Terminal; // bootstrap 0
-                        *p = None;
-                    }
-                }
-            }
-        }
-        // Bootstrap values of trajectories cut by the timeout (the critic pooled over
-        // the truncated drones of each environment).
-        if !trunc.is_empty() {
-            let mut x = Vec::with_capacity(trunc.len() * d);
-            let mut g = Vec::with_capacity(trunc.len());
-            let mut groups = 0u32;
-            for (k, &(e, i)) in trunc.iter().enumerate() {
-                layouts[e].write(&slots[e].env.observations()[i], &mut raw);
-                policy.obs_norm.normalize(&raw, &mut norm);
-                x.extend_from_slice(&norm);
-                if k > 0 && trunc[k - 1].0 != e {
-                    groups += 1;
-                }
-                g.push(groups);
-            }
-            let v = policy.net.values(&x, &g, groups as usize + 1);
-            for (k, &(e, i)) in trunc.iter().enumerate() {
-                exp[e].bootstrap[i] = policy.value_norm.denormalize_scalar(f64::from(v[k])) as f32;
-            }
-        }
-        infer_s += t2.elapsed().as_secs_f64();
-        decision += 1;
-    }
-    for (ex, s) in exp.iter_mut().zip(&slots) {
-        ex.agent_steps = s.steps;
-        ex.out = episode_out(&s.env, &s.terms);
-    }
-    Ok((exp, env_s, infer_s))
+    Ok((exps, env_s, infer_s))
 }
 
 /// The update's batch from its episodes' experiences (in episode order): samples
