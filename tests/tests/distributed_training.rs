@@ -2,7 +2,9 @@
 //! Zenoh sessions on 127.0.0.1, against in-process training with the same seed: the
 //! weights, the optimiser state and every non-timing column of metrics.csv must be
 //! the same bytes — with two workers, with a worker killed mid-update, with a worker
-//! that hangs past the timeout (its late result must be dropped). A worker whose build
+//! that hangs past the timeout (its late result must be dropped), with a worker that
+//! joins mid-run, and with workers in other network namespaces behind delayed links
+//! (one of them cut off for 2 s). A worker whose build
 //! cannot produce the policy's observations, or that speaks another protocol, is
 //! refused with an error naming the mismatch.
 
@@ -219,6 +221,36 @@ fn a_worker_killed_mid_update_has_its_chunk_reassigned_and_training_is_unchanged
     assert!(
         !text.contains(&format!("update 2: chunk {chunk} from worker victim")),
         "the victim finished before it was killed; the test did not test a death:\n{text}"
+    );
+    assert_same_training(&want, &out);
+}
+
+#[test]
+fn a_worker_joining_mid_run_gets_work_and_training_is_unchanged() {
+    let dir = fresh_dir("distributed", "join");
+    let want = in_process(&dir);
+    let out = dir.join("dist");
+    let ep = endpoint();
+    let mut l = learner(&dir, &out, &ep, 1, 60.0);
+    let mut first = worker(&dir, &ep, "first");
+    wait_for_line(&out, &mut l, |s| s.contains("update 2: chunk"));
+    let mut late = worker(&dir, &ep, "late");
+    l.wait_ok(LIMIT);
+    first.wait_ok(Duration::from_secs(30));
+    late.wait_ok(Duration::from_secs(30));
+    let text = log(&out);
+    let after = text.split("worker late joined").nth(1).unwrap_or_default();
+    assert!(
+        after.contains("to worker late") && after.contains("from worker late"),
+        "the late worker got no work:\n{text}"
+    );
+    assert!(
+        !text
+            .split("worker late joined")
+            .next()
+            .unwrap_or_default()
+            .contains("to worker late"),
+        "{text}"
     );
     assert_same_training(&want, &out);
 }
