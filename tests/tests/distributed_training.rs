@@ -349,6 +349,16 @@ fn a_worker_that_cannot_produce_the_policy_s_observations_is_refused() {
     );
     let e = ask("junk", "{not json".into()).expect_err("junk must be refused");
     assert!(e.contains("not a hello"), "{e}");
+    // A work request on a key that is not one worker name is refused too.
+    let replies = session
+        .get("starling/train/default/work/a/b")
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .expect("get");
+    let r = replies.recv().expect("a reply");
+    let e = r.result().expect_err("a bad worker name must be refused");
+    let e = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+    assert!(e.contains("worker `a/b`"), "{e}");
     // A matching hello is welcomed with the run's scenarios.
     let w = ask("good", hello("good", 1, "[2, 3]")).expect("welcome");
     let v: serde_json::Value = serde_json::from_str(&w).expect("welcome JSON");

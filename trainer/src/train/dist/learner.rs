@@ -451,6 +451,12 @@ fn answer(sh: &Shared, q: &Query) {
         .payload()
         .map(|p| p.to_bytes().into_owned())
         .unwrap_or_default();
+    if matches!(kind, "work" | "result") {
+        if let Err(e) = proto::check_name("worker", arg) {
+            reply_error(q, &e.to_string());
+            return;
+        }
+    }
     match kind {
         "join" => match check_hello(sh, arg, &payload) {
             Ok(h) => {
