@@ -21,6 +21,12 @@ const LIMIT: Duration = Duration::from_secs(300);
 /// 3 updates of 4 episodes of 16–20 drones, 12 s each: long enough that a worker's
 /// chunk (2 episodes) takes a good fraction of a second, so a kill lands mid-chunk.
 fn train_args(out: &Path) -> Vec<String> {
+    train_args_for(out, 3)
+}
+
+/// [`train_args`] for `updates` updates.
+fn train_args_for(out: &Path, updates: u32) -> Vec<String> {
+    let updates = updates.to_string();
     [
         "train",
         "--scenario",
@@ -42,7 +48,7 @@ fn train_args(out: &Path) -> Vec<String> {
         "--seed",
         "5",
         "--stop-after-updates",
-        "3",
+        &updates,
         "--out",
     ]
     .iter()
@@ -59,9 +65,14 @@ fn trainer() -> Command {
 
 /// In-process training into `dir/inproc`.
 fn in_process(dir: &Path) -> PathBuf {
+    in_process_for(dir, 3)
+}
+
+/// [`in_process`] for `updates` updates.
+fn in_process_for(dir: &Path, updates: u32) -> PathBuf {
     let out = dir.join("inproc");
     let mut c = trainer();
-    c.args(train_args(&out));
+    c.args(train_args_for(&out, updates));
     let o = run_bounded(c, LIMIT);
     assert!(
         o.status.success(),
@@ -116,8 +127,12 @@ fn metrics(out: &Path) -> Vec<String> {
         .collect()
 }
 
-/// The run in `got` trained exactly what the run in `want` trained.
+/// The run in `got` trained exactly what the run in `want` trained (3 updates).
 fn assert_same_training(want: &Path, got: &Path) {
+    assert_same_training_for(want, got, 3);
+}
+
+fn assert_same_training_for(want: &Path, got: &Path, updates: usize) {
     for f in ["policy.safetensors", "train_state.safetensors"] {
         let a = std::fs::read(want.join(f)).expect("in-process file");
         let b = std::fs::read(got.join(f)).expect("distributed file");
@@ -127,7 +142,7 @@ fn assert_same_training(want: &Path, got: &Path) {
         );
     }
     let (a, b) = (metrics(want), metrics(got));
-    assert_eq!(a.len(), 4, "header and 3 updates: {a:?}");
+    assert_eq!(a.len(), updates + 1, "header and {updates} updates: {a:?}");
     assert_eq!(a, b, "metrics.csv (every column but timings) differs");
 }
 
@@ -228,10 +243,14 @@ fn a_worker_killed_mid_update_has_its_chunk_reassigned_and_training_is_unchanged
 #[test]
 fn a_worker_joining_mid_run_gets_work_and_training_is_unchanged() {
     let dir = fresh_dir("distributed", "join");
-    let want = in_process(&dir);
+    // 8 updates: the late worker must start, join and get work before the run ends.
+    let want = in_process_for(&dir, 8);
     let out = dir.join("dist");
     let ep = endpoint();
-    let mut l = learner(&dir, &out, &ep, 1, 60.0);
+    let mut c = trainer();
+    c.args(train_args_for(&out, 8))
+        .args(["--workers", "1", "--listen", &ep]);
+    let mut l = Proc::start(c, &dir, "learner");
     let mut first = worker(&dir, &ep, "first");
     wait_for_line(&out, &mut l, |s| s.contains("update 2: chunk"));
     let mut late = worker(&dir, &ep, "late");
@@ -252,7 +271,7 @@ fn a_worker_joining_mid_run_gets_work_and_training_is_unchanged() {
             .contains("to worker late"),
         "{text}"
     );
-    assert_same_training(&want, &out);
+    assert_same_training_for(&want, &out, 8);
 }
 
 #[test]
@@ -446,12 +465,14 @@ fn a_worker_cut_off_for_two_seconds_loses_its_chunk_and_rejoins() {
         }
     };
     let dir = fresh_dir("distributed", "cut");
-    let want = in_process(&dir);
+    // 12 updates (≈ 0.4 s each on a quiet machine): the run must go on well past the
+    // restore for m1 to work again.
+    let want = in_process_for(&dir, 12);
     let out = dir.join("dist");
     let port = wire::free_tcp_port();
     let trainer = bin("trainer", "trainer");
     let mut c = net.command(0, &trainer);
-    c.args(train_args(&out)).args([
+    c.args(train_args_for(&out, 12)).args([
         "--workers",
         "2",
         "--listen",
@@ -508,5 +529,5 @@ fn a_worker_cut_off_for_two_seconds_loses_its_chunk_and_rejoins() {
         after.contains("to worker m1") || after.contains("from worker m1"),
         "m1 did not work again after the link came back:\n{text}"
     );
-    assert_same_training(&want, &out);
+    assert_same_training_for(&want, &out, 12);
 }
