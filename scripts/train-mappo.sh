@@ -24,11 +24,21 @@
 # recipe's budget). The shipped seeds ran to 160 M before the shield existed and were
 # resumed from there with it (their READMEs say so).
 #
+# Recipe `corridor-bent`: stage c1 of `corridor` with two bent-corridor files added to the
+# mixture (configs/training/corridor-bent: 45° left then right with 10–30 drones, one 90°
+# right turn with 3–8; the shield on, no corridor guard, which supports straight corridors
+# only), 120 M steps: a policy that has seen bends, to fly the out-of-distribution suite's
+# bent corridor (a shape it has not seen).
+#
+# STARLING_TRAIN_ARGS (optional) is appended to every `trainer train`, e.g.
+# `--workers 2 --listen tcp/127.0.0.1:7460` to run the rollouts in `trainer worker`
+# processes (the same bits; README "Scaling out").
+#
 # Stages after the first are `--resume --new-stage`: weights, normalisers, optimiser,
 # counters and RNG streams carry on, and the learning-rate decay follows the new
 # `--steps`.
 #
-#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor]
+#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor | corridor-bent]
 #
 # OUT_DIR defaults to out/train-mappo, SEED to 0, the recipe to full. A step whose step
 # count the run has already reached is skipped, so an interrupted run is continued by
@@ -42,7 +52,8 @@ case "$recipe" in
   full) plan=(1:180000000 2:240000000 3:300000000 4:360000000 5:400000000 5:420000000 6:460000000 7:500000000) ;;
   fast) plan=(1:180000000 7:240000000) ;;
   corridor) plan=(c1:120000000 c2:180000000) ;;
-  *) echo "the recipe must be 'full', 'fast' or 'corridor', got '$recipe'" >&2; exit 2 ;;
+  corridor-bent) plan=(cb1:120000000) ;;
+  *) echo "the recipe must be 'full', 'fast', 'corridor' or 'corridor-bent', got '$recipe'" >&2; exit 2 ;;
 esac
 # STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.
 if [[ -n "${STARLING_TRAINER:-}" ]]; then
@@ -60,8 +71,15 @@ at_steps() { # agent steps the run in $out has reached (0 if none)
     echo 0
   fi
 }
-scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, or c1/c2 of `corridor`)
+scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `corridor`, cb1)
   local dir file=obstacles
+  if [[ "$1" == cb1 ]]; then
+    scenario_args c1
+    printf -- '--scenario\n%s\n--agents-range\n%s\n' \
+      configs/training/corridor-bent/bent-a-20.toml 10..30 \
+      configs/training/corridor-bent/bent-b-5.toml 3..8
+    return
+  fi
   case "$1" in
     1) dir=configs/scenarios ;;
     c1) dir=configs/scenarios file=corridor-true ;;
@@ -80,7 +98,7 @@ for step in "${plan[@]}"; do
   done_steps=$(at_steps)
   (( done_steps >= to )) && { echo "stage $stage to $to: already at $done_steps steps"; continue; }
   mapfile -t sc < <(scenario_args "$stage")
-  if [[ "$stage" == 1 || "$stage" == c1 ]]; then
+  if [[ "$stage" == 1 || "$stage" == c1 || "$stage" == cb1 ]]; then
     extra=(--seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr-decay --eval-episodes 0)
     (( done_steps > 0 )) && extra+=(--resume)
   else
@@ -90,5 +108,6 @@ for step in "${plan[@]}"; do
     if grep -q "$marker" "$out/train_state.json"; then extra=(--resume); else extra=(--resume --new-stage); fi
   fi
   echo "stage $stage: to $to agent steps"
-  "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${extra[@]}"
+  # shellcheck disable=SC2086 # STARLING_TRAIN_ARGS is a list of words.
+  "$trainer" train "${sc[@]}" --out "$out" --steps "$to" "${extra[@]}" ${STARLING_TRAIN_ARGS:-}
 done
