@@ -164,6 +164,56 @@ fn every_config_file_loads() {
                     f.display()
                 );
             }
+            "corridor-bent" => {
+                // The corridor-bent recipe's bent training files: obstacles-N with a
+                // polyline corridor, the outside band and corridor-true's shield, no guard
+                // (it supports straight corridors only), and nothing else changed, so they
+                // train with corridor-true-N (same observation length and v_max).
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let raw: toml::Table = toml::from_str(&std::fs::read_to_string(f).expect("read"))
+                    .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let base = raw["base"].as_str().expect("base");
+                let n = base
+                    .strip_prefix("../../scenarios/obstacles-")
+                    .and_then(|b| b.strip_suffix(".toml"))
+                    .unwrap_or_else(|| panic!("{}: base {base}", f.display()));
+                let b = configs_dir().join(format!("scenarios/obstacles-{n}.toml"));
+                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                let t = configs_dir().join(format!("scenarios/corridor-true-{n}.toml"));
+                let t = Scenario::load(&t).unwrap_or_else(|e| panic!("{}: {e}", t.display()));
+                assert!(
+                    !s.config.corridor.waypoints_enu_m.is_empty(),
+                    "{}: no bend",
+                    f.display()
+                );
+                assert!(
+                    s.config.corridor.guard_margin_m.is_none(),
+                    "{}",
+                    f.display()
+                );
+                assert_eq!(s.config.shield, t.config.shield, "{}", f.display());
+                assert_eq!(s.config.obstacles, t.config.obstacles, "{}", f.display());
+                let mut c = s.config.clone();
+                c.name = b.config.name.clone();
+                c.description = b.config.description.clone();
+                c.max_time_s = b.config.max_time_s;
+                c.goal = b.config.goal.clone();
+                c.corridor = b.config.corridor.clone();
+                c.obstacles = b.config.obstacles.clone();
+                c.shield = b.config.shield.clone();
+                assert_eq!(
+                    c,
+                    b.config,
+                    "{} changes more than its corridor",
+                    f.display()
+                );
+                assert_eq!(
+                    flock::obs::ObsLayout::of(&s).len(),
+                    flock::obs::ObsLayout::of(&t).len(),
+                    "{}",
+                    f.display()
+                );
+            }
             other => panic!(
                 "config {} in unknown folder {other}: add a loader to this test",
                 f.display()
