@@ -305,3 +305,26 @@ pub fn assert_replay_matches(recording: &Path, run: &serde_json::Value) {
         );
     }
 }
+
+/// A training run's `metrics.csv` without its timing columns (what must be the same
+/// bits on every machine and in every process layout), header included.
+pub fn metrics_without_timings(out: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let timing = [
+        "wall_s",
+        "env_s",
+        "infer_s",
+        "update_s",
+        "agent_steps_per_s",
+    ];
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|k| !timing.contains(&header[*k]))
+        .collect();
+    text.lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|k| f[*k]).collect::<Vec<_>>().join(",")
+        })
+        .collect()
+}

@@ -194,26 +194,17 @@ impl Net {
 
     /// Takes machine k's link down.
     pub fn cut(&self, k: usize) -> Result<(), String> {
-        ip(&[
-            "-n",
-            &self.hub(),
-            "link",
-            "set",
-            &format!("{}h{k}", self.tag),
-            "down",
-        ])
+        self.set_link(k, "down")
     }
 
     /// Brings machine k's link back up.
     pub fn restore(&self, k: usize) -> Result<(), String> {
-        ip(&[
-            "-n",
-            &self.hub(),
-            "link",
-            "set",
-            &format!("{}h{k}", self.tag),
-            "up",
-        ])
+        self.set_link(k, "up")
+    }
+
+    fn set_link(&self, k: usize, state: &str) -> Result<(), String> {
+        let dev = format!("{}h{k}", self.tag);
+        ip(&["-n", &self.hub(), "link", "set", &dev, state])
     }
 }
 

@@ -13,7 +13,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use starling_tests::netns::{Link, Net};
-use starling_tests::{bin, fresh_dir, root, run_bounded, Proc};
+use starling_tests::{bin, fresh_dir, metrics_without_timings, root, run_bounded, Proc};
 use zenoh::Wait;
 
 const LIMIT: Duration = Duration::from_secs(300);
@@ -105,28 +105,6 @@ fn worker(dir: &Path, ep: &str, id: &str) -> Proc {
     Proc::start(c, dir, id)
 }
 
-/// metrics.csv without its timing columns.
-fn metrics(out: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
-    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let timing = [
-        "wall_s",
-        "env_s",
-        "infer_s",
-        "update_s",
-        "agent_steps_per_s",
-    ];
-    let keep: Vec<usize> = (0..header.len())
-        .filter(|k| !timing.contains(&header[*k]))
-        .collect();
-    text.lines()
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|k| f[*k]).collect::<Vec<_>>().join(",")
-        })
-        .collect()
-}
-
 /// The run in `got` trained exactly what the run in `want` trained (3 updates).
 fn assert_same_training(want: &Path, got: &Path) {
     assert_same_training_for(want, got, 3);
@@ -141,7 +119,7 @@ fn assert_same_training_for(want: &Path, got: &Path, updates: usize) {
             "{f} differs between in-process and distributed training"
         );
     }
-    let (a, b) = (metrics(want), metrics(got));
+    let (a, b) = (metrics_without_timings(want), metrics_without_timings(got));
     assert_eq!(a.len(), updates + 1, "header and {updates} updates: {a:?}");
     assert_eq!(a, b, "metrics.csv (every column but timings) differs");
 }
@@ -397,6 +375,23 @@ fn a_worker_that_cannot_produce_the_policy_s_observations_is_refused() {
     );
 }
 
+/// Workers `m1` and `m2` on machines 1 and 2, each reaching the learner (machine 0,
+/// `port`) through a relay with [`Link::WAN`].
+fn relayed_workers(net: &mut Net, dir: &Path, port: u16) -> Vec<Proc> {
+    [1usize, 2]
+        .iter()
+        .map(|&k| {
+            let relay = net
+                .relay(k, 17000 + k as u16, 0, port, Link::WAN)
+                .expect("relay");
+            let mut c = net.command(k, &bin("trainer", "trainer"));
+            c.args(["worker", "--connect", &format!("tcp/{relay}")])
+                .args(["--id", &format!("m{k}")]);
+            Proc::start(c, dir, &format!("m{k}"))
+        })
+        .collect()
+}
+
 #[test]
 fn workers_on_other_machines_behind_delayed_links_train_the_same_bits() {
     // Three "machines" (network namespaces): the learner on 0, a worker on each of 1 and
@@ -422,21 +417,7 @@ fn workers_on_other_machines_behind_delayed_links_train_the_same_bits() {
         &format!("tcp/{}:{port}", net.addr(0)),
     ]);
     let mut l = Proc::start(c, &dir, "learner");
-    let mut workers = Vec::new();
-    for k in [1, 2] {
-        let relay = net
-            .relay(k, 17000 + k as u16, 0, port, Link::WAN)
-            .expect("relay");
-        let mut c = net.command(k, &trainer);
-        c.args([
-            "worker",
-            "--connect",
-            &format!("tcp/{relay}"),
-            "--id",
-            &format!("m{k}"),
-        ]);
-        workers.push(Proc::start(c, &dir, &format!("m{k}")));
-    }
+    let mut workers = relayed_workers(&mut net, &dir, port);
     l.wait_ok(LIMIT);
     for w in &mut workers {
         w.wait_ok(Duration::from_secs(30));
@@ -481,21 +462,7 @@ fn a_worker_cut_off_for_two_seconds_loses_its_chunk_and_rejoins() {
         "1",
     ]);
     let mut l = Proc::start(c, &dir, "learner");
-    let mut workers = Vec::new();
-    for k in [1, 2] {
-        let relay = net
-            .relay(k, 17000 + k as u16, 0, port, Link::WAN)
-            .expect("relay");
-        let mut c = net.command(k, &trainer);
-        c.args([
-            "worker",
-            "--connect",
-            &format!("tcp/{relay}"),
-            "--id",
-            &format!("m{k}"),
-        ]);
-        workers.push(Proc::start(c, &dir, &format!("m{k}")));
-    }
+    let mut workers = relayed_workers(&mut net, &dir, port);
     let line = wait_for_line(&out, &mut l, |s| {
         s.contains("update 2: chunk") && s.ends_with("to worker m1")
     });

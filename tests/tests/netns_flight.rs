@@ -47,6 +47,37 @@ fn sim_server(net: &Net, port: u16, swarm: &str, out: &Path, args: &[&str]) -> C
     c
 }
 
+/// The sim-server (with `args`) on machine 0 and agents 0–2 on machine 1, 3–5 on
+/// machine 2, each machine reaching it through its relay.
+fn start_split(
+    net: &mut Net,
+    dir: &Path,
+    swarm: &str,
+    out: &Path,
+    args: &[&str],
+) -> (Proc, Vec<Proc>) {
+    let port = wire::free_tcp_port();
+    let [r1, r2] = relays(net, port);
+    let sim = Proc::start(sim_server(net, port, swarm, out, args), dir, "sim-server");
+    let mut all = agents(net, dir, 1, &r1, &[0, 1, 2], swarm);
+    all.extend(agents(net, dir, 2, &r2, &[3, 4, 5], swarm));
+    (sim, all)
+}
+
+/// `trainer eval` with `common --json --out out`; its JSON.
+fn trainer_eval(common: &[&str], out: &Path) -> serde_json::Value {
+    let mut eval = Command::new(bin("trainer", "trainer"));
+    eval.current_dir(root())
+        .arg("eval")
+        .args(common)
+        .arg("--json")
+        .arg("--out")
+        .arg(out);
+    let o = run_bounded(eval, LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).expect("eval JSON")
+}
+
 fn json_line(p: &Proc) -> serde_json::Value {
     let s = p.stdout();
     serde_json::from_str(s.trim()).unwrap_or_else(|e| panic!("{}: bad JSON ({e}): {s}", p.name))
@@ -79,34 +110,17 @@ fn lockstep_across_delayed_links_matches_trainer_eval_bit_for_bit() {
         "--seed",
         "7",
     ];
-    let port = wire::free_tcp_port();
-    let [r1, r2] = relays(&mut net, port);
-    let swarm = "netns-parity";
-    let mut sim = Proc::start(
-        sim_server(
-            &net,
-            port,
-            swarm,
-            &sim_out,
-            &[&common[..], &["--lockstep", "--agent-timeout-s", "30"]].concat(),
-        ),
+    let (mut sim, _agents) = start_split(
+        &mut net,
         &dir,
-        "sim-server",
+        "netns-parity",
+        &sim_out,
+        &[&common[..], &["--lockstep", "--agent-timeout-s", "30"]].concat(),
     );
-    let mut all = agents(&net, &dir, 1, &r1, &[0, 1, 2], swarm);
-    all.extend(agents(&net, &dir, 2, &r2, &[3, 4, 5], swarm));
     sim.wait_ok(LIMIT);
     let s = json_line(&sim);
 
-    let mut eval = Command::new(bin("trainer", "trainer"));
-    eval.current_dir(root())
-        .arg("eval")
-        .args(common)
-        .arg("--json")
-        .arg("--out")
-        .arg(&eval_out);
-    let o = run_bounded(eval, LIMIT);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    trainer_eval(&common, &eval_out);
     for f in ["episodes.csv", "final_positions.csv", "events.csv"] {
         let a = std::fs::read_to_string(sim_out.join(f)).expect(f);
         let b = std::fs::read_to_string(eval_out.join(f)).expect(f);
@@ -155,38 +169,29 @@ fn a_machine_cut_off_for_two_seconds_falls_to_failsafe_and_rejoins() {
     let Some(mut net) = make_net() else { return };
     let dir = fresh_dir("netns-flight", "cut");
     let out = dir.join("sim");
-    let port = wire::free_tcp_port();
-    let [r1, r2] = relays(&mut net, port);
-    let swarm = "netns-cut";
-    let mut sim = Proc::start(
-        sim_server(
-            &net,
-            port,
-            swarm,
-            &out,
-            &[
-                "--scenario",
-                "configs/scenarios/open-5.toml",
-                "--agents",
-                "6",
-                "--controller",
-                "reynolds",
-                "--episodes",
-                "1",
-                "--seed",
-                "3",
-                "--lockstep",
-                "--agent-timeout-s",
-                "0.5",
-                "--max-speed",
-                "5",
-            ],
-        ),
+    let (mut sim, mut all) = start_split(
+        &mut net,
         &dir,
-        "sim-server",
+        "netns-cut",
+        &out,
+        &[
+            "--scenario",
+            "configs/scenarios/open-5.toml",
+            "--agents",
+            "6",
+            "--controller",
+            "reynolds",
+            "--episodes",
+            "1",
+            "--seed",
+            "3",
+            "--lockstep",
+            "--agent-timeout-s",
+            "0.5",
+            "--max-speed",
+            "5",
+        ],
     );
-    let mut all = agents(&net, &dir, 1, &r1, &[0, 1, 2], swarm);
-    all.extend(agents(&net, &dir, 2, &r2, &[3, 4, 5], swarm));
     // Let the swarm fly for a few seconds of wall time, then cut machine 1 for 2 s.
     let t = Instant::now();
     while t.elapsed() < Duration::from_secs(5) {
@@ -249,39 +254,20 @@ fn real_time_across_delayed_links_reaches_trainer_eval_s_success() {
         "--seed",
         "11",
     ];
-    let port = wire::free_tcp_port();
-    let [r1, r2] = relays(&mut net, port);
-    let swarm = "netns-realtime";
-    let mut sim = Proc::start(
-        sim_server(
-            &net,
-            port,
-            swarm,
-            &sim_out,
-            &[
-                &common[..],
-                &["--realtime", "--speed", "2", "--agent-timeout-s", "1"],
-            ]
-            .concat(),
-        ),
+    let (mut sim, _agents) = start_split(
+        &mut net,
         &dir,
-        "sim-server",
+        "netns-realtime",
+        &sim_out,
+        &[
+            &common[..],
+            &["--realtime", "--speed", "2", "--agent-timeout-s", "1"],
+        ]
+        .concat(),
     );
-    let mut all = agents(&net, &dir, 1, &r1, &[0, 1, 2], swarm);
-    all.extend(agents(&net, &dir, 2, &r2, &[3, 4, 5], swarm));
     sim.wait_ok(LIMIT);
     let s = json_line(&sim);
-    let mut eval = Command::new(bin("trainer", "trainer"));
-    eval.current_dir(root())
-        .arg("eval")
-        .args(common)
-        .arg("--json")
-        .arg("--out")
-        .arg(&eval_out);
-    let o = run_bounded(eval, LIMIT);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let e: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).expect("eval JSON");
+    let e = trainer_eval(&common, &eval_out);
     let (rt, ev) = (
         s["success_rate"].as_f64().expect("success_rate"),
         e["success_rate"].as_f64().expect("success_rate"),

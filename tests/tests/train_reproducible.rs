@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use starling_tests::{bin, fresh_dir, root, run_bounded};
+use starling_tests::{bin, fresh_dir, metrics_without_timings, root, run_bounded};
 
 const LIMIT: Duration = Duration::from_secs(300);
 
@@ -91,28 +91,6 @@ fn train(out: &Path, fake: Option<&Path>) {
     );
 }
 
-/// metrics.csv (header included) without the timing columns.
-fn metrics(out: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
-    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
-    let timing = [
-        "wall_s",
-        "env_s",
-        "infer_s",
-        "update_s",
-        "agent_steps_per_s",
-    ];
-    let keep: Vec<usize> = (0..header.len())
-        .filter(|k| !timing.contains(&header[*k]))
-        .collect();
-    text.lines()
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|k| f[*k]).collect::<Vec<_>>().join(",")
-        })
-        .collect()
-}
-
 #[test]
 fn training_bits_do_not_depend_on_the_cpu_cache_sizes() {
     if !can_unshare() {
@@ -135,7 +113,7 @@ fn training_bits_do_not_depend_on_the_cpu_cache_sizes() {
         train(out, *fake);
     }
     let reference = std::fs::read(runs[0].0.join("policy.safetensors")).expect("checkpoint");
-    let reference_metrics = metrics(&runs[0].0);
+    let reference_metrics = metrics_without_timings(&runs[0].0);
     assert_eq!(
         reference_metrics.len(),
         3,
@@ -143,7 +121,7 @@ fn training_bits_do_not_depend_on_the_cpu_cache_sizes() {
     );
     for (out, fake) in &runs[1..] {
         assert_eq!(
-            metrics(out),
+            metrics_without_timings(out),
             reference_metrics,
             "metrics.csv differs with the caches of {fake:?}"
         );
@@ -207,7 +185,7 @@ fn the_recipe_s_first_two_updates_match_the_reference() {
         "trainer train failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let got = metrics(&out);
+    let got = metrics_without_timings(&out);
     let reference =
         std::fs::read_to_string(root().join("tests/data/train-mappo-first-updates.csv"))
             .expect("tests/data/train-mappo-first-updates.csv");

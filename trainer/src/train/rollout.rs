@@ -261,6 +261,22 @@ struct Running<'a> {
 }
 
 impl Running<'_> {
+    /// The raw and the normalised observations (rows × D) of drones `drones`.
+    fn observe(&self, drones: &[usize]) -> (Vec<f32>, Vec<f32>) {
+        let d = self.policy.net.obs_dim();
+        let mut raws = vec![0.0f32; drones.len() * d];
+        let mut x = vec![0.0f32; drones.len() * d];
+        for ((&i, raw), norm) in drones
+            .iter()
+            .zip(raws.chunks_exact_mut(d))
+            .zip(x.chunks_exact_mut(d))
+        {
+            self.layout.write(&self.held.env.observations()[i], raw);
+            self.policy.obs_norm.normalize(raw, norm);
+        }
+        (raws, x)
+    }
+
     /// One decision of every flying drone (inference on this episode's drones alone,
     /// which gives the bits a batch of all episodes would: see [`policy::plain`]), then
     /// `repeat` control ticks, then the decisions' rewards, ends and bootstraps.
@@ -270,22 +286,10 @@ impl Running<'_> {
         }
         let t0 = Instant::now();
         let d = self.policy.net.obs_dim();
-        let mut raw = vec![0.0f32; d];
-        let mut norm = vec![0.0f32; d];
-        let mut who = Vec::new();
-        let mut x = Vec::new();
-        let mut raws = Vec::new();
-        for (i, st) in self.held.env.status().iter().enumerate() {
-            if *st != Status::Flying {
-                continue;
-            }
-            self.layout
-                .write(&self.held.env.observations()[i], &mut raw);
-            self.policy.obs_norm.normalize(&raw, &mut norm);
-            raws.extend_from_slice(&raw);
-            x.extend_from_slice(&norm);
-            who.push(i);
-        }
+        let who: Vec<usize> = (0..self.held.env.status().len())
+            .filter(|i| self.held.env.status()[*i] == Status::Flying)
+            .collect();
+        let (raws, x) = self.observe(&who);
         if who.is_empty() {
             return;
         }
@@ -336,13 +340,7 @@ impl Running<'_> {
         // Bootstrap values of the trajectories cut by the timeout (the critic pooled
         // over this episode's truncated drones).
         if !trunc.is_empty() {
-            let mut x = Vec::with_capacity(trunc.len() * d);
-            for &i in &trunc {
-                self.layout
-                    .write(&self.held.env.observations()[i], &mut raw);
-                self.policy.obs_norm.normalize(&raw, &mut norm);
-                x.extend_from_slice(&norm);
-            }
+            let (_, x) = self.observe(&trunc);
             let v = self.policy.net.values(&x, &vec![0; trunc.len()], 1);
             for (k, &i) in trunc.iter().enumerate() {
                 self.exp.bootstrap[i] =
