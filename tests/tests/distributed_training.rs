@@ -128,6 +128,15 @@ fn log(out: &Path) -> String {
     std::fs::read_to_string(out.join("workers.log")).unwrap_or_default()
 }
 
+/// The text of `line` between the first `after` and the next `until`.
+fn between(line: &str, after: &str, until: &str) -> String {
+    line.split(after)
+        .nth(1)
+        .and_then(|s| s.split(until).next())
+        .unwrap_or_else(|| panic!("no `{after}` in {line}"))
+        .to_string()
+}
+
 /// Waits until `workers.log` has a line matching `pred`; returns it.
 fn wait_for_line(out: &Path, learner: &mut Proc, pred: impl Fn(&str) -> bool) -> String {
     let t = Instant::now();
@@ -261,30 +270,56 @@ fn a_hung_worker_s_chunk_goes_elsewhere_after_the_timeout_and_its_late_result_is
     let mut l = learner(&dir, &out, &ep, 2, 3.0);
     let mut hung = worker(&dir, &ep, "hung");
     let mut other = worker(&dir, &ep, "other");
-    wait_for_line(&out, &mut l, |s| {
-        s.contains("update 1: chunk") && s.ends_with("to worker hung")
-    });
     let pid = hung.child.id().to_string();
-    let stop = Command::new("kill").args(["-STOP", &pid]).status();
-    assert!(stop.is_ok_and(|s| s.success()), "kill -STOP {pid}");
-    let line = wait_for_line(&out, &mut l, |s| {
-        s.contains("update 1: no result for chunk") && s.contains("from worker hung within 3.0 s")
+    let signal = |sig: &str| {
+        let s = Command::new("kill").args([sig, &pid]).status();
+        assert!(s.is_ok_and(|s| s.success()), "kill {sig} {pid}");
+    };
+    // Stop the worker once it holds the parameters and runs its chunk: stopped before,
+    // it would find the parameters gone when it goes on and fetch new work instead,
+    // with no late result to drop. If its chunk still came back before the stop took
+    // effect (a slow scheduler), try the next update.
+    let mut stopped = None;
+    for update in 1..=3 {
+        let line = wait_for_line(&out, &mut l, |s| {
+            s.contains(&format!("update {update}: chunk")) && s.ends_with("to worker hung")
+        });
+        let chunk = between(&line, "chunk ", " ");
+        let running = format!("update {update} chunk {chunk}: running");
+        let t = Instant::now();
+        while !hung.stderr().contains(&running) {
+            assert!(
+                t.elapsed() < LIMIT,
+                "worker hung never ran: {}",
+                hung.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        signal("-STOP");
+        std::thread::sleep(Duration::from_millis(50));
+        if log(&out).contains(&format!("update {update}: chunk {chunk} from worker hung")) {
+            signal("-CONT");
+            continue;
+        }
+        stopped = Some((update, chunk));
+        break;
+    }
+    let (update, chunk) = stopped.expect("worker hung was stopped mid-chunk in one of 3 updates");
+    wait_for_line(&out, &mut l, |s| {
+        s.contains(&format!(
+            "update {update}: no result for chunk {chunk} from worker hung within 3.0 s"
+        ))
     });
-    let chunk: String = line
-        .split("no result for chunk ")
-        .nth(1)
-        .and_then(|s| s.split(' ').next())
-        .expect("chunk number")
-        .to_string();
-    // Once the other worker has delivered that chunk, update 1 is complete: the hung
+    // Once the other worker has delivered that chunk, the update is complete: the hung
     // worker's result, sent when it goes on, is stale.
     wait_for_line(&out, &mut l, |s| {
-        s.contains(&format!("update 1: chunk {chunk} from worker other"))
+        s.contains(&format!("update {update}: chunk {chunk} from worker other"))
     });
-    let cont = Command::new("kill").args(["-CONT", &pid]).status();
-    assert!(cont.is_ok_and(|s| s.success()), "kill -CONT {pid}");
+    signal("-CONT");
     wait_for_line(&out, &mut l, |s| {
-        s.contains("dropped a result from worker hung: stale: update 1 with parameters 0")
+        s.contains(&format!(
+            "dropped a result from worker hung: stale: update {update} with parameters"
+        ))
     });
     l.wait_ok(LIMIT);
     other.wait_ok(Duration::from_secs(30));

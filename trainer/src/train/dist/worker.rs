@@ -226,6 +226,13 @@ pub fn run(a: &WorkerArgs) -> anyhow::Result<()> {
                 sample_seed: e.sample_seed,
             });
         }
+        eprintln!(
+            "worker {id}: update {} chunk {}: running {} episode(s) with parameters {}",
+            work.update,
+            work.chunk,
+            specs.len(),
+            work.version
+        );
         let t0 = Instant::now();
         let (exps, env_s, infer_s) =
             rollout::run_episodes(policy, &specs, &h, welcome.v_max_m_s, &pool)?;
