@@ -72,6 +72,13 @@ pub struct Observation {
     /// Horizontal unit vector along the segment after the nearest one (the nearest
     /// one's own on the last segment; ENU x, y); zeros when unknown.
     pub corridor_next_axis_xy: [f64; 2],
+    /// Horizontal unit vector along which `corridor_lateral_m` grows (the nearest
+    /// segment's left, or from the vertex towards the drone around the outside of a
+    /// bend: [`crate::world::CorridorFix::left_xy`]; ENU x, y); zeros when unknown.
+    pub corridor_left_xy: [f64; 2],
+    /// Along-track distance to the end of the nearest segment, the next bend (m;
+    /// negative past it, infinite on the last segment: [`crate::world::CorridorFix::to_bend_m`]).
+    pub corridor_to_bend_m: f64,
     /// Corridor segments after the nearest one (0 on the last segment, and always on
     /// a straight corridor).
     pub corridor_segments_left: usize,
@@ -268,6 +275,8 @@ impl Observation {
         self.corridor_vertical_m = f.vertical_m;
         self.corridor_axis_xy = [f.dir_xy.x, f.dir_xy.y];
         self.corridor_next_axis_xy = [f.next_dir_xy.x, f.next_dir_xy.y];
+        self.corridor_left_xy = [f.left_xy.x, f.left_xy.y];
+        self.corridor_to_bend_m = f.to_bend_m;
         self.corridor_segments_left = corridor.segments.len() - 1 - f.segment;
         let to_goal = goal - p;
         let gd = to_goal.norm();
@@ -386,6 +395,8 @@ mod tests {
             corridor_vertical_m: -1.0,
             corridor_axis_xy: [axis.x, axis.y],
             corridor_next_axis_xy: [next.x, next.y],
+            corridor_left_xy: [-axis.y, axis.x],
+            corridor_to_bend_m: 12.0,
             corridor_segments_left: 1,
             neighbours: vec![nb(
                 1,

@@ -167,9 +167,9 @@ pub struct CorridorConfig {
     /// velocity setpoint is limited so that a drone slows to a stop this far inside
     /// each wall (m, below both half-sizes) and is sent back in from outside. Absent
     /// (the default): off. It applies to every controller alike (baselines and
-    /// policies, in evaluation, training and the distributed agents). Straight
-    /// corridors only (rejected with `waypoints_enu_m`: along bends it held drones
-    /// back, and Vásárhelyi's drones stopped arriving on bent-5).
+    /// policies, in evaluation, training and the distributed agents), on straight
+    /// corridors and on bends (around the outside of a bend it bounds the distance to
+    /// the vertex).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guard_margin_m: Option<f64>,
     /// How fast the guard lets a drone approach its margin: the outward speed allowed
@@ -687,13 +687,6 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     ck.positive("corridor.half_width_m", c.corridor.half_width_m)?;
     ck.positive("corridor.half_height_m", c.corridor.half_height_m)?;
     if let Some(m) = c.corridor.guard_margin_m {
-        if !c.corridor.waypoints_enu_m.is_empty() {
-            return Err(ConfigError::invalid(
-                file,
-                "corridor.guard_margin_m",
-                "the corridor guard supports straight corridors only, not with corridor.waypoints_enu_m",
-            ));
-        }
         let most = c.corridor.half_width_m.min(c.corridor.half_height_m);
         if !(0.0..most).contains(&m) {
             return Err(ConfigError::invalid(

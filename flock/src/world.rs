@@ -168,6 +168,16 @@ pub struct CorridorFix {
     pub dir_xy: Vector2<f64>,
     /// Horizontal unit direction of the segment after it (its own on the last).
     pub next_dir_xy: Vector2<f64>,
+    /// Horizontal unit vector along which the lateral offset grows, i.e. the gradient
+    /// of `lateral_m` (times its sign, of the distance to the axis): the segment's
+    /// left where the point projects inside it; past an interior end, the direction
+    /// from the vertex to the point, signed like `lateral_m` (the segment's left at
+    /// the vertex itself). On a straight corridor it is always the segment's left.
+    pub left_xy: Vector2<f64>,
+    /// Along-track distance from the point's projection on the nearest segment's line
+    /// to that segment's end, the next bend (m; negative past it around the outside
+    /// of the bend; infinite on the last segment).
+    pub to_bend_m: f64,
 }
 
 /// The virtual corridor: a tube with a rectangular cross-section around a polyline
@@ -247,8 +257,8 @@ impl Corridor {
     /// vertex, signed by the side of the segment's line.
     pub fn locate(&self, p: &Vector3<f64>) -> CorridorFix {
         let last = self.segments.len() - 1;
-        // (distance², clamped, index, t, cross)
-        let mut best: Option<(f64, bool, usize, f64, f64)> = None;
+        // (distance², clamped, index, t clamped, cross, t)
+        let mut best: Option<(f64, bool, usize, f64, f64, f64)> = None;
         for (k, s) in self.segments.iter().enumerate() {
             let d = Vector2::new(p.x - s.a.x, p.y - s.a.y);
             let t = d.dot(&s.dir_xy);
@@ -270,20 +280,23 @@ impl Corridor {
                 Some((b2, bc, ..)) => d2 < b2 || (d2 == b2 && bc && !clamped),
             };
             if better {
-                best = Some((d2, clamped, k, tc, cross));
+                best = Some((d2, clamped, k, tc, cross, t));
             }
         }
-        let (d2, clamped, k, t, cross) = best.unwrap_or((0.0, false, 0, 0.0, 0.0));
+        let (d2, clamped, k, t, cross, t_line) = best.unwrap_or((0.0, false, 0, 0.0, 0.0, 0.0));
         let s = &self.segments[k];
-        let lateral_m = if clamped {
+        let (lateral_m, left_xy) = if clamped {
             let dist = d2.sqrt();
-            if cross < 0.0 {
-                -dist
+            let sign = if cross < 0.0 { -1.0 } else { 1.0 };
+            let d = Vector2::new(p.x - s.a.x, p.y - s.a.y) - s.dir_xy * t;
+            let left = if dist > 1e-9 {
+                d * (sign / dist)
             } else {
-                dist
-            }
+                s.left_xy()
+            };
+            (sign * dist, left)
         } else {
-            cross
+            (cross, s.left_xy())
         };
         let f = (t / s.length_m).clamp(0.0, 1.0);
         let z_axis = s.a.z + f * (s.b.z - s.a.z);
@@ -294,6 +307,12 @@ impl Corridor {
             vertical_m: p.z - z_axis,
             dir_xy: s.dir_xy,
             next_dir_xy: self.segments[(k + 1).min(last)].dir_xy,
+            left_xy,
+            to_bend_m: if k < last {
+                s.length_m - t_line
+            } else {
+                f64::INFINITY
+            },
         }
     }
 

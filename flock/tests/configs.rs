@@ -166,8 +166,8 @@ fn every_config_file_loads() {
             }
             "corridor-bent" => {
                 // The corridor-bent recipe's bent training files: obstacles-N with a
-                // polyline corridor, the outside band and corridor-true's shield, no guard
-                // (it supports straight corridors only), and nothing else changed, so they
+                // polyline corridor, the outside band and corridor-true's guard and shield,
+                // and nothing else changed, so they
                 // train with corridor-true-N (same observation length and v_max).
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let raw: toml::Table = toml::from_str(&std::fs::read_to_string(f).expect("read"))
@@ -186,8 +186,15 @@ fn every_config_file_loads() {
                     "{}: no bend",
                     f.display()
                 );
-                assert!(
-                    s.config.corridor.guard_margin_m.is_none(),
+                assert_eq!(
+                    (
+                        s.config.corridor.guard_margin_m,
+                        s.config.corridor.guard_gain_per_s
+                    ),
+                    (
+                        t.config.corridor.guard_margin_m,
+                        t.config.corridor.guard_gain_per_s
+                    ),
                     "{}",
                     f.display()
                 );

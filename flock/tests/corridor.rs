@@ -47,25 +47,52 @@ fn polyline_offsets_around_a_90_degree_bend_match_hand_values() {
     let c = World::generate(&bend(), 0).corridor;
     assert_eq!(c.segments.len(), 2);
     assert!(close(c.length_m, 80.0));
-    // (point, nearest segment, along, lateral, vertical), worked by hand:
+    // (point, nearest segment, along, lateral, vertical, left, to the bend), worked by
+    // hand; left is the unit vector along which the lateral offset grows, and the
+    // distance to the bend is along the segment's line to its end (none on the last):
     let cases = [
         // On segment 0: 3 m left of it (segment 1's line is 20 m away).
-        ([20.0, 3.0, 7.0], 0, 20.0, 3.0, 1.0),
+        ([20.0, 3.0, 7.0], 0, 20.0, 3.0, 1.0, [0.0, 1.0], 20.0),
         // Inside the bend: 5 m from segment 0, 2 m west (left) of segment 1, 5 m up
         // it, where its axis is at 6 + 4·5/40 = 6.5 m.
-        ([38.0, 5.0, 6.0], 1, 45.0, 2.0, -0.5),
+        (
+            [38.0, 5.0, 6.0],
+            1,
+            45.0,
+            2.0,
+            -0.5,
+            [-1.0, 0.0],
+            f64::INFINITY,
+        ),
         // Outside the bend, past both ends: the vertex (40, 0) is nearest to both
-        // (5 m, a tie kept by segment 0), right of both: lateral −5, along 40.
-        ([43.0, -4.0, 6.0], 0, 40.0, -5.0, 0.0),
+        // (5 m, a tie kept by segment 0), right of both: lateral −5, along 40; the
+        // offset grows towards the vertex, (3, −4)/5 · (−1).
+        ([43.0, -4.0, 6.0], 0, 40.0, -5.0, 0.0, [-0.6, 0.8], -3.0),
         // On segment 0's line past the vertex: 5 m from both, but segment 1 projects
         // it inside its extent: 5 m east = right of north.
-        ([45.0, 0.0, 6.0], 1, 40.0, -5.0, 0.0),
+        (
+            [45.0, 0.0, 6.0],
+            1,
+            40.0,
+            -5.0,
+            0.0,
+            [-1.0, 0.0],
+            f64::INFINITY,
+        ),
         // Before the start, the first segment extends backwards.
-        ([-5.0, 2.0, 6.0], 0, -5.0, 2.0, 0.0),
+        ([-5.0, 2.0, 6.0], 0, -5.0, 2.0, 0.0, [0.0, 1.0], 45.0),
         // Past the goal, the last extends forwards (altitude held at the goal's 10 m).
-        ([41.0, 60.0, 12.0], 1, 100.0, -1.0, 2.0),
+        (
+            [41.0, 60.0, 12.0],
+            1,
+            100.0,
+            -1.0,
+            2.0,
+            [-1.0, 0.0],
+            f64::INFINITY,
+        ),
     ];
-    for (p, seg, along, lat, ver) in cases {
+    for (p, seg, along, lat, ver, left, to_bend) in cases {
         let f = c.locate(&Vector3::from(p));
         assert_eq!(f.segment, seg, "{p:?}: {f:?}");
         assert!(
@@ -83,6 +110,12 @@ fn polyline_offsets_around_a_90_degree_bend_match_hand_values() {
         };
         assert_eq!([f.dir_xy.x, f.dir_xy.y], dir, "{p:?}");
         assert_eq!([f.next_dir_xy.x, f.next_dir_xy.y], next, "{p:?}");
+        assert!(
+            close(f.left_xy.x, left[0]) && close(f.left_xy.y, left[1]),
+            "{p:?}: left {:?}, want {left:?}",
+            f.left_xy
+        );
+        assert_eq!(f.to_bend_m, to_bend, "{p:?}");
     }
 }
 
@@ -148,12 +181,12 @@ fn bends_over_90_degrees_and_degenerate_segments_are_rejected_naming_the_key() {
     bend();
     load("bent-5");
     load("bent-20");
-    // The corridor guard: straight corridors only.
-    let e = err("[corridor]\nwaypoints_enu_m = [[40.0, 0.0, 6.0]]\nguard_margin_m = 1.0\n");
-    assert!(
-        e.contains("corridor.guard_margin_m") && e.contains("straight corridors only"),
-        "{e}"
-    );
+    // The corridor guard holds on bends too.
+    overlay(
+        "open-5",
+        "[goal]\nposition_enu_m = [40.0, 40.0, 10.0]\n[corridor]\nwaypoints_enu_m = [[40.0, 0.0, 6.0]]\nguard_margin_m = 1.0\n",
+    )
+    .expect("a guard on a bent corridor");
     let e = err("[corridor]\nguard_margin_m = 2.5\nhalf_height_m = 2.0\n");
     assert!(
         e.contains("corridor.guard_margin_m") && e.contains("[0, 2)"),
@@ -474,6 +507,27 @@ fn vasarhelyi_flies_a_bent_corridor() {
     let m = env.metrics();
     assert_eq!(m.success_rate, 1.0, "{m:?}");
     assert!(m.corridor_conformance > 0.95, "{m:?}");
+}
+
+/// With the corridor guard on bends (bent-5 plus `guard_margin_m = 1`), Vásárhelyi's
+/// drones never leave the corridor, and every one still arrives: the guard bounds
+/// the distance to the nearest segment, radially around the outside of the bend,
+/// and leaves the motion round it free.
+#[test]
+fn the_guard_holds_vasarhelyi_inside_a_bent_corridor_and_every_drone_arrives() {
+    let s = overlay("bent-5", "[corridor]\nguard_margin_m = 1.0\n").expect("bent-5 + guard");
+    for k in 0..3 {
+        let mut env = Env::new(&s, flock::rng::episode_seed(7, k));
+        let mut c = controllers::by_name("vasarhelyi", &s).expect("controller");
+        let mut a = vec![Action::default(); s.config.agents];
+        while !env.done() {
+            c.act(env.observations(), &mut a);
+            env.step(&a);
+        }
+        let m = env.metrics();
+        assert_eq!(m.success_rate, 1.0, "episode {k}: {m:?}");
+        assert_eq!(m.corridor_conformance, 1.0, "episode {k}: {m:?}");
+    }
 }
 
 /// Agents get the corridor from the mission message's scenario text

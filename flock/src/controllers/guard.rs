@@ -2,7 +2,8 @@
 //! keeps the drone inside the virtual corridor (`[corridor] guard_margin_m`).
 //!
 //! With margin m, gain k, half-width W and the drone's lateral offset s from the
-//! nearest segment (positive to its left, unit vector l), the setpoint's lateral
+//! nearest segment (positive to its left; l the unit vector along which s grows), the
+//! setpoint's lateral
 //! component v·l is limited to
 //!
 //! ```text
@@ -15,8 +16,16 @@
 //! setpoint already inside the bounds passes unchanged. The guard works from what
 //! the drone observes of itself (its own offsets, with the state-estimate noise of
 //! `[realism]`), so a real drone runs exactly the same filter. The norm is clipped to
-//! v_max afterwards, as for every setpoint. At the outer side of a bend the corridor
-//! is round while the guard pushes along the nearest segment's normal: still inward.
+//! v_max afterwards, as for every setpoint.
+//!
+//! On a corridor with bends, s is the signed distance to the nearest segment (see
+//! [`crate::world::Corridor::locate`]): where the drone projects inside its segment l
+//! is the segment's left; around the outside of a bend, where the corridor is a disc
+//! about the vertex, l points from the vertex to the drone, so the bound holds the
+//! drone inside the round join and leaves the motion along it (round the bend) free.
+//! The bound is on the gradient of the distance to the axis, which is continuous
+//! except where two segments are equally near (on the bisector inside a bend, where
+//! both bounds hold the drone inside the overlap of their tubes).
 
 use nalgebra::Vector3;
 
@@ -62,12 +71,28 @@ impl CorridorGuard {
             let room = half - self.margin_m;
             vel.clamp(-k * (room + offset), k * (room - offset))
         };
-        let [ax, ay] = o.corridor_axis_xy;
-        let l = Vector3::new(-ay, ax, 0.0);
-        let vl = v.dot(&l);
-        let mut out = v + l * (bound(vl, o.corridor_lateral_m, self.half_width_m) - vl);
+        let mut out = v;
+        if let Some(l) = lateral_gradient(o) {
+            let vl = v.dot(&l);
+            out += l * (bound(vl, o.corridor_lateral_m, self.half_width_m) - vl);
+        }
         out.z = bound(v.z, o.corridor_vertical_m, self.half_height_m);
         out
+    }
+}
+
+/// The unit vector along which the drone's lateral offset grows (ENU):
+/// [`Observation::corridor_left_xy`], else the left of its segment direction; `None`
+/// when the observation carries neither.
+fn lateral_gradient(o: &Observation) -> Option<Vector3<f64>> {
+    let [lx, ly] = o.corridor_left_xy;
+    let [ax, ay] = o.corridor_axis_xy;
+    if lx != 0.0 || ly != 0.0 {
+        Some(Vector3::new(lx, ly, 0.0))
+    } else if ax != 0.0 || ay != 0.0 {
+        Some(Vector3::new(-ay, ax, 0.0))
+    } else {
+        None
     }
 }
 
@@ -134,6 +159,32 @@ mod tests {
             guard().apply(&at(7.0, 0.0, [r, r]), Vector3::new(0.0, 2.0, 0.0)),
             Vector3::new(1.0, 1.0, 0.0),
         );
+    }
+
+    #[test]
+    fn around_the_outside_of_a_bend_the_bound_is_radial() {
+        // East, then north at the vertex; the drone 7.5 m from the vertex to the
+        // south-east (past segment 0's end), right of it: lateral −7.5, and the offset
+        // grows away from the vertex, l = −(1, −1)/√2. 0.5 m beyond the margin.
+        let r = std::f64::consts::FRAC_1_SQRT_2;
+        let mut o = at(-7.5, 0.0, [1.0, 0.0]);
+        o.corridor_left_xy = [-r, r];
+        // Radially outward at 2 m/s (v·l = −2): sent back at 0.5 m/s.
+        close(
+            guard().apply(&o, Vector3::new(2.0 * r, -2.0 * r, 0.0)),
+            Vector3::new(-0.5 * r, 0.5 * r, 0.0),
+        );
+        // Round the bend (tangential, v·l = 0, below the 0.5 inward required): pushed
+        // in by 0.5 m/s, the tangential 3 m/s kept.
+        close(
+            guard().apply(&o, Vector3::new(3.0 * r, 3.0 * r, 0.0)),
+            Vector3::new(3.0 * r - 0.5 * r, 3.0 * r + 0.5 * r, 0.0),
+        );
+        // Segment 0's normal alone would have let this out: (2, 0) has no northward
+        // part, but v·l = −√2 (outward from the vertex); it leaves at 0.5 inward.
+        let v = guard().apply(&o, Vector3::new(2.0, 0.0, 0.0));
+        let l = Vector3::new(-r, r, 0.0);
+        assert!((v.dot(&l) - 0.5).abs() < 1e-12, "{v:?}");
     }
 
     #[test]

@@ -192,7 +192,10 @@ pub(crate) fn corridor_push(m: &Mission, o: &Observation, margin: f64, k: f64) -
 
 /// Unit vector to the left of the corridor segment nearest to the drone (ENU): from
 /// the observation's segment direction, the mission's start → goal axis when the
-/// observation carries none.
+/// observation carries none. (Around the outside of a bend this is the segment's
+/// left, not the radial [`Observation::corridor_left_xy`] the guard bounds: the
+/// baselines steer round the bend with it; pulled radially they stalled at the
+/// outer corner of bent-5.)
 pub(crate) fn corridor_left(m: &Mission, o: &Observation) -> Vector3<f64> {
     let [ax, ay] = o.corridor_axis_xy;
     if ax == 0.0 && ay == 0.0 {
@@ -206,14 +209,20 @@ pub(crate) fn corridor_left(m: &Mission, o: &Observation) -> Vector3<f64> {
 /// the last segment of a corridor with bends, where it is the nearest segment's
 /// direction pulled back towards the axis (by half the lateral offset in units of the
 /// half-width: about 27° at the wall), so the swarm follows the bends instead of
-/// cutting them.
+/// cutting them. Within one half-width W of a bend it turns towards the next
+/// segment's direction, linearly in the distance left (the next direction alone at
+/// the bend and past it), so drones take the bend round instead of overshooting to
+/// the outer wall, where the guard would hold them against any obstacle there.
 pub(crate) fn guidance(m: &Mission, o: &Observation) -> Vector3<f64> {
     if !m.corridor || o.corridor_segments_left == 0 {
         return horizontal_unit(&o.goal_direction_enu);
     }
     let [ax, ay] = o.corridor_axis_xy;
+    let [nx, ny] = o.corridor_next_axis_xy;
+    let s = (1.0 - o.corridor_to_bend_m / m.half_width_m).clamp(0.0, 1.0);
+    let dir = Vector3::new(ax, ay, 0.0) * (1.0 - s) + Vector3::new(nx, ny, 0.0) * s;
     let back = corridor_left(m, o) * (-0.5 * o.corridor_lateral_m / m.half_width_m);
-    horizontal_unit(&(Vector3::new(ax, ay, 0.0) + back))
+    horizontal_unit(&(dir + back))
 }
 
 /// The obstacle points a drone perceives: the rays whose range is a local minimum
