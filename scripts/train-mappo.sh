@@ -26,8 +26,8 @@
 #
 # Recipe `corridor-bent`: stage c1 of `corridor` with two bent-corridor files added to the
 # mixture (configs/training/corridor-bent: 45° left then right with 10–30 drones, one 90°
-# right turn with 3–8; the shield on, no corridor guard, which supports straight corridors
-# only), 120 M steps: a policy that has seen bends, to fly the out-of-distribution suite's
+# right turn with 3–8; the corridor guard and the shield on, as in corridor-true), 120 M
+# steps: a policy that has seen bends, to fly the out-of-distribution suite's
 # bent corridor (a shape it has not seen).
 #
 # STARLING_TRAIN_ARGS (optional) is appended to every `trainer train`, e.g.
