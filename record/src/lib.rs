@@ -13,7 +13,7 @@
 //! | topic | schema | when |
 //! |---|---|---|
 //! | `/world` | `foxglove.SceneUpdate` | each episode's start: obstacles (cylinders, cubes, full height), corridor segments (translucent boxes), goal sphere, start points |
-//! | `/drones` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed), its velocity and its setpoint (arrows, 1 s long), its rays to what they hit and its heard neighbours (lines) |
+//! | `/drones` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed), its velocity and its setpoint (arrows, 1 s long), its rays that hit something within d_scan, to the hit (a ray that sees nothing is not drawn), and its heard neighbours (lines) |
 //! | `/tf` | `foxglove.FrameTransforms` | with `/drones`: `world` → `drone_i` |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
@@ -298,9 +298,6 @@ mod fox {
 
     /// `google.protobuf.Timestamp` / `Duration`: seconds 1, nanos 2.
     impl Pb for Time {
-        fn len(&self) -> usize {
-            pb::uint_len(1, self.sec) + pb::uint_len(2, self.nsec)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_uint(b, 1, self.sec);
             pb::put_uint(b, 2, self.nsec);
@@ -309,9 +306,6 @@ mod fox {
 
     /// `foxglove.Vector3` and `foxglove.Point3`.
     impl Pb for V3 {
-        fn len(&self) -> usize {
-            pb::f64_len(1, self.x) + pb::f64_len(2, self.y) + pb::f64_len(3, self.z)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_f64(b, 1, self.x);
             pb::put_f64(b, 2, self.y);
@@ -320,12 +314,6 @@ mod fox {
     }
 
     impl Pb for Q {
-        fn len(&self) -> usize {
-            pb::f64_len(1, self.x)
-                + pb::f64_len(2, self.y)
-                + pb::f64_len(3, self.z)
-                + pb::f64_len(4, self.w)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_f64(b, 1, self.x);
             pb::put_f64(b, 2, self.y);
@@ -335,9 +323,6 @@ mod fox {
     }
 
     impl Pb for Pose {
-        fn len(&self) -> usize {
-            pb::msg_len(1, &self.position) + pb::msg_len(2, &self.orientation)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.position);
             pb::put_msg(b, 2, &self.orientation);
@@ -345,12 +330,6 @@ mod fox {
     }
 
     impl Pb for Color {
-        fn len(&self) -> usize {
-            pb::f64_len(1, self.r)
-                + pb::f64_len(2, self.g)
-                + pb::f64_len(3, self.b)
-                + pb::f64_len(4, self.a)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_f64(b, 1, self.r);
             pb::put_f64(b, 2, self.g);
@@ -360,9 +339,6 @@ mod fox {
     }
 
     impl Pb for Sphere {
-        fn len(&self) -> usize {
-            pb::msg_len(1, &self.pose) + pb::msg_len(2, &self.size) + pb::msg_len(3, &self.color)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.pose);
             pb::put_msg(b, 2, &self.size);
@@ -371,14 +347,6 @@ mod fox {
     }
 
     impl Pb for Arrow {
-        fn len(&self) -> usize {
-            pb::msg_len(1, &self.pose)
-                + pb::f64_len(2, self.shaft_length)
-                + pb::f64_len(3, self.shaft_diameter)
-                + pb::f64_len(4, self.head_length)
-                + pb::f64_len(5, self.head_diameter)
-                + pb::msg_len(6, &self.color)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.pose);
             pb::put_f64(b, 2, self.shaft_length);
@@ -391,14 +359,6 @@ mod fox {
 
     /// `foxglove.LinePrimitive` (no per-point colours, no indices).
     impl Pb for Line {
-        fn len(&self) -> usize {
-            pb::uint_len(1, u64::from(self.kind))
-                + pb::msg_len(2, &self.pose)
-                + pb::f64_len(3, self.thickness)
-                + pb::uint_len(4, u64::from(self.scale_invariant))
-                + pb::msgs_len(5, &self.points)
-                + pb::msg_len(6, &self.color)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_uint(b, 1, u64::from(self.kind));
             pb::put_msg(b, 2, &self.pose);
@@ -410,9 +370,6 @@ mod fox {
     }
 
     impl Pb for KeyValue {
-        fn len(&self) -> usize {
-            pb::str_len(1, self.key) + pb::str_len(2, &self.value)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_str(b, 1, self.key);
             pb::put_str(b, 2, &self.value);
@@ -421,17 +378,6 @@ mod fox {
 
     /// `foxglove.SceneEntity`.
     impl Pb for Entity {
-        fn len(&self) -> usize {
-            pb::msg_len(1, &self.timestamp)
-                + pb::str_len(2, self.frame_id)
-                + pb::str_len(3, &self.id)
-                + pb::msg_len(4, &self.lifetime)
-                + pb::uint_len(5, u64::from(self.frame_locked))
-                + pb::msgs_len(6, &self.metadata)
-                + pb::msgs_len(7, &self.arrows)
-                + pb::msgs_len(9, &self.spheres)
-                + pb::msgs_len(11, &self.lines)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.timestamp);
             pb::put_str(b, 2, self.frame_id);
@@ -447,22 +393,12 @@ mod fox {
 
     /// `foxglove.SceneUpdate` (entities only).
     impl Pb for SceneUpdate {
-        fn len(&self) -> usize {
-            pb::msgs_len(2, &self.entities)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msgs(b, 2, &self.entities);
         }
     }
 
     impl Pb for FrameTransform {
-        fn len(&self) -> usize {
-            pb::msg_len(1, &self.timestamp)
-                + pb::str_len(2, self.parent_frame_id)
-                + pb::str_len(3, &self.child_frame_id)
-                + pb::msg_len(4, &self.translation)
-                + pb::msg_len(5, &self.rotation)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.timestamp);
             pb::put_str(b, 2, self.parent_frame_id);
@@ -473,9 +409,6 @@ mod fox {
     }
 
     impl Pb for FrameTransforms {
-        fn len(&self) -> usize {
-            pb::msgs_len(1, &self.transforms)
-        }
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msgs(b, 1, &self.transforms);
         }
@@ -561,6 +494,8 @@ pub struct EpisodeRec {
     live: Option<live::Live>,
     /// Whether the messages are kept for the file (`false`: live only).
     drop_after_live: bool,
+    /// Bytes of the last `/tf` and `/drones` messages (the next one's buffer).
+    sizes: (usize, usize),
 }
 
 fn stamp(ns: u64) -> Value {
@@ -1042,8 +977,11 @@ impl EpisodeRec {
     fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
         use pb::Pb;
         let (tf, scene) = drone_scene(env, setpoints, t);
-        self.emit(Topic::Tf, t, tf.encode());
-        self.emit(Topic::Drones, t, scene.encode());
+        let tf = tf.encode_with_capacity(self.sizes.0);
+        let scene = scene.encode_with_capacity(self.sizes.1);
+        self.sizes = (tf.len(), scene.len());
+        self.emit(Topic::Tf, t, tf);
+        self.emit(Topic::Drones, t, scene);
         self.events(env, t);
     }
 
@@ -1139,10 +1077,14 @@ fn drone_scene(
         let mut lines = Vec::new();
         let o = &env.observations()[i];
         let flying = *st == Status::Flying;
-        if flying && !o.rays_m.is_empty() {
-            let mut pts = Vec::with_capacity(2 * o.rays_m.len());
+        let hits = o.rays_m.iter().filter(|d| **d < se.d_scan_m).count();
+        if flying && hits > 0 {
+            let mut pts = Vec::with_capacity(2 * hits);
             let (sy, cy) = o.yaw_rad.sin_cos();
             for (d, (co, so)) in o.rays_m.iter().zip(&offsets) {
+                if *d >= se.d_scan_m {
+                    continue; // nothing within d_scan on this ray
+                }
                 pts.push(V3::ZERO);
                 pts.push(V3 {
                     x: (cy * co - sy * so) * d,
@@ -1207,9 +1149,50 @@ pub struct Recorder {
     path: PathBuf,
 }
 
+/// How a recording's chunks are compressed (`--record-compression`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ChunkCompression {
+    /// lz4 frames (the default).
+    #[default]
+    Lz4,
+    /// Uncompressed chunks (as rosbag2 writes MCAP by default): twice the file, for
+    /// about a third less of the recording's CPU time (lz4 and its frame checksum are
+    /// the largest part of it).
+    None,
+}
+
+impl std::str::FromStr for ChunkCompression {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Self::None),
+            "lz4" => Ok(Self::Lz4),
+            other => Err(format!(
+                "`{other}`: the chunk compression is `none` or `lz4`"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for ChunkCompression {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::None => "none",
+            Self::Lz4 => "lz4",
+        })
+    }
+}
+
 impl Recorder {
-    /// Starts `path` (written as `path.partial` until finished) for a run of `scenario`.
-    pub fn create(path: &Path, scenario: &Scenario, meta: &RunMeta) -> anyhow::Result<Self> {
+    /// Starts `path` (written as `path.partial` until finished) for a run of `scenario`,
+    /// its chunks compressed as `compression` says.
+    pub fn create(
+        path: &Path,
+        scenario: &Scenario,
+        meta: &RunMeta,
+        compression: ChunkCompression,
+    ) -> anyhow::Result<Self> {
         let mut partial = path.as_os_str().to_owned();
         partial.push(".partial");
         let partial = PathBuf::from(partial);
@@ -1220,7 +1203,10 @@ impl Recorder {
         let f = File::create(&partial)
             .with_context(|| format!("--record: creating {}", partial.display()))?;
         let mut w = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Lz4))
+            .compression(match compression {
+                ChunkCompression::None => None,
+                ChunkCompression::Lz4 => Some(mcap::Compression::Lz4),
+            })
             .profile("")
             .library(concat!("starling-record ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(f))
@@ -1833,7 +1819,7 @@ mod tests {
             last,
         };
         let file = dir.join("p.mcap");
-        let mut r = Recorder::create(&file, &sc, &meta).expect("create");
+        let mut r = Recorder::create(&file, &sc, &meta, ChunkCompression::Lz4).expect("create");
         let (tx, rx) = std::sync::mpsc::channel();
         for p in [
             part(1, 10, false),
@@ -1853,7 +1839,8 @@ mod tests {
             .map(|m| m.expect("message").log_time)
             .collect();
         assert_eq!(times, [1, 2, 10, 11, 20]);
-        let mut r = Recorder::create(&dir.join("q.mcap"), &sc, &meta).expect("create");
+        let mut r = Recorder::create(&dir.join("q.mcap"), &sc, &meta, ChunkCompression::None)
+            .expect("create");
         let (tx, rx) = std::sync::mpsc::channel();
         tx.send(part(1, 10, true)).expect("send");
         tx.send(part(0, 1, false)).expect("send");

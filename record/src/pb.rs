@@ -303,30 +303,22 @@ fn put_key(b: &mut Vec<u8>, field: u32, wire: u32) {
     put_varint(b, u64::from(field << 3 | wire));
 }
 
-#[inline]
-fn key_len(field: u32) -> usize {
-    varint_len(u64::from(field << 3))
-}
-
-/// A message written by hand: the length of its fields' encoding, and the encoding.
+/// A message written by hand, straight into the buffer: each nested message's length is
+/// written after it (see [`put_msg`]), so nothing is measured twice.
 pub(crate) trait Pb {
-    fn len(&self) -> usize;
     fn put(&self, b: &mut Vec<u8>);
 
-    /// The message on its own (a channel's payload).
-    fn encode(&self) -> Vec<u8> {
-        let mut b = Vec::with_capacity(self.len());
+    /// The message on its own (a channel's payload), in a buffer of `capacity` bytes to
+    /// start with (the size of the last one of its kind: no regrowth).
+    fn encode_with_capacity(&self, capacity: usize) -> Vec<u8> {
+        let mut b = Vec::with_capacity(capacity);
         self.put(&mut b);
         b
     }
-}
 
-#[inline]
-pub(crate) fn f64_len(field: u32, x: f64) -> usize {
-    if x.to_bits() == 0 {
-        0
-    } else {
-        key_len(field) + 8
+    /// The message on its own.
+    fn encode(&self) -> Vec<u8> {
+        self.encode_with_capacity(256)
     }
 }
 
@@ -335,15 +327,6 @@ pub(crate) fn put_f64(b: &mut Vec<u8>, field: u32, x: f64) {
     if x.to_bits() != 0 {
         put_key(b, field, 1);
         b.extend_from_slice(&x.to_le_bytes());
-    }
-}
-
-#[inline]
-pub(crate) fn uint_len(field: u32, x: u64) -> usize {
-    if x == 0 {
-        0
-    } else {
-        key_len(field) + varint_len(x)
     }
 }
 
@@ -357,15 +340,6 @@ pub(crate) fn put_uint(b: &mut Vec<u8>, field: u32, x: u64) {
 }
 
 #[inline]
-pub(crate) fn str_len(field: u32, s: &str) -> usize {
-    if s.is_empty() {
-        0
-    } else {
-        key_len(field) + varint_len(s.len() as u64) + s.len()
-    }
-}
-
-#[inline]
 pub(crate) fn put_str(b: &mut Vec<u8>, field: u32, s: &str) {
     if !s.is_empty() {
         put_key(b, field, 2);
@@ -374,25 +348,36 @@ pub(crate) fn put_str(b: &mut Vec<u8>, field: u32, s: &str) {
     }
 }
 
-/// A message field (always written: a present message, even if empty).
-#[inline]
-pub(crate) fn msg_len<M: Pb + ?Sized>(field: u32, m: &M) -> usize {
-    let n = m.len();
-    key_len(field) + varint_len(n as u64) + n
-}
-
+/// A message field (always written: a present message, even if empty). The message is
+/// written after a one-byte length, which is patched when it is done; a message of 128
+/// bytes or more moves up by the length's extra bytes (a copy of what was just written,
+/// not a second walk of the message).
 #[inline]
 pub(crate) fn put_msg<M: Pb + ?Sized>(b: &mut Vec<u8>, field: u32, m: &M) {
     put_key(b, field, 2);
-    put_varint(b, m.len() as u64);
+    let at = b.len();
+    b.push(0);
     m.put(b);
+    let n = b.len() - at - 1;
+    if n < 0x80 {
+        b[at] = n as u8;
+        return;
+    }
+    let width = varint_len(n as u64);
+    b.resize(b.len() + width - 1, 0);
+    b.copy_within(at + 1..at + 1 + n, at + width);
+    let mut x = n as u64;
+    for k in 0..width {
+        b[at + k] = if k + 1 < width {
+            x as u8 | 0x80
+        } else {
+            x as u8
+        };
+        x >>= 7;
+    }
 }
 
 /// Repeated message fields.
-pub(crate) fn msgs_len<M: Pb>(field: u32, ms: &[M]) -> usize {
-    ms.iter().map(|m| msg_len(field, m)).sum()
-}
-
 pub(crate) fn put_msgs<M: Pb>(b: &mut Vec<u8>, field: u32, ms: &[M]) {
     for m in ms {
         put_msg(b, field, m);

@@ -150,6 +150,10 @@ pub struct Args {
     /// episode's start and end); the exact inputs are recorded every tick.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: u64,
+    /// With `--record`: the chunks' compression, `lz4` or `none` (twice the file, for
+    /// about a third less of the recording's CPU time).
+    #[arg(long, default_value_t = record::ChunkCompression::Lz4)]
+    pub record_compression: record::ChunkCompression,
     /// An agent silent this long (s) hands its drone to the failsafe.
     #[arg(long, default_value_t = 1.0)]
     pub agent_timeout_s: f64,

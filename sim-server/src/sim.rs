@@ -501,6 +501,7 @@ impl Recording {
                     controller: args.controller.clone().unwrap_or_else(|| "external".into()),
                     seed: args.seed,
                 },
+                args.record_compression,
             )?),
             None => None,
         };

@@ -2,7 +2,8 @@
 
 Prints one JSON object: the `starling` metadata, every channel (topic, schema name,
 schema encoding, message encoding, message count from the messages read and from the
-summary's statistics), what the per-tick inputs held (`actions` or `states`, and how
+summary's statistics), the chunks' compressions (from the summary's chunk indexes; ""
+for none), what the per-tick inputs held (`actions` or `states`, and how
 many per tick), and per episode the drones' positions at its last recorded tick from
 the `/tf` transforms (protobuf, decoded through the file's own FileDescriptorSet).
 """
@@ -43,8 +44,11 @@ def main(path):
                     t.child_frame_id: [t.translation.x, t.translation.y, t.translation.z]
                     for t in m.transforms
                 }
+        summary = reader.get_summary()
+        compressions = sorted({c.compression for c in summary.chunk_indexes})
         print(json.dumps({
             "metadata": meta,
+            "compressions": compressions,
             "channels": channels,
             "inputs": inputs,
             "final_tf": {str(k): v for k, v in last_tf.items()},

@@ -261,7 +261,9 @@ fn real_time_across_delayed_links_reaches_trainer_eval_s_success() {
         &sim_out,
         &[
             &common[..],
-            &["--realtime", "--speed", "2", "--agent-timeout-s", "1"],
+            // An agent silent for 3 s is down; 1 s was within what a loaded 2-core
+            // machine stalls a process (CI saw 3 failsafes, every drone arriving).
+            &["--realtime", "--speed", "2", "--agent-timeout-s", "3"],
         ]
         .concat(),
     );

@@ -25,9 +25,14 @@ fn trainer(args: &[&str]) -> (bool, String, String) {
 /// `trainer eval --record` of 2 episodes of obstacles-5 (Vásárhelyi, seed 3), with its
 /// outputs; returns (recording, output dir, the eval JSON).
 fn recorded_eval(dir: &Path) -> (PathBuf, PathBuf, serde_json::Value) {
+    recorded_eval_with(dir, &[])
+}
+
+/// [`recorded_eval`] with `extra` arguments.
+fn recorded_eval_with(dir: &Path, extra: &[&str]) -> (PathBuf, PathBuf, serde_json::Value) {
     let file = dir.join("run.mcap");
     let out = dir.join("eval");
-    let (ok, stdout, stderr) = trainer(&[
+    let mut args = vec![
         "eval",
         "--scenario",
         "configs/scenarios/obstacles-5.toml",
@@ -42,7 +47,9 @@ fn recorded_eval(dir: &Path) -> (PathBuf, PathBuf, serde_json::Value) {
         file.to_str().expect("utf8 path"),
         "--out",
         out.to_str().expect("utf8 path"),
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let (ok, stdout, stderr) = trainer(&args);
     assert!(ok, "eval --record failed: {stderr}");
     let json = serde_json::from_str(stdout.trim()).expect("eval JSON");
     (file, out, json)
@@ -50,8 +57,21 @@ fn recorded_eval(dir: &Path) -> (PathBuf, PathBuf, serde_json::Value) {
 
 #[test]
 fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
-    let dir = fresh_dir("recording", "reader");
-    let (file, out, _) = recorded_eval(&dir);
+    // lz4 chunks (the default), then uncompressed ones.
+    for (name, extra, compression) in [
+        ("reader", &[][..], "lz4"),
+        ("reader-none", &["--record-compression", "none"][..], ""),
+    ] {
+        let dir = fresh_dir("recording", name);
+        let (file, out, _) = recorded_eval_with(&dir, extra);
+        read_back(&dir, &file, &out, compression);
+    }
+}
+
+/// The independent reader's view of `file` (a `trainer eval --record` of
+/// [`recorded_eval`] with its outputs in `out`): channels, counts, chunks compressed as
+/// `compression` says (MCAP's name: "" for none) and the final poses.
+fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
     assert!(file.is_file());
     assert!(
         !dir.join("run.mcap.partial").exists(),
@@ -60,7 +80,7 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
     let py = python(&["mcap", "mcap_protobuf", "cbor2"]);
     let o = Command::new(py)
         .arg(root().join("tests/python/read_mcap.py"))
-        .arg(&file)
+        .arg(file)
         .output()
         .expect("run python");
     assert!(
@@ -69,6 +89,11 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
         String::from_utf8_lossy(&o.stderr)
     );
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).expect("reader JSON");
+    assert_eq!(
+        r["compressions"],
+        serde_json::json!([compression]),
+        "chunks"
+    );
     let ch = &r["channels"];
     for (topic, schema) in [
         ("/world", "foxglove.SceneUpdate"),

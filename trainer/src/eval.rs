@@ -153,6 +153,7 @@ pub fn evaluate_recorded(
     seed: u64,
     path: &Path,
     every: u64,
+    compression: record::ChunkCompression,
 ) -> anyhow::Result<(Vec<EpisodeResult>, Summary)> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
@@ -166,6 +167,7 @@ pub fn evaluate_recorded(
             controller: controller.to_string(),
             seed,
         },
+        compression,
     )?;
     let workers = rayon::current_num_threads().clamp(1, episodes);
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -264,6 +266,7 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
             a.seed,
             path,
             a.record_every,
+            a.record_compression,
         )?,
         None => evaluate(
             &scenario,
