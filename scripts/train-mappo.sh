@@ -26,8 +26,8 @@
 #
 # Recipe `corridor-bent`: stage c1 of `corridor` with two bent-corridor files added to the
 # mixture (configs/training/corridor-bent: 45° left then right with 10–30 drones, one 90°
-# right turn with 3–8; the corridor guard and the shield on, as in corridor-true), 120 M
-# steps: a policy that has seen bends, to fly the out-of-distribution suite's
+# right turn with 3–8; the corridor guard and the shield on, as in corridor-true), with
+# observation layout 4 (flock::obs: the distance to the next bend), 120 M steps: a policy that has seen bends, to fly the out-of-distribution suite's
 # bent corridor (a shape it has not seen).
 #
 # STARLING_TRAIN_ARGS (optional) is appended to every `trainer train`, e.g.
@@ -100,6 +100,9 @@ for step in "${plan[@]}"; do
   mapfile -t sc < <(scenario_args "$stage")
   if [[ "$stage" == 1 || "$stage" == c1 || "$stage" == cb1 ]]; then
     extra=(--seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr-decay --eval-episodes 0)
+    # Bends: observation layout 4 (the distance to the next bend, the offset along the
+    # direction it grows in), so the policy can time its turn.
+    [[ "$stage" == cb1 && done_steps -eq 0 ]] && extra+=(--obs-layout 4)
     (( done_steps > 0 )) && extra+=(--resume)
   else
     # A stage already under way (its files recorded in the train state) resumes as is.

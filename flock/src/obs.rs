@@ -19,6 +19,13 @@
 //! | rays | R | hit distance / d_scan (1 = nothing within range), ray k at heading − θ/2 + (k + ½)·θ/R |
 //! | goal | 4 | unit direction to the goal in H (3), min(distance, clip) / clip (1) |
 //!
+//! Version 4 (opt-in: `trainer train --obs-layout 4`) has a self slice of 13: the
+//! lateral offset vector points along the direction the offset grows in (radial from
+//! the vertex around the outside of a bend, [`Observation::corridor_left_xy`], rather
+//! than the segment's normal), and after the next segment's direction comes the
+//! distance to the bend, clamp(distance to the nearest segment's end / (4 ·
+//! half-width), −1, 1) (1 on the last segment), so a policy can time a turn.
+//!
 //! Empty neighbour slots are all zeros. The layout version is recorded in every
 //! checkpoint; a change of any slice bumps it. Version 1 was world-frame ENU, 9 +
 //! 7·K + R + 4 entries. Version 2 is version 3 without the next segment's direction
@@ -29,12 +36,12 @@
 
 use nalgebra::Vector3;
 
-/// Version of the flat observation layout.
+/// Version of the flat observation layout a fresh training run writes by default.
 pub const OBS_LAYOUT_VERSION: u32 = 3;
 
 /// Every layout version [`ObsLayout::write`] can produce (checkpoints trained with one
 /// of them load).
-pub const SUPPORTED_LAYOUT_VERSIONS: [u32; 2] = [2, 3];
+pub const SUPPORTED_LAYOUT_VERSIONS: [u32; 3] = [2, 3, 4];
 
 /// One observed neighbour (as received, possibly delayed).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -120,6 +127,10 @@ impl ObsLayout {
     pub const SELF: usize = 12;
     /// Self-state entries of layout version 2.
     pub const SELF_V2: usize = 10;
+    /// Self-state entries of layout version 4.
+    pub const SELF_V4: usize = 13;
+    /// Layout version 4's scale of the distance to the bend, in half-widths.
+    pub const BEND_CLIP_HALF_WIDTHS: f64 = 4.0;
     /// Entries per neighbour slot.
     pub const NEIGHBOUR: usize = 8;
     /// Goal entries.
@@ -151,10 +162,10 @@ impl ObsLayout {
 
     /// Self-state entries of this layout's version.
     pub fn self_len(&self) -> usize {
-        if self.version == 2 {
-            Self::SELF_V2
-        } else {
-            Self::SELF
+        match self.version {
+            2 => Self::SELF_V2,
+            4 => Self::SELF_V4,
+            _ => Self::SELF,
         }
     }
 
@@ -188,9 +199,14 @@ impl ObsLayout {
         put(o.roll_pitch_rad[0]);
         put(o.roll_pitch_rad[1]);
         let [ax, ay] = o.corridor_axis_xy;
-        // The lateral offset as a vector: `lateral` metres along the axis' left normal.
+        // The lateral offset as a vector: `lateral` metres along the axis' left normal
+        // (version 4: along the direction the offset grows in, where it is known).
         let lat = o.corridor_lateral_m / self.half_width_m;
-        let (lf, ll) = h(-ay * lat, ax * lat);
+        let [gx, gy] = match o.corridor_left_xy {
+            g if self.version == 4 && (g[0] != 0.0 || g[1] != 0.0) => g,
+            _ => [-ay, ax],
+        };
+        let (lf, ll) = h(gx * lat, gy * lat);
         put(lf);
         put(ll);
         put(o.corridor_vertical_m / self.half_height_m);
@@ -202,6 +218,14 @@ impl ObsLayout {
             let (nf, nl) = h(nx, ny);
             put(nf);
             put(nl);
+        }
+        if self.version == 4 {
+            let clip = Self::BEND_CLIP_HALF_WIDTHS * self.half_width_m;
+            put(if o.corridor_segments_left == 0 {
+                1.0
+            } else {
+                (o.corridor_to_bend_m / clip).clamp(-1.0, 1.0)
+            });
         }
         for slot in 0..self.max_neighbours {
             if let Some(n) = o.neighbours.get(slot) {
@@ -476,10 +500,58 @@ mod tests {
         );
     }
 
+    /// Version 4: the offset vector along the direction the offset grows in, and the
+    /// distance to the bend after the next segment's direction (self slice of 13).
+    #[test]
+    fn v4_offsets_along_the_gradient_and_adds_the_distance_to_the_bend() {
+        // Yaw 90° (nose north: north forward, west left); corridor east, next north.
+        // Around the outside of the bend the offset (2 m, / half-width 4 = 0.5) grows
+        // along (0.6, 0.8): (0.3, 0.4) in the world → forward 0.4, left −0.3. The bend
+        // is 8 m ahead: 8 / (4 · 4) = 0.5.
+        let mut o = obs(0.0);
+        o.yaw_rad = std::f64::consts::FRAC_PI_2;
+        o.corridor_axis_xy = [1.0, 0.0];
+        o.corridor_next_axis_xy = [0.0, 1.0];
+        o.corridor_left_xy = [0.6, 0.8];
+        o.corridor_to_bend_m = 8.0;
+        let l = layout().with_version(4).expect("v4");
+        assert_eq!(l.self_len(), ObsLayout::SELF_V4);
+        assert_eq!(l.len(), 13 + 8 * 2 + 3 + 4);
+        let mut v = vec![0.0f32; l.len()];
+        l.write(&o, &mut v);
+        let want: [f32; 13] = [
+            0.25, -0.5, -0.1, 0.05, -0.1, // velocity, roll, pitch
+            0.4, -0.3, -0.5, // offset vector, vertical offset
+            0.0, -1.0, // nearest segment: east = right
+            1.0, 0.0, // next segment: north = forward
+            0.5, // the bend
+        ];
+        for (k, (a, b)) in v.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() < 1e-6, "entry {k}: {a} vs {b}\n{v:?}");
+        }
+        // The rest is version 3's, one entry on.
+        let l3 = layout().with_version(3).expect("v3");
+        let mut v3 = vec![0.0f32; l3.len()];
+        l3.write(&o, &mut v3);
+        assert_eq!(v[13..], v3[12..]);
+        // Past the bend (outside it) the distance is negative; on the last segment 1;
+        // far away clipped to 1.
+        for (to_bend, left, want) in [(-2.0, 1, -0.125), (3.0, 0, 1.0), (100.0, 2, 1.0)] {
+            o.corridor_to_bend_m = to_bend;
+            o.corridor_segments_left = left;
+            l.write(&o, &mut v);
+            assert!((v[12] - want).abs() < 1e-6, "{to_bend} m, {left} left: {}", v[12]);
+        }
+    }
+
     #[test]
     fn only_supported_versions_are_written() {
         assert_eq!(layout().with_version(1), None);
-        assert_eq!(layout().with_version(4), None);
+        assert_eq!(layout().with_version(5), None);
+        assert_eq!(
+            layout().with_version(4).map(|l| l.len()),
+            Some(13 + 16 + 3 + 4)
+        );
         assert_eq!(
             layout().with_version(2).map(|l| l.len()),
             Some(10 + 16 + 3 + 4)
@@ -488,14 +560,19 @@ mod tests {
 
     #[test]
     fn flat_vector_is_invariant_to_rotating_the_whole_situation() {
-        let l = layout().with_version(3).expect("v3");
-        let mut v0 = vec![0.0f32; l.len()];
-        l.write(&obs(0.0), &mut v0);
-        for a in [0.7, 2.0, -2.9] {
-            let mut v = vec![0.0f32; l.len()];
-            l.write(&obs(a), &mut v);
-            for (x, y) in v.iter().zip(&v0) {
-                assert!((x - y).abs() < 1e-5, "rotation {a}: {v:?} vs {v0:?}");
+        for version in [3, 4] {
+            let l = layout().with_version(version).expect("version");
+            let mut v0 = vec![0.0f32; l.len()];
+            l.write(&obs(0.0), &mut v0);
+            for a in [0.7, 2.0, -2.9] {
+                let mut v = vec![0.0f32; l.len()];
+                l.write(&obs(a), &mut v);
+                for (x, y) in v.iter().zip(&v0) {
+                    assert!(
+                        (x - y).abs() < 1e-5,
+                        "v{version}, rotation {a}: {v:?} vs {v0:?}"
+                    );
+                }
             }
         }
     }

@@ -13,7 +13,7 @@ use anyhow::{bail, Context};
 use flock::controllers::Action;
 use flock::env::Env;
 use flock::metrics::Summary;
-use flock::obs::{ObsLayout, OBS_LAYOUT_VERSION};
+use flock::obs::ObsLayout;
 use flock::rng::{derive_seed, episode_seed, Rng};
 use flock::scenario::Scenario;
 use policy::checkpoint::{self, Checkpoint, Metadata};
@@ -124,7 +124,7 @@ pub(crate) fn resumed_scenarios(
 }
 
 /// The observation layout a run writes for `s`: the version its checkpoint records
-/// (a fresh run records [`OBS_LAYOUT_VERSION`]; a resumed one keeps the version it was
+/// (a fresh run records `--obs-layout`, by default [`flock::obs::OBS_LAYOUT_VERSION`]; a resumed one keeps the version it was
 /// trained with).
 pub(crate) fn layout(s: &Scenario, version: u32) -> anyhow::Result<ObsLayout> {
     ObsLayout::of(s).with_version(version).with_context(|| {
@@ -345,12 +345,13 @@ pub(crate) fn metadata(
     action_smoothing: f64,
     hyperparameters: serde_json::Value,
     seed: u64,
+    obs_layout_version: u32,
 ) -> Metadata {
     let s = &loaded[0];
     Metadata {
         format: checkpoint::FORMAT.into(),
         format_version: checkpoint::FORMAT_VERSION,
-        obs_layout_version: OBS_LAYOUT_VERSION,
+        obs_layout_version,
         net,
         v_max_m_s: s.config.v_max_m_s,
         action_repeat,

@@ -65,7 +65,6 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use candle_core::Tensor;
 use flock::metrics::Summary;
-use flock::obs::ObsLayout;
 use flock::rng::{derive_seed, Rng};
 use policy::checkpoint::{self, Checkpoint};
 use policy::net::{ActorCritic, NetConfig};
@@ -106,6 +105,11 @@ pub struct TrainArgs {
     /// Continue from the checkpoint and train state in `--out`.
     #[arg(long)]
     pub resume: bool,
+    /// Observation layout version of a fresh run (2, 3 or 4; `flock::obs`), default
+    /// `flock::obs::OBS_LAYOUT_VERSION`. Version 4 adds the distance to the next bend.
+    /// A resumed or `--init-from` run keeps its checkpoint's (another one is an error).
+    #[arg(long)]
+    pub obs_layout: Option<u32>,
     /// With `--resume`: continue on the `--scenario` files and `--agents-range` given
     /// now instead of those the run started with (a new curriculum stage; weights,
     /// normalisers, optimiser, counters and RNG streams carry on).
@@ -577,7 +581,10 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
     if let Some(v) = a.hidden {
         h.hidden = v;
     }
-    let d = ObsLayout::of(s).len();
+    let version = a.obs_layout.unwrap_or(flock::obs::OBS_LAYOUT_VERSION);
+    let d = common::layout(s, version)
+        .context("--obs-layout")?
+        .len();
     let (cfg, net, obs_norm) = match &a.init_from {
         None => {
             let mut cfg = NetConfig::new(d);
@@ -597,6 +604,13 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
                     "--hidden {v}: --init-from {} has hidden width {}",
                     path.display(),
                     ck.meta.net.hidden
+                );
+            }
+            if ck.meta.obs_layout_version != version {
+                bail!(
+                    "--init-from {}: its observation layout is version {}, --obs-layout asks {version}",
+                    path.display(),
+                    ck.meta.obs_layout_version
                 );
             }
             if ck.meta.net.obs_dim != d {
@@ -622,6 +636,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         h.action_smoothing,
         serde_json::to_value(&h)?,
         a.seed,
+        version,
     );
     let ck = Checkpoint {
         meta,
@@ -668,6 +683,12 @@ fn resume(
     let mut st: TrainState = serde_json::from_slice(&text)
         .with_context(|| format!("--resume: {} is not a train state", state_json.display()))?;
     let mut ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
+    if let Some(v) = a.obs_layout.filter(|v| *v != ck.meta.obs_layout_version) {
+        bail!(
+            "--obs-layout {v}: --resume keeps the run's observation layout, version {}",
+            ck.meta.obs_layout_version
+        );
+    }
     if ck.meta.updates != st.updates {
         bail!(
             "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",

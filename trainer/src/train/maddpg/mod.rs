@@ -61,7 +61,6 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use candle_core::Tensor;
-use flock::obs::ObsLayout;
 use flock::rng::{derive_seed, Rng};
 use policy::checkpoint::{self, Checkpoint};
 use policy::net::{ActorCritic, MeanOutput, NetConfig};
@@ -255,7 +254,10 @@ fn hyper_of(a: &TrainArgs) -> anyhow::Result<Hyper> {
 fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Learner, Replay)> {
     let (loaded, ranges, files) = common::resolve_scenarios(a)?;
     let h = hyper_of(a)?;
-    let d = ObsLayout::of(&loaded[0]).len();
+    let version = a.obs_layout.unwrap_or(flock::obs::OBS_LAYOUT_VERSION);
+    let d = crate::train::common::layout(&loaded[0], version)
+        .context("--obs-layout")?
+        .len();
     let mut cfg = NetConfig::new(d);
     cfg.hidden = h.hidden;
     cfg.embed = h.hidden;
@@ -278,6 +280,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Learner, Repl
         h.action_smoothing,
         hp,
         a.seed,
+        version,
     );
     let ck = Checkpoint {
         meta,
@@ -362,6 +365,12 @@ fn resume(
         )
     })?;
     let mut ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
+    if let Some(v) = a.obs_layout.filter(|v| *v != ck.meta.obs_layout_version) {
+        bail!(
+            "--obs-layout {v}: --resume keeps the run's observation layout, version {}",
+            ck.meta.obs_layout_version
+        );
+    }
     if ck.meta.updates != st.updates {
         bail!(
             "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",
