@@ -540,7 +540,11 @@ mod tests {
             o.corridor_to_bend_m = to_bend;
             o.corridor_segments_left = left;
             l.write(&o, &mut v);
-            assert!((v[12] - want).abs() < 1e-6, "{to_bend} m, {left} left: {}", v[12]);
+            assert!(
+                (v[12] - want).abs() < 1e-6,
+                "{to_bend} m, {left} left: {}",
+                v[12]
+            );
         }
     }
 

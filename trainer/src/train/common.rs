@@ -345,13 +345,13 @@ pub(crate) fn metadata(
     action_smoothing: f64,
     hyperparameters: serde_json::Value,
     seed: u64,
-    obs_layout_version: u32,
 ) -> Metadata {
     let s = &loaded[0];
     Metadata {
         format: checkpoint::FORMAT.into(),
         format_version: checkpoint::FORMAT_VERSION,
-        obs_layout_version,
+        // The caller sets its run's `--obs-layout`.
+        obs_layout_version: flock::obs::OBS_LAYOUT_VERSION,
         net,
         v_max_m_s: s.config.v_max_m_s,
         action_repeat,

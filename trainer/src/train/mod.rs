@@ -582,9 +582,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         h.hidden = v;
     }
     let version = a.obs_layout.unwrap_or(flock::obs::OBS_LAYOUT_VERSION);
-    let d = common::layout(s, version)
-        .context("--obs-layout")?
-        .len();
+    let d = common::layout(s, version).context("--obs-layout")?.len();
     let (cfg, net, obs_norm) = match &a.init_from {
         None => {
             let mut cfg = NetConfig::new(d);
@@ -628,7 +626,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
             (ck.meta.net, ck.net, ck.obs_norm)
         }
     };
-    let meta = common::metadata(
+    let mut meta = common::metadata(
         &loaded,
         &files,
         cfg,
@@ -636,8 +634,8 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         h.action_smoothing,
         serde_json::to_value(&h)?,
         a.seed,
-        version,
     );
+    meta.obs_layout_version = version;
     let ck = Checkpoint {
         meta,
         net,

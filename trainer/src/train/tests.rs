@@ -10,6 +10,7 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         steps,
         seed: 3,
         resume: false,
+        obs_layout: None,
         new_stage: false,
         init_from: None,
         agents_range: vec!["3..3".into()],

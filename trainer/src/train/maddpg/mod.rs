@@ -272,7 +272,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Learner, Repl
     if let Some(m) = hp.as_object_mut() {
         m.insert("algo".into(), "maddpg".into());
     }
-    let meta = common::metadata(
+    let mut meta = common::metadata(
         &loaded,
         &files,
         cfg,
@@ -280,8 +280,8 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Learner, Repl
         h.action_smoothing,
         hp,
         a.seed,
-        version,
     );
+    meta.obs_layout_version = version;
     let ck = Checkpoint {
         meta,
         net,
