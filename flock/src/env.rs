@@ -142,7 +142,10 @@ impl Env {
             .map(|p| QuadState::hover(*p, yaw0, &scenario.airframe))
             .collect();
         let positions = world.starts.clone();
-        let goal_distance = positions.iter().map(|p| (world.goal - p).norm()).collect();
+        let goal_distance = positions
+            .iter()
+            .map(|p| world.corridor.progress_distance(p, &world.goal))
+            .collect();
         let stats = EpisodeStats::new(&world.starts);
         let mut env = Env {
             obstacle_grid,
@@ -327,7 +330,10 @@ impl Env {
             if let Some(s) = o {
                 self.states[i] = *s;
                 self.positions[i] = s.position_enu;
-                self.goal_distance[i] = (self.world.goal - s.position_enu).norm();
+                self.goal_distance[i] = self
+                    .world
+                    .corridor
+                    .progress_distance(&s.position_enu, &self.world.goal);
             }
         }
         self.history.clear();
@@ -719,6 +725,13 @@ impl Env {
                 }
             }
             let prev = self.goal_distance[i];
+            // What the progress term measures: the observed (straight) distance, or
+            // along the corridor's bends (`Corridor::progress_distance`).
+            let gd = if self.world.corridor.enabled && self.world.corridor.segments.len() > 1 {
+                self.world.corridor.progress_distance(&p, &self.world.goal)
+            } else {
+                gd
+            };
             self.goal_distance[i] = gd;
             if self.tick == 0 {
                 self.rewards[i] = RewardTerms::default();

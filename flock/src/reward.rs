@@ -80,7 +80,8 @@ impl RewardTerms {
 pub struct RewardInputs<'a> {
     /// Goal distance at the previous tick (m).
     pub prev_goal_distance_m: f64,
-    /// Goal distance now (m).
+    /// Goal distance now (m; along the corridor round its bends where it has some,
+    /// [`crate::world::Corridor::progress_distance`]).
     pub goal_distance_m: f64,
     /// Arrived at this tick.
     pub arrived: bool,

@@ -325,6 +325,23 @@ impl Corridor {
         (f.along_m, f.lateral_m, f.vertical_m)
     }
 
+    /// The distance to the goal that the reward's progress term measures from `p`:
+    /// straight to `goal` on a straight (or disabled) corridor; along the polyline on
+    /// one with bends, √(r² + lateral² + vertical²) with r the axis length left past
+    /// `p`'s nearest point ([`Corridor::locate`]), so that a drone is rewarded for
+    /// flying the corridor round its bends, not for cutting towards the goal across
+    /// them (which the guard forbids and the outside band punishes). Where the nearest
+    /// segment changes inside a bend the along-track position jumps by up to a
+    /// half-width; the progress term's clamp bounds what that pays.
+    pub fn progress_distance(&self, p: &Vector3<f64>, goal: &Vector3<f64>) -> f64 {
+        if !self.enabled || self.segments.len() < 2 {
+            return (goal - p).norm();
+        }
+        let f = self.locate(p);
+        let r = self.length_m - f.along_m;
+        (r * r + f.lateral_m * f.lateral_m + f.vertical_m * f.vertical_m).sqrt()
+    }
+
     /// Unit vector pointing to the left of the first segment (ENU, horizontal).
     pub fn left_xy(&self) -> Vector2<f64> {
         Vector2::new(-self.axis_xy.y, self.axis_xy.x)

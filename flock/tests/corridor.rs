@@ -119,6 +119,34 @@ fn polyline_offsets_around_a_90_degree_bend_match_hand_values() {
     }
 }
 
+/// The progress term's distance: along the polyline round the bend (the axis left
+/// past the nearest point, with the offsets), straight to the goal on a straight
+/// corridor, worked by hand.
+#[test]
+fn progress_distance_runs_round_the_bend_and_is_straight_otherwise() {
+    let c = World::generate(&bend(), 0).corridor;
+    let goal = Vector3::new(40.0, 40.0, 10.0);
+    // On segment 0, 20 m along, 3 m left, 1 m up: 60 m of axis left.
+    let d = c.progress_distance(&Vector3::new(20.0, 3.0, 7.0), &goal);
+    assert!(close(d, (3600.0f64 + 9.0 + 1.0).sqrt()), "{d}");
+    // Straight to the goal would be √(20² + 37² + 3²) ≈ 42.2 m: flying east along
+    // segment 0 lowers the distance by its speed, though it does not approach the goal.
+    let a = c.progress_distance(&Vector3::new(10.0, 0.0, 6.0), &goal);
+    let b = c.progress_distance(&Vector3::new(11.0, 0.0, 6.0), &goal);
+    assert!(close(a - b, 1.0), "{a} → {b}");
+    // Up segment 1 at (40, 30, 9): 10 m left, on the axis (its altitude 6 + 4·30/40).
+    let d = c.progress_distance(&Vector3::new(40.0, 30.0, 9.0), &goal);
+    assert!(close(d, 10.0), "{d}");
+    // A straight corridor: the Euclidean distance, bit for bit.
+    let s = load("obstacles-5");
+    let w = World::generate(&s, 0);
+    let p = Vector3::new(12.5, -3.25, 5.5);
+    assert_eq!(
+        w.corridor.progress_distance(&p, &w.goal),
+        (w.goal - p).norm()
+    );
+}
+
 #[test]
 fn contains_at_the_bend_is_the_union_of_the_tubes_with_a_round_outer_join() {
     let c = World::generate(&bend(), 0).corridor;
