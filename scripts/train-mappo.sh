@@ -24,11 +24,12 @@
 # recipe's budget). The shipped seeds ran to 160 M before the shield existed and were
 # resumed from there with it (their READMEs say so).
 #
-# Recipe `corridor-bent`: stage c1 of `corridor` with two bent-corridor files added to the
-# mixture (configs/training/corridor-bent: 45° left then right with 10–30 drones, one 90°
-# right turn with 3–8; the corridor guard and the shield on, as in corridor-true), with
-# observation layout 4 (flock::obs: the distance to the next bend), 120 M steps: a policy that has seen bends, to fly the out-of-distribution suite's
-# bent corridor (a shape it has not seen).
+# Recipe `corridor-bent`: stage c1 of `corridor` with three bent-corridor files added to
+# the mixture (configs/training/corridor-bent: 45° left then right with 10–30 drones, one
+# 90° right turn and one 90° left turn with 3–8 each; the corridor guard and the shield
+# on, as in corridor-true), with observation layout 4 (flock::obs: the distance to the
+# next bend), 120 M steps: a policy that has seen bends, to fly the out-of-distribution
+# suite's bent corridor (a shape it has not seen).
 #
 # STARLING_TRAIN_ARGS (optional) is appended to every `trainer train`, e.g.
 # `--workers 2 --listen tcp/127.0.0.1:7460` to run the rollouts in `trainer worker`
@@ -77,7 +78,8 @@ scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `
     scenario_args c1
     printf -- '--scenario\n%s\n--agents-range\n%s\n' \
       configs/training/corridor-bent/bent-a-20.toml 10..30 \
-      configs/training/corridor-bent/bent-b-5.toml 3..8
+      configs/training/corridor-bent/bent-b-5.toml 3..8 \
+      configs/training/corridor-bent/bent-c-5.toml 3..8
     return
   fi
   case "$1" in
