@@ -3,8 +3,7 @@
 //!
 //! With margin m, gain k, half-width W and the drone's lateral offset s from the
 //! nearest segment (positive to its left; l the unit vector along which s grows), the
-//! setpoint's lateral
-//! component v·l is limited to
+//! setpoint's lateral component v·l is limited to
 //!
 //! ```text
 //!     −k·(W − m + s)  ≤  v·l  ≤  k·(W − m − s)
