@@ -520,19 +520,23 @@ fn v3_self_slice_near_a_bend_holds_the_nearest_and_next_segment() {
     }
 }
 
-/// The baselines follow the bends: every drone of bent-5 arrives, nearly always
-/// inside the corridor (the shipped scenario, obstacles inside and outside).
-#[test]
-fn vasarhelyi_flies_a_bent_corridor() {
-    let s = load("bent-5");
-    let mut env = Env::new(&s, flock::rng::episode_seed(7, 0));
-    let mut c = controllers::by_name("vasarhelyi", &s).expect("controller");
+/// Episode `k` of `s` (root seed 7) flown by Vásárhelyi, to the end.
+fn vasarhelyi_episode(s: &Scenario, k: u64) -> flock::metrics::EpisodeMetrics {
+    let mut env = Env::new(s, flock::rng::episode_seed(7, k));
+    let mut c = controllers::by_name("vasarhelyi", s).expect("controller");
     let mut a = vec![Action::default(); s.config.agents];
     while !env.done() {
         c.act(env.observations(), &mut a);
         env.step(&a);
     }
-    let m = env.metrics();
+    env.metrics()
+}
+
+/// The baselines follow the bends: every drone of bent-5 arrives, nearly always
+/// inside the corridor (the shipped scenario, obstacles inside and outside).
+#[test]
+fn vasarhelyi_flies_a_bent_corridor() {
+    let m = vasarhelyi_episode(&load("bent-5"), 0);
     assert_eq!(m.success_rate, 1.0, "{m:?}");
     assert!(m.corridor_conformance > 0.95, "{m:?}");
 }
@@ -545,14 +549,7 @@ fn vasarhelyi_flies_a_bent_corridor() {
 fn the_guard_holds_vasarhelyi_inside_a_bent_corridor_and_every_drone_arrives() {
     let s = overlay("bent-5", "[corridor]\nguard_margin_m = 1.0\n").expect("bent-5 + guard");
     for k in 0..3 {
-        let mut env = Env::new(&s, flock::rng::episode_seed(7, k));
-        let mut c = controllers::by_name("vasarhelyi", &s).expect("controller");
-        let mut a = vec![Action::default(); s.config.agents];
-        while !env.done() {
-            c.act(env.observations(), &mut a);
-            env.step(&a);
-        }
-        let m = env.metrics();
+        let m = vasarhelyi_episode(&s, k);
         assert_eq!(m.success_rate, 1.0, "episode {k}: {m:?}");
         assert_eq!(m.corridor_conformance, 1.0, "episode {k}: {m:?}");
     }
