@@ -166,6 +166,28 @@ fn scenario_copy(dir: &Path, base: &str, from: &str, to: &str) -> String {
     p.to_str().expect("utf-8 path").to_string()
 }
 
+/// The two drones that start furthest from the goal (episode 0 of root seed `seed`).
+/// Killed, they hold behind the flock, which flies away from them: killing drones in
+/// its path would make whether one is rammed before its agent is back depend on when
+/// the kill lands (a wall-clock race), and a rammed drone can never rejoin.
+fn rearmost_two(scenario: &str, agents: usize, seed: u64) -> [u32; 2] {
+    let s = flock::scenario::Scenario::load(Path::new(scenario))
+        .and_then(|s| s.with_agents(agents))
+        .expect("scenario");
+    let world = flock::env::Env::world_of(&s, flock::rng::episode_seed(seed, 0));
+    let goal = nalgebra::Vector3::from(s.config.goal.position_enu_m);
+    let mut by_distance: Vec<(f64, u32)> = world
+        .starts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| ((goal - p).norm(), i as u32))
+        .collect();
+    by_distance.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut two = [by_distance[0].1, by_distance[1].1];
+    two.sort_unstable();
+    two
+}
+
 #[test]
 fn killed_agents_fall_to_failsafe_the_rest_fly_on_and_a_restarted_one_rejoins() {
     let dir = fresh_dir("zenoh-faults", "kill");
@@ -180,8 +202,8 @@ fn killed_agents_fall_to_failsafe_the_rest_fly_on_and_a_restarted_one_rejoins() 
         "max_time_s = 90.0",
         "max_time_s = 150.0",
     );
-    let killed = [3u32, 7];
     let n = 10u32;
+    let killed = rearmost_two(&scenario, n as usize, 5);
     bin("agent", "agent"); // built before the sim-server starts waiting for agents
                            // A generous agent timeout: in lockstep a killed agent is noticed through its
                            // liveliness token at once; the timeout only guards against a stalled machine.
