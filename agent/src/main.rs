@@ -5,9 +5,13 @@
 //! ```
 //!
 //! It gets the mission (scenario and episode seed) from the sim-server's
-//! queryable and mission key, subscribes to its own scan, the clock, and the state
-//! cells its d_com disc touches (3 × 3 cells of side d_com around its own cell,
-//! moved when it changes cell; all cells until it has found itself), builds its
+//! queryable and mission key and subscribes to the clock and its own view
+//! ([`wire::ViewMsg`]: the states of the 3 × 3 cells around its own and its scan, one
+//! message per tick from a server that simulates the vehicles). Until a view comes
+//! (and for vehicles whose states come from bridges, always) it listens to its scan
+//! and the state cells its d_com disc touches (3 × 3 cells of side d_com around its
+//! own cell, moved when it changes cell; all cells until it has found itself); the
+//! first view of an episode stops the cell subscriptions. It builds its
 //! observation with the model crate (`observe`: `flock::neighbours` and `flock::obs`,
 //! the same communication model — range, K nearest, seeded packet loss, delay — as the
 //! in-process environment), decides with its controller and publishes its setpoint
@@ -18,7 +22,10 @@
 //! batches or from bridges' batches of one, see `bridge-mavlink`), dropping those older
 //! than `--stale-s`.
 //!
-//! Subscriptions move before the setpoint of the tick is published: declarations
+//! A tick is decided and its setpoint put in the clock's Zenoh callback (no hop to
+//! another thread); declaring subscriptions, which may not be done there, is the
+//! control thread's. Cell subscriptions move before the setpoint of the tick is
+//! published (the control thread puts it after the move): declarations
 //! and data travel in order on the link to the server, which publishes the next
 //! tick only after that setpoint, so in lockstep no sample is missed. On every new
 //! mission it answers `READY` ([`wire::READY_TICK`]) once its subscriptions are in

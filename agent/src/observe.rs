@@ -71,17 +71,30 @@ pub fn record_latest(
     now: Instant,
     stale: Duration,
 ) {
-    for st in &b.states {
-        let keep = latest.get(&st.id).is_some_and(|old| {
-            old.episode == b.episode && old.tick > b.tick && now - old.at <= stale
-        });
+    record_states(latest, b.episode, b.tick, &b.states, now, stale);
+}
+
+/// [`record_latest`] for states of `episode` and `tick` heard in any message (a
+/// batch, a view).
+pub fn record_states(
+    latest: &mut BTreeMap<u32, Latest>,
+    episode: u32,
+    tick: u64,
+    states: &[DroneStateMsg],
+    now: Instant,
+    stale: Duration,
+) {
+    for st in states {
+        let keep = latest
+            .get(&st.id)
+            .is_some_and(|old| old.episode == episode && old.tick > tick && now - old.at <= stale);
         if !keep {
             latest.insert(
                 st.id,
                 Latest {
                     state: st.clone(),
-                    episode: b.episode,
-                    tick: b.tick,
+                    episode,
+                    tick,
                     at: now,
                 },
             );

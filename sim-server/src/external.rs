@@ -46,8 +46,8 @@ use wire::{
 use zenoh::sample::{Locality, SampleKind};
 
 use crate::sim::{
-    publish_events, publish_mission, publish_shutdown, publish_tick, put, runtime_event,
-    RunOutcome, Shared,
+    publish_events, publish_mission, publish_shutdown, put, runtime_event, RunOutcome, Shared,
+    TickPublishers,
 };
 use crate::Args;
 
@@ -235,6 +235,7 @@ pub fn serve(
     let t_run = Instant::now();
     let mut recording =
         crate::sim::Recording::open(args, scenario, "sim-server --vehicles external")?;
+    let mut tick_pub = TickPublishers::new(session, keys, true);
     for ep in 0..args.episodes {
         let episode = ep as u32;
         let seed = episode_seed(args.seed, ep as u64);
@@ -308,15 +309,7 @@ pub fn serve(
         let mut held = vec![false; n];
         let mut next = Instant::now();
         while !env.done() {
-            publish_tick(
-                session,
-                keys,
-                &env,
-                episode,
-                ClockPhase::Running,
-                true,
-                false,
-            )?;
+            tick_pub.publish_tick(&env, episode, ClockPhase::Running, false)?;
             crate::vehicle::serve::pace(&mut next, period, &mut missed);
             let k = env.tick();
             let now_unix = wire::unix_now_s();
@@ -390,15 +383,7 @@ pub fn serve(
             )?;
             published_events = env.events().len();
         }
-        publish_tick(
-            session,
-            keys,
-            &env,
-            episode,
-            ClockPhase::EpisodeEnd,
-            true,
-            false,
-        )?;
+        tick_pub.publish_tick(&env, episode, ClockPhase::EpisodeEnd, false)?;
         windows.push([t0, wire::unix_now_s()]);
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
         recording.end_episode(rec, &env, &result)?;

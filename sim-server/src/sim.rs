@@ -1,7 +1,7 @@
 //! The server loop: Zenoh declarations, publishing a tick, collecting setpoints,
 //! failsafe, and the episode loop for lockstep and real-time modes.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -16,8 +16,9 @@ use flock::scenario::Scenario;
 use nalgebra::Vector3;
 use wire::{
     cells, ClockMsg, ClockPhase, DroneStateMsg, EventKindMsg, EventMsg, Keys, MissionMsg, Role,
-    ScanMsg, SessionOptions, SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg,
+    ScanMsg, SessionOptions, SetpointKindMsg, SetpointMsg, StateBatchMsg, ViewMsg, WireMsg, YawMsg,
 };
+use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
@@ -45,7 +46,28 @@ pub(crate) struct Inbox {
     ready: BTreeSet<u32>,
     /// Tick being collected and when its states were published (latency).
     current: Option<(u64, Instant)>,
+    /// Lockstep: the drones whose setpoint for the current tick the loop waits for
+    /// and has not had yet, and how many. Such a setpoint wakes the loop only if it
+    /// is the last one (one wake per tick, not one per drone); any other wakes it.
+    waiting: Vec<bool>,
+    outstanding: usize,
     latencies_s: Vec<f64>,
+}
+
+impl Inbox {
+    /// Lockstep: the setpoints tick `k` waits for (see [`Inbox::waiting`]): every
+    /// flying, live drone not held by the failsafe and not yet answered.
+    fn expect(&mut self, k: u64, flying: &[bool], hold: &[Option<Vector3<f64>>]) {
+        let mut outstanding = 0;
+        for (i, w) in self.waiting.iter_mut().enumerate() {
+            *w = flying[i]
+                && hold[i].is_none()
+                && self.alive.contains(&(i as u32))
+                && self.latest[i].is_none_or(|r| r.tick != k);
+            outstanding += usize::from(*w);
+        }
+        self.outstanding = outstanding;
+    }
 }
 
 pub(crate) struct Shared {
@@ -146,6 +168,8 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
             alive: BTreeSet::new(),
             ready: BTreeSet::new(),
             current: None,
+            waiting: vec![false; n],
+            outstanding: 0,
             latencies_s: Vec::new(),
         }),
         cv: Condvar::new(),
@@ -191,8 +215,16 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                     velocity_enu: v,
                 });
             }
+            let counted = ib.current.is_some_and(|(t, _)| t == m.tick)
+                && std::mem::take(&mut ib.waiting[m.id as usize]);
+            if counted {
+                ib.outstanding -= 1;
+            }
+            let wake = !counted || ib.outstanding == 0;
             drop(ib);
-            sh.cv.notify_all();
+            if wake {
+                sh.cv.notify_all();
+            }
         })
         .await
         .map_err(|e| anyhow!("declaring the setpoint subscriber: {e}"))?;
@@ -296,83 +328,171 @@ pub(crate) fn put(
     b.wait().map_err(|e| anyhow!("publishing on {key}: {e}"))
 }
 
-/// Publishes the states (one batch per occupied cell; only with `states`: in MAVLink
-/// mode the bridges publish them), scans and clock of the current tick.
-pub(crate) fn publish_tick(
-    session: &zenoh::Session,
-    keys: &Keys,
-    env: &Env,
-    episode: u32,
-    phase: ClockPhase,
+/// The publishers of a tick's messages, declared once per key and kept (a declared
+/// key expression is routed from its cached route; a put on a string key is matched
+/// against every subscription again): the clock, each cell's state batch, and each
+/// drone's view (when the server simulates the states) or scan (when bridges publish
+/// them), declared when first used. Real time drops under congestion, lockstep blocks.
+pub(crate) struct TickPublishers<'s> {
+    session: &'s zenoh::Session,
+    keys: &'s Keys,
     realtime: bool,
-    states: bool,
-) -> anyhow::Result<()> {
-    let tick = env.tick();
-    let time_s = env.time_s();
-    let side = env.scenario().config.sensing.d_com_m;
-    let mut by_cell: BTreeMap<(i32, i32), Vec<DroneStateMsg>> = BTreeMap::new();
-    let drones = if states { env.states().len() } else { 0 };
-    for (i, (s, st)) in env
-        .states()
-        .iter()
-        .zip(env.status())
-        .enumerate()
-        .take(drones)
-    {
-        let p = s.position_enu;
-        let q = s.attitude.quaternion();
-        by_cell
-            .entry(cells::cell_of(p.x, p.y, side))
-            .or_default()
-            .push(DroneStateMsg {
-                id: i as u32,
-                flying: *st == Status::Flying,
-                position_enu_m: [p.x, p.y, p.z],
-                velocity_enu_m_s: [s.velocity_enu.x, s.velocity_enu.y, s.velocity_enu.z],
-                attitude_wxyz: [q.w, q.i, q.j, q.k],
-                angular_velocity_flu_rad_s: [
-                    s.angular_velocity_flu.x,
-                    s.angular_velocity_flu.y,
-                    s.angular_velocity_flu.z,
-                ],
-                stamp_s: wire::unix_now_s(),
-            });
+    clock: Option<Publisher<'static>>,
+    scans: HashMap<u32, Publisher<'static>>,
+    views: HashMap<u32, Publisher<'static>>,
+    cells: HashMap<(i32, i32), Publisher<'static>>,
+}
+
+impl<'s> TickPublishers<'s> {
+    pub(crate) fn new(session: &'s zenoh::Session, keys: &'s Keys, realtime: bool) -> Self {
+        Self {
+            session,
+            keys,
+            realtime,
+            clock: None,
+            scans: HashMap::new(),
+            views: HashMap::new(),
+            cells: HashMap::new(),
+        }
     }
-    for (cell, states) in by_cell {
-        let m = StateBatchMsg {
+
+    fn declare(&self, key: String) -> anyhow::Result<Publisher<'static>> {
+        self.session
+            .declare_publisher(key.clone())
+            .encoding(wire::encoding())
+            .congestion_control(if self.realtime {
+                CongestionControl::Drop
+            } else {
+                CongestionControl::Block
+            })
+            .wait()
+            .map_err(|e| anyhow!("declaring the publisher on {key}: {e}"))
+    }
+
+    /// Publishes the current tick: with `states` (the server simulates the vehicles),
+    /// one state batch per occupied cell and each flying drone's [`ViewMsg`]; without
+    /// (MAVLink and external vehicles: the bridges publish the states), each flying
+    /// drone's scan; then the clock.
+    pub(crate) fn publish_tick(
+        &mut self,
+        env: &Env,
+        episode: u32,
+        phase: ClockPhase,
+        states: bool,
+    ) -> anyhow::Result<()> {
+        let tick = env.tick();
+        let time_s = env.time_s();
+        let side = env.scenario().config.sensing.d_com_m;
+        let mut by_cell: BTreeMap<(i32, i32), Vec<DroneStateMsg>> = BTreeMap::new();
+        let drones = if states { env.states().len() } else { 0 };
+        for (i, (s, st)) in env
+            .states()
+            .iter()
+            .zip(env.status())
+            .enumerate()
+            .take(drones)
+        {
+            let p = s.position_enu;
+            let q = s.attitude.quaternion();
+            by_cell
+                .entry(cells::cell_of(p.x, p.y, side))
+                .or_default()
+                .push(DroneStateMsg {
+                    id: i as u32,
+                    flying: *st == Status::Flying,
+                    position_enu_m: [p.x, p.y, p.z],
+                    velocity_enu_m_s: [s.velocity_enu.x, s.velocity_enu.y, s.velocity_enu.z],
+                    attitude_wxyz: [q.w, q.i, q.j, q.k],
+                    angular_velocity_flu_rad_s: [
+                        s.angular_velocity_flu.x,
+                        s.angular_velocity_flu.y,
+                        s.angular_velocity_flu.z,
+                    ],
+                    stamp_s: wire::unix_now_s(),
+                });
+        }
+        for (&cell, states) in &by_cell {
+            let m = StateBatchMsg {
+                episode,
+                tick,
+                time_s,
+                cell,
+                states: states.clone(),
+            };
+            if !self.cells.contains_key(&cell) {
+                let p = self.declare(self.keys.cell_state(cell.0, cell.1))?;
+                self.cells.insert(cell, p);
+            }
+            put_on(&self.cells[&cell], m.to_bytes())?;
+        }
+        if phase == ClockPhase::Running && states {
+            // Each flying drone's view: its block's states, in the order an agent
+            // subscribed to the block's cells hears them (by cell, then id), and its scan.
+            for (o, st) in env.observations().iter().zip(env.status()) {
+                if *st != Status::Flying {
+                    continue;
+                }
+                let id = o.id as u32;
+                let p = env.states()[o.id].position_enu;
+                let cell = cells::cell_of(p.x, p.y, side);
+                let m = ViewMsg {
+                    episode,
+                    tick,
+                    time_s,
+                    id,
+                    cell,
+                    states: cells::block(cell, 1)
+                        .iter()
+                        .filter_map(|c| by_cell.get(c))
+                        .flatten()
+                        .cloned()
+                        .collect(),
+                    rays_m: o.rays_m.clone(),
+                };
+                if !self.views.contains_key(&id) {
+                    let p = self.declare(self.keys.view(id))?;
+                    self.views.insert(id, p);
+                }
+                put_on(&self.views[&id], m.to_bytes())?;
+            }
+        } else if phase == ClockPhase::Running {
+            for (o, st) in env.observations().iter().zip(env.status()) {
+                if *st == Status::Flying {
+                    let id = o.id as u32;
+                    let m = ScanMsg {
+                        episode,
+                        tick,
+                        id,
+                        rays_m: o.rays_m.clone(),
+                    };
+                    if !self.scans.contains_key(&id) {
+                        let p = self.declare(self.keys.scan(id))?;
+                        self.scans.insert(id, p);
+                    }
+                    put_on(&self.scans[&id], m.to_bytes())?;
+                }
+            }
+        }
+        let c = ClockMsg {
             episode,
             tick,
             time_s,
-            cell,
-            states,
+            phase,
         };
-        put(
-            session,
-            keys.cell_state(cell.0, cell.1),
-            m.to_bytes(),
-            realtime,
-        )?;
-    }
-    if phase == ClockPhase::Running {
-        for (o, st) in env.observations().iter().zip(env.status()) {
-            if *st == Status::Flying {
-                let m = ScanMsg {
-                    episode,
-                    tick,
-                    id: o.id as u32,
-                    rays_m: o.rays_m.clone(),
-                };
-                put(session, keys.scan(o.id as u32), m.to_bytes(), realtime)?;
-            }
+        if self.clock.is_none() {
+            self.clock = Some(self.declare(self.keys.clock())?);
         }
+        if let Some(p) = &self.clock {
+            put_on(p, c.to_bytes())?;
+        }
+        Ok(())
     }
-    let c = ClockMsg {
-        episode,
-        tick,
-        time_s,
-        phase,
-    };
-    put(session, keys.clock(), c.to_bytes(), realtime)
+}
+
+fn put_on(p: &Publisher<'static>, bytes: Vec<u8>) -> anyhow::Result<()> {
+    p.put(bytes)
+        .wait()
+        .map_err(|e| anyhow!("publishing on {}: {e}", p.key_expr()))
 }
 
 /// Publishes episode `episode`'s mission: put on the mission key, and the answer of the
@@ -614,6 +734,7 @@ fn serve(
     let mut missed = 0u64;
     let mut failsafes = 0usize;
     let t_run = Instant::now();
+    let mut tick_pub = TickPublishers::new(session, keys, realtime);
     for ep in 0..args.episodes {
         let episode = ep as u32;
         let seed = episode_seed(args.seed, ep as u64);
@@ -669,18 +790,16 @@ fn serve(
                 }
             }
             let k = env.tick();
-            let t_pub = Instant::now();
-            shared.lock().current = Some((k, t_pub));
-            publish_tick(
-                session,
-                keys,
-                &env,
-                episode,
-                ClockPhase::Running,
-                realtime,
-                true,
-            )?;
             let flying: Vec<bool> = env.status().iter().map(|s| *s == Status::Flying).collect();
+            let t_pub = Instant::now();
+            {
+                let mut ib = shared.lock();
+                ib.current = Some((k, t_pub));
+                if !realtime {
+                    ib.expect(k, &flying, &hold);
+                }
+            }
+            tick_pub.publish_tick(&env, episode, ClockPhase::Running, true)?;
             let mut ib = if realtime {
                 next += period;
                 let now = Instant::now();
@@ -776,15 +895,7 @@ fn serve(
             )?;
             published_events = env.events().len();
         }
-        publish_tick(
-            session,
-            keys,
-            &env,
-            episode,
-            ClockPhase::EpisodeEnd,
-            realtime,
-            true,
-        )?;
+        tick_pub.publish_tick(&env, episode, ClockPhase::EpisodeEnd, true)?;
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
         recording.end_episode(rec, &env, &result)?;
         results.push(result);

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Subscribes to a running sim-server's state batches and decodes them with `struct`.
+"""Subscribes to a running sim-server's state batches and views; decodes them with `struct`.
 
 An independent peer for tests/tests/zenoh_interop.rs: it uses the eclipse-zenoh Python
 package (1.x) and decodes StateBatchMsg payloads from the byte layout documented in
@@ -12,16 +12,23 @@ wire/src/codec/mod.rs (written from that documentation, not from the Rust code):
                                  velocity_enu_m_s 3 f64, attitude_wxyz 4 f64,
                                  angular_velocity_flu_rad_s 3 f64,
                                  stamp_s f64 (UNIX time, s)            (117 bytes)
+    view        "<2sBBIQdIiiI"   header (kind 8 = ViewMsg), episode u32, tick u64,
+                                 time_s f64, id u32, cell cx i32, cy i32, n u32
+                                 (40 bytes), n x drone (as above), then "<I" m and
+                                 m x f64 rays_m
 
 It connects as a peer to exactly one endpoint (multicast scouting and gossip off, listening
 on nothing), waits until the sim-server's liveliness token is visible (so its own
-subscription reaches the server), declares a subscriber on every state cell, prints `READY`
-on stderr, and collects the batches of episode 0 for ticks 0 .. --ticks-1. It stops at the
-first batch of a later tick and prints one JSON object on stdout:
+subscription reaches the server), declares a subscriber on every state cell and every
+drone's view, prints `READY` on stderr, and collects the batches and views of episode 0 for
+ticks 0 .. --ticks-1. It stops at the first batch of a later tick and prints one JSON object
+on stdout:
 
     {"encodings": [...], "batches": [{"key", "episode", "tick", "time_s", "cell",
       "states": [{"id", "flying", "position_enu_m", "velocity_enu_m_s",
-                  "attitude_wxyz", "angular_velocity_flu_rad_s", "stamp_s"}]}]}
+                  "attitude_wxyz", "angular_velocity_flu_rad_s", "stamp_s"}]}],
+     "views": [{"key", "episode", "tick", "time_s", "id", "cell", "states": [...],
+                "rays_m": [...]}]}
 
 Exit status 0 on success, 2 on a timeout, 3 on a payload that does not decode.
 """
@@ -36,10 +43,13 @@ import time
 import zenoh
 
 BATCH = struct.Struct("<2sBBIQdiiI")
+VIEW = struct.Struct("<2sBBIQdIiiI")
 DRONE = struct.Struct("<IB3d3d4d3dd")
+COUNT = struct.Struct("<I")
 MAGIC = b"ST"
 VERSION = 2
 KIND_STATE_BATCH = 1
+KIND_VIEW = 8
 
 
 class DecodeFailure(Exception):
@@ -55,9 +65,20 @@ def decode_batch(buf: bytes) -> dict:
         raise DecodeFailure(f"header {magic!r} v{version} kind {kind}")
     if len(buf) != BATCH.size + n * DRONE.size:
         raise DecodeFailure(f"{len(buf)} bytes for {n} drones")
+    return {
+        "episode": episode,
+        "tick": tick,
+        "time_s": time_s,
+        "cell": [cx, cy],
+        "states": decode_drones(buf, BATCH.size, n),
+    }
+
+
+def decode_drones(buf: bytes, at: int, n: int) -> list:
+    """Decodes n drones of 117 bytes each from offset `at` (the caller checked the length)."""
     states = []
     for i in range(n):
-        d = DRONE.unpack_from(buf, BATCH.size + i * DRONE.size)
+        d = DRONE.unpack_from(buf, at + i * DRONE.size)
         if d[1] not in (0, 1):
             raise DecodeFailure(f"flying byte {d[1]}")
         states.append(
@@ -71,12 +92,30 @@ def decode_batch(buf: bytes) -> dict:
                 "stamp_s": d[15],
             }
         )
+    return states
+
+
+def decode_view(buf: bytes) -> dict:
+    """Decodes one ViewMsg payload; raises DecodeFailure if it is malformed."""
+    if len(buf) < VIEW.size:
+        raise DecodeFailure(f"{len(buf)} bytes, shorter than the {VIEW.size}-byte view header")
+    magic, version, kind, episode, tick, time_s, uav, cx, cy, n = VIEW.unpack_from(buf, 0)
+    if magic != MAGIC or version != VERSION or kind != KIND_VIEW:
+        raise DecodeFailure(f"header {magic!r} v{version} kind {kind}")
+    rays_at = VIEW.size + n * DRONE.size
+    if len(buf) < rays_at + COUNT.size:
+        raise DecodeFailure(f"{len(buf)} bytes for {n} drones and a ray count")
+    (m,) = COUNT.unpack_from(buf, rays_at)
+    if len(buf) != rays_at + COUNT.size + 8 * m:
+        raise DecodeFailure(f"{len(buf)} bytes for {n} drones and {m} rays")
     return {
         "episode": episode,
         "tick": tick,
         "time_s": time_s,
+        "id": uav,
         "cell": [cx, cy],
-        "states": states,
+        "states": decode_drones(buf, VIEW.size, n),
+        "rays_m": list(struct.unpack_from(f"<{m}d", buf, rays_at + COUNT.size)),
     }
 
 
@@ -119,10 +158,12 @@ def main() -> int:
             inbox.put((str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
 
         sub = session.declare_subscriber(f"{base}/cell/*/*/state", on_sample)
+        view_sub = session.declare_subscriber(f"{base}/uav/*/view", on_sample)
         print("READY", file=sys.stderr, flush=True)
 
         encodings: set = set()
         batches = []
+        views = []
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -136,11 +177,18 @@ def main() -> int:
             except queue.Empty:
                 continue
             try:
-                b = decode_batch(payload)
+                is_view = key.endswith("/view")
+                b = decode_view(payload) if is_view else decode_batch(payload)
             except DecodeFailure as e:
                 print(f"decode_states: {key}: {e}", file=sys.stderr)
                 return 3
             if b["episode"] != 0:
+                continue
+            if is_view:
+                if b["tick"] < a.ticks:
+                    b["key"] = key
+                    encodings.add(enc)
+                    views.append(b)
                 continue
             if b["tick"] >= a.ticks:
                 break
@@ -148,7 +196,10 @@ def main() -> int:
             encodings.add(enc)
             batches.append(b)
         sub.undeclare()
-        json.dump({"encodings": sorted(encodings), "batches": batches}, sys.stdout)
+        view_sub.undeclare()
+        json.dump(
+            {"encodings": sorted(encodings), "batches": batches, "views": views}, sys.stdout
+        )
         sys.stdout.write("\n")
         sys.stdout.flush()
         return 0

@@ -1,8 +1,8 @@
 //! Interop with an independent Zenoh peer: a Python subscriber
 //! (`tests/python/decode_states.py`, the eclipse-zenoh package and `struct`, written
-//! from the layout documented in `wire::codec`) decodes the state batches a live
-//! lockstep sim-server publishes; this test checks them against what the sim must have
-//! published, recomputed in-process with the model crate.
+//! from the layout documented in `wire::codec`) decodes the state batches and the
+//! drones' views a live lockstep sim-server publishes; this test checks them against
+//! what the sim must have published, recomputed in-process with the model crate.
 //!
 //! The interpreter is `$STARLING_PYTHON` if set, else `.venv/bin/python` in the
 //! repository root. If it cannot `import zenoh`, the test fails and says how to
@@ -118,6 +118,13 @@ fn python_subscriber_decodes_live_state_batches() {
         (0..TICKS).collect::<Vec<_>>(),
         "every tick 0..{TICKS} seen"
     );
+    let mut views_by_tick: BTreeMap<u64, Vec<&Value>> = BTreeMap::new();
+    for v in out["views"].as_array().expect("views") {
+        views_by_tick
+            .entry(v["tick"].as_u64().expect("tick"))
+            .or_default()
+            .push(v);
+    }
     let c = &scenario.config.start;
     for (tick, batches) in &by_tick {
         assert_eq!(env.tick(), *tick);
@@ -182,6 +189,59 @@ fn python_subscriber_decodes_live_state_batches() {
             }
         }
         assert_eq!(seen, vec![1; AGENTS], "each id exactly once at tick {tick}");
+        // Each flying drone's view: the drones of the 3 × 3 cells around its own, by
+        // cell then id, as the model has them, and its own scan.
+        let views = views_by_tick.get(tick).map_or(&[][..], Vec::as_slice);
+        let mut ids: Vec<u64> = views
+            .iter()
+            .map(|v| v["id"].as_u64().expect("id"))
+            .collect();
+        ids.sort_unstable();
+        let flying: Vec<u64> = (0..AGENTS)
+            .filter(|&i| env.status()[i] == Status::Flying)
+            .map(|i| i as u64)
+            .collect();
+        assert_eq!(ids, flying, "one view per flying drone at tick {tick}");
+        let cell_of = |i: usize| {
+            let p = env.states()[i].position_enu;
+            wire::cells::cell_of(p.x, p.y, side)
+        };
+        for v in views {
+            let id = v["id"].as_u64().expect("id") as usize;
+            assert_eq!(v["key"], format!("starling/{SWARM}/uav/{id}/view"));
+            let cell = cell_of(id);
+            assert_eq!(v["cell"], serde_json::json!([cell.0, cell.1]), "drone {id}");
+            let mut want: Vec<((i32, i32), usize)> = (0..AGENTS)
+                .map(|j| (cell_of(j), j))
+                .filter(|(c, _)| (c.0 - cell.0).abs() <= 1 && (c.1 - cell.1).abs() <= 1)
+                .collect();
+            want.sort_unstable();
+            let got: Vec<usize> = v["states"]
+                .as_array()
+                .expect("states")
+                .iter()
+                .map(|s| s["id"].as_u64().expect("id") as usize)
+                .collect();
+            assert_eq!(
+                got,
+                want.iter().map(|w| w.1).collect::<Vec<_>>(),
+                "the drones of drone {id}'s view at tick {tick}"
+            );
+            for s in v["states"].as_array().expect("states") {
+                let j = s["id"].as_u64().expect("id") as usize;
+                let wp = env.states()[j].position_enu;
+                assert_close(
+                    &format!("drone {j} in drone {id}'s view"),
+                    &f64s(&s["position_enu_m"]),
+                    &[wp.x, wp.y, wp.z],
+                );
+            }
+            assert_eq!(
+                f64s(&v["rays_m"]),
+                env.observations()[id].rays_m,
+                "drone {id}'s rays at tick {tick}"
+            );
+        }
         ctrl.act(env.observations(), &mut actions);
         env.step(&actions);
     }

@@ -7,6 +7,7 @@
 //! |---|---|
 //! | [`Keys::cell_state`] | `<prefix>/<swarm>/cell/<cx>/<cy>/state` |
 //! | [`Keys::scan`] | `<prefix>/<swarm>/uav/<id>/scan` |
+//! | [`Keys::view`] | `<prefix>/<swarm>/uav/<id>/view` |
 //! | [`Keys::setpoint`] | `<prefix>/<swarm>/uav/<id>/setpoint` |
 //! | [`Keys::event`] | `<prefix>/<swarm>/uav/<id>/event` |
 //! | [`Keys::mission`] | `<prefix>/<swarm>/mission` |
@@ -165,6 +166,12 @@ impl Keys {
         format!("{}/uav/{id}/scan", self.root())
     }
 
+    /// View of drone `id` (its block's states and its scan, [`crate::ViewMsg`]):
+    /// `<p>/<s>/uav/<id>/view`.
+    pub fn view(&self, id: u32) -> String {
+        format!("{}/uav/{id}/view", self.root())
+    }
+
     /// Every drone's scan: `<p>/<s>/uav/*/scan`.
     pub fn scan_all(&self) -> String {
         format!("{}/uav/*/scan", self.root())
@@ -274,6 +281,7 @@ mod tests {
         assert_eq!(k.cell_state(3, -4), "starling/s1/cell/3/-4/state");
         assert_eq!(k.cell_state_all(), "starling/s1/cell/*/*/state");
         assert_eq!(k.scan(5), "starling/s1/uav/5/scan");
+        assert_eq!(k.view(5), "starling/s1/uav/5/view");
         assert_eq!(k.scan_all(), "starling/s1/uav/*/scan");
         assert_eq!(k.setpoint(0), "starling/s1/uav/0/setpoint");
         assert_eq!(k.setpoint_all(), "starling/s1/uav/*/setpoint");

@@ -50,7 +50,7 @@ pub use error::{DecodeError, WireError};
 pub use keys::{Keys, Role, DEFAULT_PREFIX};
 pub use msg::{
     ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg,
-    MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, YawMsg, READY_TICK,
+    MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, ViewMsg, YawMsg, READY_TICK,
 };
 pub use session::{free_tcp_port, free_udp_ports, parse_endpoint, Mode, SessionOptions};
 

@@ -59,6 +59,29 @@ pub struct ScanMsg {
     pub rays_m: Vec<f64>,
 }
 
+/// One drone's view of a tick (key [`crate::Keys::view`]), published by a sim-server
+/// that simulates the vehicles: the states of every drone in the 3 × 3 cells around
+/// the drone's own cell (every drone its d_com disc can reach, since the cell side is
+/// d_com) and its scan. An agent decides on it alone: one message per drone and tick
+/// instead of a batch per cell of its block and a scan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewMsg {
+    /// Episode number.
+    pub episode: u32,
+    /// Tick the view belongs to.
+    pub tick: u64,
+    /// Simulated time of the tick, s.
+    pub time_s: f64,
+    /// Drone id.
+    pub id: u32,
+    /// The drone's cell (the centre of the 3 × 3 block).
+    pub cell: (i32, i32),
+    /// The states of the drones in the block, the drone's own among them, by id.
+    pub states: Vec<DroneStateMsg>,
+    /// The drone's scan: range of each ray, m (as [`ScanMsg::rays_m`]).
+    pub rays_m: Vec<f64>,
+}
+
 /// Yaw part of a velocity setpoint.
 ///
 /// Codes: 0 = `FollowVelocity` (no payload), 1 = `Angle`, 2 = `Rate` (each followed by one f64).

@@ -38,8 +38,8 @@ use wire::{ClockPhase, Keys};
 use super::link::{self, Link};
 use super::px4::{self, Control, DroneView, Phase, Px4Vehicle, VehicleConfig};
 use crate::sim::{
-    publish_events, publish_mission, publish_shutdown, publish_tick, runtime_event, RunOutcome,
-    Shared,
+    publish_events, publish_mission, publish_shutdown, runtime_event, RunOutcome, Shared,
+    TickPublishers,
 };
 use crate::Args;
 
@@ -224,6 +224,7 @@ pub fn serve(
     let t_run = Instant::now();
     let mut recording =
         crate::sim::Recording::open(args, scenario, "sim-server --mavlink-base-port")?;
+    let mut tick_pub = TickPublishers::new(session, keys, true);
     for ep in 0..args.episodes {
         let episode = ep as u32;
         let seed = episode_seed(args.seed, ep as u64);
@@ -296,15 +297,7 @@ pub fn serve(
         let mut next = Instant::now();
         while !env.done() {
             let k = env.tick();
-            publish_tick(
-                session,
-                keys,
-                &env,
-                episode,
-                ClockPhase::Running,
-                true,
-                false,
-            )?;
+            tick_pub.publish_tick(&env, episode, ClockPhase::Running, false)?;
             let now = epoch.elapsed().as_secs_f64();
             let mut landed = Vec::new();
             for i in 0..n {
@@ -376,15 +369,7 @@ pub fn serve(
             published_events = env.events().len();
             pace(&mut next, period, &mut missed);
         }
-        publish_tick(
-            session,
-            keys,
-            &env,
-            episode,
-            ClockPhase::EpisodeEnd,
-            true,
-            false,
-        )?;
+        tick_pub.publish_tick(&env, episode, ClockPhase::EpisodeEnd, false)?;
         let result = EpisodeResult::from_env(ep, &env, traj, &runtime_events);
         recording.end_episode(rec, &env, &result)?;
         results.push(result);

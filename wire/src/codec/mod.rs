@@ -21,7 +21,7 @@
 //! |---|---|---|---|
 //! | 0 | 2 | bytes | magic `b"ST"` (0x53 0x54) |
 //! | 2 | 1 | u8 | version = 2 |
-//! | 3 | 1 | u8 | kind: 1 `StateBatchMsg`, 2 `ScanMsg`, 3 `SetpointMsg`, 4 `EventMsg`, 5 `MissionMsg`, 6 `ClockMsg`, 7 `CommandMsg` |
+//! | 3 | 1 | u8 | kind: 1 `StateBatchMsg`, 2 `ScanMsg`, 3 `SetpointMsg`, 4 `EventMsg`, 5 `MissionMsg`, 6 `ClockMsg`, 7 `CommandMsg`, 8 `ViewMsg` |
 //!
 //! ## `StateBatchMsg` (kind 1) — `"<2sBBIQdiiI"` (36 bytes) then n × `"<IB3d3d4d3dd"` (117 bytes)
 //!
@@ -58,6 +58,23 @@
 //! | 16 | 4 | u32 | `id` |
 //! | 20 | 4 | u32 | n = number of rays |
 //! | 24 | 8·n | n × f64 | `rays_m` |
+//!
+//! ## `ViewMsg` (kind 8) — `"<2sBBIQdIiiI"` (40 bytes), n × 117-byte drones, then `"<I"` and `f"<{m}d"`
+//!
+//! | offset | size | type | field |
+//! |---|---|---|---|
+//! | 4 | 4 | u32 | `episode` |
+//! | 8 | 8 | u64 | `tick` |
+//! | 16 | 8 | f64 | `time_s` |
+//! | 24 | 4 | u32 | `id` |
+//! | 28 | 4 | i32 | `cell.0` (cx) |
+//! | 32 | 4 | i32 | `cell.1` (cy) |
+//! | 36 | 4 | u32 | n = number of states |
+//! | 40 + 117·i | 117 | drone | `states[i]`, as in `StateBatchMsg` |
+//! | 40 + 117·n | 4 | u32 | m = number of rays |
+//! | 44 + 117·n | 8·m | m × f64 | `rays_m` |
+//!
+//! Total `44 + 117·n + 8·m` bytes.
 //!
 //! ## `SetpointMsg` (kind 3) — `"<2sBBIQIB"` (21 bytes) then the variant
 //!

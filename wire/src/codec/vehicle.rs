@@ -1,11 +1,13 @@
-//! The vehicle data flow: [`StateBatchMsg`] (with its [`DroneStateMsg`]s), [`ScanMsg`] and
-//! [`SetpointMsg`]; layouts in the [codec docs](super).
+//! The vehicle data flow: [`StateBatchMsg`] (with its [`DroneStateMsg`]s), [`ScanMsg`],
+//! [`ViewMsg`] and [`SetpointMsg`]; layouts in the [codec docs](super).
 
 use super::prim::{
     put_bool, put_f64, put_f64s, put_header, put_i32, put_len, put_u32, put_u64, put_u8, Reader,
 };
 use super::{WireMsg, DRONE_STATE_LEN};
-use crate::msg::{DroneStateMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, YawMsg};
+use crate::msg::{
+    DroneStateMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, ViewMsg, YawMsg,
+};
 use crate::DecodeError;
 
 fn put_drone(out: &mut Vec<u8>, d: &DroneStateMsg) {
@@ -66,6 +68,57 @@ impl WireMsg for StateBatchMsg {
             time_s,
             cell,
             states,
+        })
+    }
+}
+
+impl WireMsg for ViewMsg {
+    const KIND: u8 = 8;
+    const NAME: &'static str = "ViewMsg";
+
+    fn encode(&self, out: &mut Vec<u8>) {
+        out.reserve(44 + DRONE_STATE_LEN * self.states.len() + 8 * self.rays_m.len());
+        put_header::<Self>(out);
+        put_u32(out, self.episode);
+        put_u64(out, self.tick);
+        put_f64(out, self.time_s);
+        put_u32(out, self.id);
+        put_i32(out, self.cell.0);
+        put_i32(out, self.cell.1);
+        let n = put_len(out, self.states.len());
+        for d in &self.states[..n] {
+            put_drone(out, d);
+        }
+        let m = put_len(out, self.rays_m.len());
+        put_f64s(out, &self.rays_m[..m]);
+    }
+
+    fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
+        let mut r = Reader::header::<Self>(bytes)?;
+        let episode = r.u32("episode")?;
+        let tick = r.u64("tick")?;
+        let time_s = r.f64("time_s")?;
+        let id = r.u32("id")?;
+        let cell = (r.i32("cell.0")?, r.i32("cell.1")?);
+        let n = r.count("states", DRONE_STATE_LEN)?;
+        let mut states = Vec::with_capacity(n);
+        for _ in 0..n {
+            states.push(read_drone(&mut r)?);
+        }
+        let m = r.count("rays_m", 8)?;
+        let mut rays_m = Vec::with_capacity(m);
+        for _ in 0..m {
+            rays_m.push(r.f64("rays_m")?);
+        }
+        r.finish()?;
+        Ok(ViewMsg {
+            episode,
+            tick,
+            time_s,
+            id,
+            cell,
+            states,
+            rays_m,
         })
     }
 }

@@ -4,7 +4,7 @@ use proptest::prelude::*;
 use wire::{
     peek_kind, ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, DecodeError, DroneStateMsg,
     EventKindMsg, EventMsg, MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg,
-    WireMsg, YawMsg, WIRE_VERSION,
+    ViewMsg, WireMsg, YawMsg, WIRE_VERSION,
 };
 
 // ---------------------------------------------------------------------------------------------
@@ -83,6 +83,26 @@ pub fn scan() -> impl Strategy<Value = ScanMsg> {
             id,
             rays_m,
         })
+}
+
+pub fn view() -> impl Strategy<Value = ViewMsg> {
+    (
+        (any::<u32>(), any::<u64>(), finite(), any::<u32>()),
+        any::<(i32, i32)>(),
+        prop::collection::vec(drone(), 0..6),
+        prop::collection::vec(finite(), 0..40),
+    )
+        .prop_map(
+            |((episode, tick, time_s, id), cell, states, rays_m)| ViewMsg {
+                episode,
+                tick,
+                time_s,
+                id,
+                cell,
+                states,
+                rays_m,
+            },
+        )
 }
 
 pub fn yaw() -> impl Strategy<Value = YawMsg> {
@@ -276,6 +296,7 @@ pub fn check_codec<M: WireMsg + PartialEq + std::fmt::Debug>(msg: &M) -> Result<
 pub fn decode_all(bytes: &[u8]) {
     let _ = StateBatchMsg::decode(bytes);
     let _ = ScanMsg::decode(bytes);
+    let _ = ViewMsg::decode(bytes);
     let _ = SetpointMsg::decode(bytes);
     let _ = EventMsg::decode(bytes);
     let _ = MissionMsg::decode(bytes);

@@ -3,7 +3,7 @@
 
 use wire::{
     encoding, ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, EventKindMsg, EventMsg, MissionMsg,
-    ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg, ENCODING,
+    ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, ViewMsg, WireMsg, YawMsg, ENCODING,
 };
 
 use crate::common::*;
@@ -149,6 +149,34 @@ fn small_messages_layout_by_hand() {
     want.extend_from_slice(&4.0f64.to_le_bytes());
     want.extend_from_slice(&8.5f64.to_le_bytes());
     assert_eq!(scan.to_bytes(), want);
+
+    // ViewMsg: "<2sBBIQdIiiI" + one 117-byte drone + "<I" + "<1d"; the drone's bytes are
+    // those of the same drone in a StateBatchMsg (after its 36-byte header).
+    let drone = sample_drone(4);
+    let view = ViewMsg {
+        episode: 1,
+        tick: 2,
+        time_s: 0.5,
+        id: 4,
+        cell: (-1, 3),
+        states: vec![drone.clone()],
+        rays_m: vec![6.0],
+    };
+    let mut want = vec![0x53, 0x54, 2, 8, 1, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0];
+    want.extend_from_slice(&0.5f64.to_le_bytes());
+    want.extend_from_slice(&[4, 0, 0, 0, 0xFF, 0xFF, 0xFF, 0xFF, 3, 0, 0, 0, 1, 0, 0, 0]);
+    let batch = StateBatchMsg {
+        episode: 1,
+        tick: 2,
+        time_s: 0.5,
+        cell: (-1, 3),
+        states: vec![drone],
+    }
+    .to_bytes();
+    want.extend_from_slice(&batch[36..]);
+    want.extend_from_slice(&[1, 0, 0, 0]);
+    want.extend_from_slice(&6.0f64.to_le_bytes());
+    assert_eq!(view.to_bytes(), want);
 }
 
 #[test]

@@ -4,7 +4,8 @@
 
 use wire::{
     peek_kind, ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, DecodeError, EventKindMsg,
-    EventMsg, MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg,
+    EventMsg, MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, ViewMsg, WireMsg,
+    YawMsg,
 };
 
 use crate::common::*;
@@ -182,6 +183,39 @@ fn huge_counts_are_rejected_before_allocating() {
             field: "states",
             needed: 351,
             available: 234,
+        })
+    );
+
+    // A view announcing u32::MAX drones, then one announcing more rays than it holds.
+    let view = ViewMsg {
+        episode: 0,
+        tick: 0,
+        time_s: 0.0,
+        id: 0,
+        cell: (0, 0),
+        states: vec![],
+        rays_m: vec![1.0],
+    };
+    let mut b = view.to_bytes();
+    b[36..40].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert_eq!(
+        ViewMsg::decode(&b),
+        Err(DecodeError::Truncated {
+            message: "ViewMsg",
+            field: "states",
+            needed: u32::MAX as usize * 117,
+            available: 12,
+        })
+    );
+    let mut b = view.to_bytes();
+    b[40..44].copy_from_slice(&2u32.to_le_bytes());
+    assert_eq!(
+        ViewMsg::decode(&b),
+        Err(DecodeError::Truncated {
+            message: "ViewMsg",
+            field: "rays_m",
+            needed: 16,
+            available: 8,
         })
     );
 
@@ -441,8 +475,9 @@ fn wrong_message_type_and_peek() {
         MissionMsg::KIND,
         ClockMsg::KIND,
         CommandMsg::KIND,
+        ViewMsg::KIND,
     ];
-    assert_eq!(kinds, [1, 2, 3, 4, 5, 6, 7]);
+    assert_eq!(kinds, [1, 2, 3, 4, 5, 6, 7, 8]);
 }
 
 #[test]

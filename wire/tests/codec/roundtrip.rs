@@ -22,6 +22,15 @@ proptest! {
     }
 
     #[test]
+    fn view_codec(msg in view()) {
+        check_codec(&msg)?;
+        prop_assert_eq!(
+            msg.to_bytes().len(),
+            44 + 117 * msg.states.len() + 8 * msg.rays_m.len()
+        );
+    }
+
+    #[test]
     fn setpoint_codec(msg in setpoint()) {
         check_codec(&msg)?;
         let len = match msg.setpoint {
