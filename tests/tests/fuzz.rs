@@ -24,7 +24,7 @@ use policy_infer::ActorCheckpoint;
 use starling_tests::{fresh_dir, root};
 use wire::{
     ClockMsg, ClockPhase, CommandKindMsg, CommandMsg, DroneStateMsg, EventKindMsg, EventMsg,
-    MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, WireMsg, YawMsg,
+    MissionMsg, ScanMsg, SetpointKindMsg, SetpointMsg, StateBatchMsg, ViewMsg, WireMsg, YawMsg,
     WIRE_VERSION,
 };
 
@@ -207,6 +207,16 @@ fn sample_wire_messages() -> Vec<Vec<u8>> {
             rays_m: vec![6.0, 2.5, 0.25, 6.0],
         }
         .to_bytes(),
+        ViewMsg {
+            episode: 1,
+            tick: 5,
+            time_s: 0.1,
+            id: 4,
+            cell: (0, -1),
+            states: vec![drone(4), drone(9)],
+            rays_m: vec![6.0, 1.5],
+        }
+        .to_bytes(),
         SetpointMsg {
             episode: 1,
             tick: 5,
@@ -270,6 +280,7 @@ fn decode_all(bytes: &[u8]) {
     }
     one::<StateBatchMsg>(bytes);
     one::<ScanMsg>(bytes);
+    one::<ViewMsg>(bytes);
     one::<SetpointMsg>(bytes);
     one::<EventMsg>(bytes);
     one::<MissionMsg>(bytes);
@@ -295,7 +306,7 @@ fn wire_decoders_take_random_and_mutated_payloads() {
             }
             1 => {
                 // A valid header of any kind, then random bytes.
-                let mut b = vec![b'S', b'T', WIRE_VERSION, 1 + rng.below(7) as u8];
+                let mut b = vec![b'S', b'T', WIRE_VERSION, 1 + rng.below(8) as u8];
                 let len = rng.below(300);
                 b.extend(rng.bytes(len));
                 b
