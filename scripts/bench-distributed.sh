@@ -6,13 +6,15 @@
 # 1. Lockstep: `sim-server --spawn-agents` with 5, 20 and 50 agent processes on the open-N
 #    scenarios vs `trainer eval` in-process for the same episodes (same seed, so the same
 #    ticks): ticks/s of each and the slowdown.
-# 2. Real time at the scenario's 50 Hz (`--realtime`) with 50 agent processes: the
-#    sim-server's p50/p99 latency from state publish to setpoint receipt, and missed
+# 2. Real time at the scenario's 50 Hz (`--realtime`) with 5, 20 and 50 agent processes:
+#    the sim-server's p50/p99 latency from state publish to setpoint receipt, and missed
 #    deadlines (setpoints not for the current tick when the tick closed).
+# 4. Cost growth, in this one run: p99 at the most agents over p99 at the fewest (lockstep
+#    and real time), and lockstep ticks/s at the most agents over ticks/s at the fewest.
 # 3. The agent: release binary size, VmRSS of a running agent (from /proc/PID/status
-#    during the real-time run), per-decision latency (from the agents' stderr).
+#    during the largest real-time run), per-decision latency (from the agents' stderr).
 #
-# Environment knobs: EPISODES (1), SEED (1), LOCKSTEP_AGENTS ("5 20 50"), RT_AGENTS (50),
+# Environment knobs: EPISODES (1), SEED (1), LOCKSTEP_AGENTS ("5 20 50"), RT_AGENTS ("5 20 50"),
 # RT_SECONDS (20: simulated = wall seconds of the real-time episode), CONTROLLER (reynolds),
 # BENCH_DIR (target/bench-distributed: raw outputs), SKIP_BUILD (unset).
 # Anything the sim-server passes to its spawned agents (e.g. ZENOH_RUNTIME) can be set in
@@ -23,7 +25,7 @@ cd "$(dirname "$0")/.."
 EPISODES=${EPISODES:-1}
 SEED=${SEED:-1}
 LOCKSTEP_AGENTS=${LOCKSTEP_AGENTS:-"5 20 50"}
-RT_AGENTS=${RT_AGENTS:-50}
+RT_AGENTS=${RT_AGENTS:-"5 20 50"}
 RT_SECONDS=${RT_SECONDS:-20}
 CONTROLLER=${CONTROLLER:-reynolds}
 DIR=${BENCH_DIR:-target/bench-distributed}
@@ -58,30 +60,36 @@ for n in $LOCKSTEP_AGENTS; do
   echo "$t0 $t1" >"$DIR/eval-$n.time"
 done
 
-# ---- 2. real time, 50 Hz, with an RSS sample of one running agent
-sc=$(scenario_for "$RT_AGENTS")
-rt_scenario="$DIR/realtime.toml"
-sed "s/^max_time_s = .*/max_time_s = $RT_SECONDS.0/" "$sc" >"$rt_scenario"
-echo "realtime: $RT_AGENTS agents, ${RT_SECONDS} s" >&2
-"$B/sim-server" --scenario "$rt_scenario" --agents "$RT_AGENTS" --spawn-agents \
-  --controller "$CONTROLLER" --episodes 1 --seed "$SEED" --realtime --json \
-  >"$DIR/realtime.json" 2>"$DIR/realtime.stderr" &
-sim=$!
-rss=""
-for _ in $(seq 1 100); do
-  sleep 0.2
-  kids=$(pgrep -P "$sim" -x agent || true)
-  if [ "$(echo "$kids" | wc -w)" -ge "$RT_AGENTS" ]; then
-    sleep "$(( RT_SECONDS / 2 + 1 ))" # mid-episode
-    pid=$(echo "$kids" | head -n1)
-    rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
-    sim_rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$sim/status" 2>/dev/null || true)
-    threads=$(awk '/^Threads:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
-    break
+# ---- 2. real time, 50 Hz, with an RSS sample of one running agent of the largest run
+rt_max=0
+for n in $RT_AGENTS; do if [ "$n" -gt "$rt_max" ]; then rt_max=$n; fi; done
+for n in $RT_AGENTS; do
+  sc=$(scenario_for "$n")
+  rt_scenario="$DIR/realtime-$n.toml"
+  sed "s/^max_time_s = .*/max_time_s = $RT_SECONDS.0/" "$sc" >"$rt_scenario"
+  echo "realtime: $n agents, ${RT_SECONDS} s" >&2
+  "$B/sim-server" --scenario "$rt_scenario" --agents "$n" --spawn-agents \
+    --controller "$CONTROLLER" --episodes 1 --seed "$SEED" --realtime --json \
+    >"$DIR/realtime-$n.json" 2>"$DIR/realtime-$n.stderr" &
+  sim=$!
+  if [ "$n" = "$rt_max" ]; then
+    rss=""
+    for _ in $(seq 1 100); do
+      sleep 0.2
+      kids=$(pgrep -P "$sim" -x agent || true)
+      if [ "$(echo "$kids" | wc -w)" -ge "$n" ]; then
+        sleep "$(( RT_SECONDS / 2 + 1 ))" # mid-episode
+        pid=$(echo "$kids" | head -n1)
+        rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
+        sim_rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$sim/status" 2>/dev/null || true)
+        threads=$(awk '/^Threads:/ {print $2}' "/proc/$pid/status" 2>/dev/null || true)
+        break
+      fi
+    done
+    echo "${rss:-} ${sim_rss:-} ${threads:-}" >"$DIR/realtime.rss"
   fi
+  wait "$sim"
 done
-wait "$sim"
-echo "${rss:-} ${sim_rss:-} ${threads:-}" >"$DIR/realtime.rss"
 
 # The release profile keeps line tables (debug = 1): also report the stripped size.
 stripped=""
@@ -90,10 +98,11 @@ if command -v strip >/dev/null && strip -o "$DIR/agent.stripped" "$B/agent" 2>/d
 fi
 
 # ---- 3. the report
-python3 - "$DIR" "$LOCKSTEP_AGENTS" "$B/agent" "$stripped" <<'EOF'
+python3 - "$DIR" "$LOCKSTEP_AGENTS" "$B/agent" "$stripped" "$RT_AGENTS" "$rt_max" <<'EOF'
 import json, os, re, statistics, sys
 
 d, ns, agent_bin, stripped = sys.argv[1], sys.argv[2].split(), sys.argv[3], sys.argv[4]
+rt_ns, rt_max = sys.argv[5].split(), sys.argv[6]
 
 def decisions(path):
     p50, p99 = [], []
@@ -137,13 +146,9 @@ for n in ns:
         "decision": decisions(f"{d}/lockstep-{n}.stderr"),
     })
 
-r = json.load(open(f"{d}/realtime.json"))
-rss = open(f"{d}/realtime.rss").read().split()
-size = os.path.getsize(agent_bin)
-out = {
-    "cpus": os.cpu_count(),
-    "lockstep": lock,
-    "realtime": {
+def realtime(n):
+    r = json.load(open(f"{d}/realtime-{n}.json"))
+    return {
         "agents": r["agents"],
         "ticks": r["ticks"],
         "wall_s": round(r["wall_s"], 3),
@@ -154,8 +159,29 @@ out = {
         "missed_deadlines": r["missed_deadlines"],
         "missed_per_drone_tick": round(r["missed_deadlines"] / max(1, r["ticks"] * r["agents"]), 5),
         "failsafe_events": r["failsafe_events"],
-        "success_rate": r["success_rate"],
-        "zenoh_runtime_env": os.environ.get("ZENOH_RUNTIME"),
+        "decision": decisions(f"{d}/realtime-{n}.stderr"),
+    }
+
+rt = [realtime(n) for n in rt_ns]
+rss = open(f"{d}/realtime.rss").read().split()
+size = os.path.getsize(agent_bin)
+
+def ratio(a, b):
+    return round(a / b, 3) if b else None
+
+lo, hi = lock[0], lock[-1]
+rlo, rhi = min(rt, key=lambda r: r["agents"]), max(rt, key=lambda r: r["agents"])
+out = {
+    "cpus": os.cpu_count(),
+    "zenoh_runtime_env": os.environ.get("ZENOH_RUNTIME"),
+    "lockstep": lock,
+    "realtime": rt,
+    "growth": {
+        "lockstep_agents": [lo["agents"], hi["agents"]],
+        "lockstep_p99_ratio": ratio(hi["latency_p99_ms"], lo["latency_p99_ms"]),
+        "lockstep_ticks_per_s_ratio": ratio(hi["sim_server_ticks_per_s"], lo["sim_server_ticks_per_s"]),
+        "realtime_agents": [rlo["agents"], rhi["agents"]],
+        "realtime_p99_ratio": ratio(rhi["latency_p99_ms"], rlo["latency_p99_ms"]),
     },
     "agent": {
         "binary_bytes": size,
@@ -163,7 +189,7 @@ out = {
         "rss_kib": int(rss[0]) if len(rss) > 0 else None,
         "threads": int(rss[2]) if len(rss) > 2 else None,
         "sim_server_rss_kib": int(rss[1]) if len(rss) > 1 else None,
-        "decision_realtime": decisions(f"{d}/realtime.stderr"),
+        "rss_of_the_run_with_agents": int(rt_max),
     },
 }
 print(json.dumps(out, indent=2))

@@ -1,7 +1,8 @@
 //! `sim-server`: runs Starling's flock model and serves it over Zenoh.
 //!
 //! Each control tick it publishes one [`wire::StateBatchMsg`] per occupied spatial
-//! cell, one [`wire::ScanMsg`] per flying drone, the drones' events and the clock;
+//! cell, one [`wire::ViewMsg`] per flying drone (the states of the 3 × 3 cells around
+//! its own and its scan: what its agent decides on), the drones' events and the clock;
 //! it takes one [`wire::SetpointMsg`] per drone from the agents (one process per
 //! drone, found through liveliness tokens), and steps the model.
 //!
@@ -23,8 +24,9 @@
 //!   (system id i + 1) that sends to udp 127.0.0.1:(P + i) like PX4 SITL instance i, so a
 //!   `bridge-mavlink` (or MAVSDK, pymavlink) listening there flies it; real time at the
 //!   control rate; an episode starts once every vehicle is armed in OFFBOARD (see the
-//!   `vehicle` module). Cell state batches are then published by the bridges, not here,
-//!   and Zenoh setpoints are not used. Agents and bridges then talk to each other through
+//!   `vehicle` module). Cell state batches are then published by the bridges, not here
+//!   (so each drone gets its [`wire::ScanMsg`], not a view), and Zenoh setpoints are not
+//!   used. Agents and bridges then talk to each other through
 //!   this process: run it with `--mode router` and start agents and bridges with
 //!   `--mode client` (with the default peer mode, gossip off, they only reach this
 //!   process, not each other; checked with zenoh 1.10).
