@@ -13,8 +13,9 @@
 //! | topic | schema | when |
 //! |---|---|---|
 //! | `/world` | `foxglove.SceneUpdate` | each episode's start: obstacles (cylinders, cubes, full height), corridor segments (translucent boxes), goal sphere, start points |
-//! | `/drones` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed), its velocity and its setpoint (arrows, 1 s long), its rays that hit something within d_scan, to the hit (a ray that sees nothing is not drawn), and its heard neighbours (lines) |
-//! | `/tf` | `foxglove.FrameTransforms` | with `/drones`: `world` → `drone_i` |
+//! | `/drones` | `foxglove.SceneUpdate` | the start and every tick at which a drone's status changed: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed) in its frame `drone_i`, frame-locked (it moves with `/tf`), its status as metadata |
+//! | `/drones/vectors` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone its velocity and its setpoint (arrows, 1 s long), its rays that hit something within d_scan, to the hit (a ray that sees nothing is not drawn), and its heard neighbours (lines) |
+//! | `/tf` | `foxglove.FrameTransforms` | with `/drones/vectors`: `world` → `drone_i` |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
 //! | `/starling/input` | `starling.TickInput` (CBOR, no schema record: the channel's metadata `type`) | every tick: what it stepped on, the velocity setpoints of every drone (`actions`: `trainer eval`, the model's own physics) or the exact states the model's detection ran on (`states`: the world server), the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
@@ -229,7 +230,9 @@ mod fox {
         pub points: Vec<V3>,
         pub color: Color,
         pub colors: [Color; 0],
-        pub indices: [u32; 0],
+        /// Segments between `points[indices[2k]]` and `points[indices[2k + 1]]` (empty:
+        /// between consecutive pairs of points).
+        pub indices: Vec<u32>,
     }
 
     impl Line {
@@ -250,7 +253,7 @@ mod fox {
                 points,
                 color,
                 colors: [],
-                indices: [],
+                indices: Vec::new(),
             }
         }
     }
@@ -264,14 +267,21 @@ mod fox {
     #[derive(Serialize)]
     pub struct Entity {
         pub timestamp: Time,
-        pub frame_id: &'static str,
+        pub frame_id: std::borrow::Cow<'static, str>,
         pub id: String,
         pub lifetime: Time,
         pub frame_locked: bool,
-        pub metadata: [KeyValue; 1],
-        pub spheres: [Sphere; 1],
+        #[serde(serialize_with = "as_list")]
+        pub metadata: Option<KeyValue>,
         pub arrows: Vec<Arrow>,
+        #[serde(serialize_with = "as_list")]
+        pub spheres: Option<Sphere>,
         pub lines: Vec<Line>,
+    }
+
+    /// A field of at most one element (a repeated field in the schema) as a list.
+    fn as_list<T: Serialize, S: serde::Serializer>(o: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+        o.as_slice().serialize(s)
     }
 
     #[derive(Serialize)]
@@ -366,6 +376,7 @@ mod fox {
             pb::put_uint(b, 4, u64::from(self.scale_invariant));
             pb::put_msgs(b, 5, &self.points);
             pb::put_msg(b, 6, &self.color);
+            pb::put_packed_u32(b, 8, &self.indices);
         }
     }
 
@@ -380,13 +391,13 @@ mod fox {
     impl Pb for Entity {
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.timestamp);
-            pb::put_str(b, 2, self.frame_id);
+            pb::put_str(b, 2, &self.frame_id);
             pb::put_str(b, 3, &self.id);
             pb::put_msg(b, 4, &self.lifetime);
             pb::put_uint(b, 5, u64::from(self.frame_locked));
-            pb::put_msgs(b, 6, &self.metadata);
+            pb::put_msgs(b, 6, self.metadata.as_slice());
             pb::put_msgs(b, 7, &self.arrows);
-            pb::put_msgs(b, 9, &self.spheres);
+            pb::put_msgs(b, 9, self.spheres.as_slice());
             pb::put_msgs(b, 11, &self.lines);
         }
     }
@@ -431,6 +442,7 @@ pub struct RunMeta {
 enum Topic {
     World,
     Drones,
+    Vectors,
     Tf,
     Events,
     Episode,
@@ -439,22 +451,29 @@ enum Topic {
 }
 
 /// The `starling` metadata's `format`: 2 since the visual channels are protobuf and a
-/// tick of the model's physics records its actions.
-const FORMAT: &str = "starling-record 2";
+/// tick of the model's physics records its actions; 3 since the drones' bodies
+/// (`/drones`, frame-locked, sent when a status changes) and their vectors
+/// (`/drones/vectors`, every `--record-every` ticks) are two channels. The `/starling/`
+/// channels are those of format 2, which [`Recording::open`] still reads.
+const FORMAT: &str = "starling-record 3";
+
+/// Formats whose `/starling/` channels this build replays.
+const READS: [&str; 2] = ["starling-record 2", FORMAT];
 
 impl Topic {
     /// One of Foxglove's well-known schemas (protobuf), not Starling's own (JSON/CBOR).
     fn is_foxglove(self) -> bool {
         matches!(
             self,
-            Topic::World | Topic::Drones | Topic::Tf | Topic::Events
+            Topic::World | Topic::Drones | Topic::Vectors | Topic::Tf | Topic::Events
         )
     }
 }
 
-const TOPICS: [(Topic, &str, &str); 7] = [
+const TOPICS: [(Topic, &str, &str); 8] = [
     (Topic::World, "/world", "foxglove.SceneUpdate"),
     (Topic::Drones, "/drones", "foxglove.SceneUpdate"),
+    (Topic::Vectors, "/drones/vectors", "foxglove.SceneUpdate"),
     (Topic::Tf, "/tf", "foxglove.FrameTransforms"),
     (Topic::Events, "/events", "foxglove.Log"),
     (Topic::Episode, "/starling/episode", "starling.Episode"),
@@ -494,8 +513,10 @@ pub struct EpisodeRec {
     live: Option<live::Live>,
     /// Whether the messages are kept for the file (`false`: live only).
     drop_after_live: bool,
-    /// Bytes of the last `/tf` and `/drones` messages (the next one's buffer).
+    /// Bytes of the last `/tf` and `/drones/vectors` messages (the next one's buffer).
     sizes: (usize, usize),
+    /// The statuses of the last `/drones` message.
+    bodies: Vec<Status>,
 }
 
 fn stamp(ns: u64) -> Value {
@@ -602,7 +623,10 @@ mod cbor {
             text(&mut b, "actions");
             head(&mut b, 4, actions.len() as u64);
             for a in actions {
-                f64s(&mut b, a);
+                match a {
+                    Some(a) => f64s(&mut b, a),
+                    None => b.push(0xF6),
+                }
             }
         }
         b
@@ -652,7 +676,8 @@ fn state_rec(s: &QuadState) -> StateRec {
 
 /// `/starling/input`: what the tick stepped on, one of `states` (observed vehicles, or
 /// a server's physics) and `actions` (the model's own physics: the velocity setpoints
-/// `Env::step` took, every drone's, ENU m/s).
+/// `Env::step` took, ENU m/s, one per drone: `null` for a drone that was no longer
+/// flying, whose action `Env::step` ignores).
 #[derive(serde::Serialize)]
 struct TickInput<'a> {
     episode: usize,
@@ -664,7 +689,7 @@ struct TickInput<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     states: Option<Vec<Option<StateRec>>>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    actions: Option<Vec<[f64; 3]>>,
+    actions: Option<Vec<Option<[f64; 3]>>>,
 }
 
 fn state_from_json(v: &Value, at: &str) -> anyhow::Result<QuadState> {
@@ -785,9 +810,9 @@ fn world_scene(w: &World, ts: &Value) -> Value {
 impl EpisodeRec {
     /// An episode's recording. `t0_ns` is its start's log time; `wall_clock`: ticks are
     /// stamped with the real time of [`EpisodeRec::tick`] calls (sim-server), not with
-    /// `t0_ns` + tick × control step (simulated time). The visual channels (`/drones`,
-    /// `/tf`) get the start, every `every`-th tick and the last one; the inputs every
-    /// tick.
+    /// `t0_ns` + tick × control step (simulated time). The visual channels
+    /// (`/drones/vectors`, `/tf`) get the start, every `every`-th tick and the last one;
+    /// the bodies (`/drones`) the start and every status change; the inputs every tick.
     pub fn new(
         scenario: &Scenario,
         episode: usize,
@@ -933,7 +958,7 @@ impl EpisodeRec {
         if k % self.every == 0 || env.done() {
             self.visuals(env, setpoints, t);
         } else {
-            self.events(env, t);
+            self.between(env, t);
         }
     }
 
@@ -948,14 +973,26 @@ impl EpisodeRec {
             failsafe: &[],
             landed: &[],
             states: None,
-            actions: Some(actions.iter().map(|a| a.velocity_enu.into()).collect()),
+            // `bodies` still holds the statuses before this step.
+            actions: Some(
+                actions
+                    .iter()
+                    .enumerate()
+                    .map(|(i, a)| {
+                        self.bodies
+                            .get(i)
+                            .is_none_or(|s| *s == Status::Flying)
+                            .then(|| a.velocity_enu.into())
+                    })
+                    .collect(),
+            ),
         };
         self.input(&input, t);
         if k % self.every == 0 || env.done() {
             let setpoints: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
             self.visuals(env, Some(&setpoints), t);
         } else {
-            self.events(env, t);
+            self.between(env, t);
         }
     }
 
@@ -981,7 +1018,23 @@ impl EpisodeRec {
         let scene = scene.encode_with_capacity(self.sizes.1);
         self.sizes = (tf.len(), scene.len());
         self.emit(Topic::Tf, t, tf);
-        self.emit(Topic::Drones, t, scene);
+        self.emit(Topic::Vectors, t, scene);
+        self.bodies(env, t);
+        self.events(env, t);
+    }
+
+    /// The bodies (`/drones`) at the episode's start and whenever a status changed.
+    fn bodies(&mut self, env: &Env, t: u64) {
+        use pb::Pb;
+        if self.bodies.as_slice() != env.status() {
+            self.bodies = env.status().to_vec();
+            self.emit(Topic::Drones, t, drone_bodies(env, t).encode());
+        }
+    }
+
+    /// Between visual ticks: the bodies if a status changed, and the events.
+    fn between(&mut self, env: &Env, t: u64) {
+        self.bodies(env, t);
         self.events(env, t);
     }
 
@@ -1025,7 +1078,74 @@ impl EpisodeRec {
     }
 }
 
-/// The drones' transforms and scene at log time `t`.
+/// The colour of a drone's body by its status.
+fn status_color(st: &Status) -> fox::Color {
+    match st {
+        Status::Flying => fox::Color::new(0.15, 0.45, 1.0, 1.0),
+        Status::Arrived(_) => fox::Color::new(0.1, 0.8, 0.2, 1.0),
+        Status::Crashed(_) => fox::Color::new(0.95, 0.1, 0.1, 1.0),
+        Status::Landed(_) => fox::Color::new(0.5, 0.5, 0.5, 1.0),
+    }
+}
+
+/// The drones' bodies at log time `t` (`/drones`): per drone a sphere of its collision
+/// radius in its own frame `drone_i`, frame-locked, so it moves with `/tf` and is sent
+/// again only when a status (its colour) changes; the status as metadata.
+fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate {
+    use fox::*;
+    use std::borrow::Cow;
+    let ts = Time::of(t);
+    let r = env.scenario().airframe.collision_radius_m();
+    let entities = env
+        .status()
+        .iter()
+        .enumerate()
+        .map(|(i, st)| {
+            let id = format!("drone_{i}");
+            Entity {
+                timestamp: ts,
+                frame_id: Cow::Owned(id.clone()),
+                id,
+                lifetime: Time::default(),
+                frame_locked: true,
+                metadata: Some(KeyValue {
+                    key: "status",
+                    // The tick of an arrival, crash or landing with it.
+                    value: match st {
+                        Status::Flying => Cow::Borrowed("Flying"),
+                        _ => Cow::Owned(format!("{st:?}")),
+                    },
+                }),
+                arrows: Vec::new(),
+                // A sphere looks the same at any attitude.
+                spheres: Some(Sphere {
+                    pose: Pose::of(&Vector3::zeros(), &UnitQuaternion::identity()),
+                    size: V3 {
+                        x: 2.0 * r,
+                        y: 2.0 * r,
+                        z: 2.0 * r,
+                    },
+                    color: status_color(st),
+                }),
+                lines: Vec::new(),
+            }
+        })
+        .collect();
+    SceneUpdate {
+        deletions: [],
+        entities,
+    }
+}
+
+/// The drones' transforms (`/tf`) and vectors (`/drones/vectors`) at log time `t`. The
+/// vectors are one entity `vectors` in `world`, of the flying drones only (a drone that
+/// arrived, crashed or landed is out of the world; its body shows it): velocity and
+/// setpoint as segments 1 s long from the drone (two line lists), the rays that hit
+/// something within d_scan, to the hit (one line per drone, from it), and a line to
+/// each neighbour it heard (one indexed line list over the drones' positions: to the
+/// neighbour's own position when the heard one is within 1 mm of it, else to the heard
+/// position). Shared lists, not an entity per drone: a scene of 50 drones is half the
+/// bytes.
 fn drone_scene(
     env: &Env,
     setpoints: Option<&[Vector3<f64>]>,
@@ -1038,10 +1158,20 @@ fn drone_scene(
     let sc = env.scenario();
     let se = &sc.config.sensing;
     let fov = se.theta_scan_deg.to_radians();
-    let r = sc.airframe.collision_radius_m();
-    let n = env.states().len();
-    let mut entities = Vec::with_capacity(n);
-    let mut transforms = Vec::with_capacity(n);
+    let states = env.states();
+    let status = env.status();
+    let n = states.len();
+    let transforms = states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| FrameTransform {
+            timestamp: ts,
+            parent_frame_id: "world",
+            child_frame_id: format!("drone_{i}"),
+            translation: V3::of(&s.position_enu),
+            rotation: Q::of(&s.attitude),
+        })
+        .collect();
     // Each ray's direction from the heading (one sine and cosine per drone, not per ray).
     let offsets: Vec<(f64, f64)> = (0..se.rays)
         .map(|k| {
@@ -1049,36 +1179,41 @@ fn drone_scene(
             (a.cos(), a.sin())
         })
         .collect();
-    for (i, (s, st)) in env.states().iter().zip(env.status()).enumerate() {
-        let p = s.position_enu;
-        let id = format!("drone_{i}");
-        transforms.push(FrameTransform {
-            timestamp: ts,
-            parent_frame_id: "world",
-            child_frame_id: id.clone(),
-            translation: V3::of(&p),
-            rotation: Q::of(&s.attitude),
-        });
-        let c = match st {
-            Status::Flying => Color::new(0.15, 0.45, 1.0, 1.0),
-            Status::Arrived(_) => Color::new(0.1, 0.8, 0.2, 1.0),
-            Status::Crashed(_) => Color::new(0.95, 0.1, 0.1, 1.0),
-            Status::Landed(_) => Color::new(0.5, 0.5, 0.5, 1.0),
-        };
-        let mut arrows = Vec::with_capacity(2);
-        arrows.extend(Arrow::along(
-            &p,
-            &s.velocity_enu,
-            Color::new(0.15, 0.45, 1.0, 0.8),
-        ));
-        if let Some(sp) = setpoints.and_then(|x| x.get(i)) {
-            arrows.extend(Arrow::along(&p, sp, Color::new(1.0, 0.55, 0.0, 0.8)));
+    let flying = |i: usize| status[i] == Status::Flying;
+    let flyers = (0..n).filter(|&i| flying(i)).count();
+    let mut velocity = Vec::with_capacity(2 * flyers);
+    let mut setpoint = Vec::with_capacity(2 * flyers);
+    // The links' vertices: the flying drones' positions, then heard positions that are
+    // not a drone's own.
+    let mut vertex = vec![u32::MAX; n];
+    let mut link_pts = Vec::with_capacity(flyers);
+    for (i, s) in states.iter().enumerate() {
+        if flying(i) {
+            vertex[i] = link_pts.len() as u32;
+            link_pts.push(V3::of(&s.position_enu));
         }
-        let mut lines = Vec::new();
+    }
+    let mut link_idx = Vec::new();
+    let mut lines = Vec::with_capacity(flyers + 3);
+    for (i, s) in states.iter().enumerate() {
+        if !flying(i) {
+            continue;
+        }
+        let p = s.position_enu;
+        let segment = |to: &mut Vec<V3>, v: &Vector3<f64>| {
+            let m = v.norm();
+            if m.is_finite() && m > 1e-6 {
+                to.push(V3::of(&p));
+                to.push(V3::of(&(p + v)));
+            }
+        };
+        segment(&mut velocity, &s.velocity_enu);
+        if let Some(sp) = setpoints.and_then(|x| x.get(i)) {
+            segment(&mut setpoint, sp);
+        }
         let o = &env.observations()[i];
-        let flying = *st == Status::Flying;
         let hits = o.rays_m.iter().filter(|d| **d < se.d_scan_m).count();
-        if flying && hits > 0 {
+        if hits > 0 {
             let mut pts = Vec::with_capacity(2 * hits);
             let (sy, cy) = o.yaw_rad.sin_cos();
             for (d, (co, so)) in o.rays_m.iter().zip(&offsets) {
@@ -1094,47 +1229,50 @@ fn drone_scene(
             }
             lines.push(Line::at(&p, pts, 0.02, Color::new(1.0, 0.2, 0.6, 0.5)));
         }
-        if flying && !o.neighbours.is_empty() {
-            let mut pts = Vec::with_capacity(2 * o.neighbours.len());
-            for nb in &o.neighbours {
-                pts.push(V3::ZERO);
-                pts.push(V3::of(&nb.rel_position_enu));
-            }
-            lines.push(Line::at(&p, pts, 0.03, Color::new(0.2, 0.9, 0.9, 0.4)));
+        for nb in &o.neighbours {
+            let heard = p + nb.rel_position_enu;
+            let own = states
+                .get(nb.id)
+                .filter(|q| vertex[nb.id] != u32::MAX && (q.position_enu - heard).norm() < 1e-3);
+            let j = match own {
+                Some(_) => vertex[nb.id],
+                None => {
+                    link_pts.push(V3::of(&heard));
+                    link_pts.len() as u32 - 1
+                }
+            };
+            link_idx.push(vertex[i]);
+            link_idx.push(j);
         }
-        entities.push(Entity {
-            timestamp: ts,
-            frame_id: "world",
-            id,
-            lifetime: Time::default(),
-            frame_locked: false,
-            metadata: [KeyValue {
-                key: "status",
-                // The tick of an arrival, crash or landing with it.
-                value: match st {
-                    Status::Flying => Cow::Borrowed("Flying"),
-                    _ => Cow::Owned(format!("{st:?}")),
-                },
-            }],
-            spheres: [Sphere {
-                // A sphere looks the same at any attitude (the attitude is in /tf).
-                pose: Pose::of(&p, &UnitQuaternion::identity()),
-                size: V3 {
-                    x: 2.0 * r,
-                    y: 2.0 * r,
-                    z: 2.0 * r,
-                },
-                color: c,
-            }],
-            arrows,
-            lines,
-        });
     }
+    let mut shared = Vec::with_capacity(3);
+    if !velocity.is_empty() {
+        shared.push(Line::list(velocity, 0.06, Color::new(0.15, 0.45, 1.0, 0.9)));
+    }
+    if !setpoint.is_empty() {
+        shared.push(Line::list(setpoint, 0.06, Color::new(1.0, 0.55, 0.0, 0.9)));
+    }
+    if !link_idx.is_empty() {
+        let mut l = Line::list(link_pts, 0.03, Color::new(0.2, 0.9, 0.9, 0.4));
+        l.indices = link_idx;
+        shared.push(l);
+    }
+    shared.append(&mut lines);
     (
         FrameTransforms { transforms },
         SceneUpdate {
             deletions: [],
-            entities,
+            entities: vec![Entity {
+                timestamp: ts,
+                frame_id: Cow::Borrowed("world"),
+                id: "vectors".to_string(),
+                lifetime: Time::default(),
+                frame_locked: false,
+                metadata: None,
+                arrows: Vec::new(),
+                spheres: None,
+                lines: shared,
+            }],
         },
     )
 }
@@ -1382,6 +1520,10 @@ fn actions(v: &Value, n: usize, at: &str) -> anyhow::Result<Vec<Action>> {
     a.iter()
         .enumerate()
         .map(|(i, x)| {
+            if x.is_null() {
+                // A drone no longer flying: `Env::step` ignores its action.
+                return Ok(Action::default());
+            }
             let c: Option<Vec<f64>> = x.as_array().filter(|c| c.len() == 3).and_then(|c| {
                 c.iter()
                     .map(|x| x.as_f64().filter(|x| x.is_finite()))
@@ -1451,10 +1593,11 @@ impl Recording {
             );
         }
         match md.get("format").map(String::as_str) {
-            Some(FORMAT) => {}
+            Some(f) if READS.contains(&f) => {}
             f => bail!(
-                "{p}: recorded in format {}; this build reads `{FORMAT}` (record the run again)",
-                f.map_or("(none)".to_string(), |f| format!("`{f}`"))
+                "{p}: recorded in format {}; this build reads {} (record the run again)",
+                f.map_or("(none)".to_string(), |f| format!("`{f}`")),
+                READS.map(|r| format!("`{r}`")).join(" or ")
             ),
         }
         let get = |k: &str| {
@@ -1707,15 +1850,23 @@ mod tests {
         let mut env = Env::new(&sc, 11);
         let mut rec = EpisodeRec::new(&sc, 0, 0, false, 1);
         rec.start(&env, &[], None);
-        let actions = vec![
-            Action {
-                velocity_enu: Vector3::new(1.0, -0.5, 0.25),
-            };
-            sc.config.agents
-        ];
-        for _ in 0..3 {
+        // Flown until some drone's rays hit an obstacle (so the scene has rays).
+        let mut c = flock::controllers::by_name("vasarhelyi", &sc).expect("controller");
+        let mut actions = vec![Action::default(); sc.config.agents];
+        let d = sc.config.sensing.d_scan_m;
+        let scanning = |env: &Env| {
+            env.observations()
+                .iter()
+                .filter(|o| o.rays_m.iter().any(|r| *r < d))
+                .count()
+        };
+        let mut ticks = 0;
+        while ticks < 3 || scanning(&env) == 0 {
+            c.act(env.observations(), &mut actions);
             env.step(&actions);
             rec.tick_actions(&env, &actions);
+            ticks += 1;
+            assert!(ticks < 2000 && !env.done(), "no obstacle seen");
         }
         let e = Event {
             tick: 3,
@@ -1730,13 +1881,27 @@ mod tests {
         assert_eq!(by_topic(Topic::World).count(), 1);
         assert!(by_topic(Topic::World).all(|b| !b.is_empty()));
         assert!(by_topic(Topic::Events).all(|b| !b.is_empty()));
-        assert_eq!(by_topic(Topic::Drones).count(), 4);
-        // The last scene and transforms, again, through serde's JSON and the table.
+        assert_eq!(by_topic(Topic::Vectors).count(), ticks + 1);
+        // Every drone still flies: the bodies were sent once, at the start.
+        assert_eq!(env.flying(), sc.config.agents);
+        assert_eq!(by_topic(Topic::Drones).count(), 1);
+        // The last scene and transforms, and the bodies, again, through serde's JSON and
+        // the table.
         use pb::Pb;
         let sp: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
         let (tf, scene) = drone_scene(&env, Some(&sp), rec.now_ns(env.tick()));
         assert_eq!(Some(&tf.encode()), by_topic(Topic::Tf).next_back());
-        assert_eq!(Some(&scene.encode()), by_topic(Topic::Drones).next_back());
+        assert_eq!(Some(&scene.encode()), by_topic(Topic::Vectors).next_back());
+        let bodies = drone_bodies(&env, rec.now_ns(0));
+        assert_eq!(Some(&bodies.encode()), by_topic(Topic::Drones).next());
+        assert_eq!(
+            pb::encode_json(
+                "foxglove.SceneUpdate",
+                &serde_json::to_value(&bodies).expect("JSON")
+            )
+            .expect("bodies"),
+            bodies.encode()
+        );
         assert_eq!(
             pb::encode_json(
                 "foxglove.FrameTransforms",
@@ -1753,10 +1918,14 @@ mod tests {
             .expect("scene"),
             scene.encode()
         );
-        assert!(
-            scene.entities.iter().any(|e| !e.lines.is_empty()),
-            "rays drawn"
-        );
+        // Velocity, setpoint, the indexed links to neighbours, and one line of rays per
+        // drone whose scan hit something.
+        let lines = &scene.entities[0].lines;
+        assert_eq!(lines.len(), 3 + scanning(&env));
+        assert_eq!(lines.iter().filter(|l| !l.indices.is_empty()).count(), 1);
+        let heard: usize = env.observations().iter().map(|o| o.neighbours.len()).sum();
+        assert!(heard > 0, "neighbours heard");
+        assert_eq!(lines[2].indices.len(), 2 * heard);
     }
 
     /// The hand-written CBOR of a tick's input decodes (with ciborium's decoder) to what
@@ -1772,7 +1941,9 @@ mod tests {
             rotor_speed_rad_s: [612.345_678_901_234_5, 0.0, 1e-7, 0.5],
         };
         let failsafe: Vec<usize> = (0..30).chain([300, 70_000]).collect();
-        let many: Vec<[f64; 3]> = (0..300).map(|i| [i as f64 * 0.1, -0.7, 1e-9]).collect();
+        let many: Vec<Option<[f64; 3]>> = (0..300)
+            .map(|i| (i % 7 != 3).then(|| [i as f64 * 0.1, -0.7, 1e-9]))
+            .collect();
         let inputs = [
             TickInput {
                 episode: 3,

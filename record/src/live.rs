@@ -9,8 +9,8 @@
 //!   `unsubscribe`s by its subscription ids; each message then arrives as a binary
 //!   Message Data frame (opcode 1, the subscription id as u32, the log time in ns as
 //!   u64, both little-endian, then the message).
-//! - `/world` and `/starling/episode` are latched: a client that subscribes mid-episode
-//!   first gets the episode's scene and start.
+//! - `/world`, `/drones` and `/starling/episode` are latched: a client that subscribes
+//!   mid-episode first gets the episode's scene, the drones' bodies and the start.
 //! - Publishing never waits: [`Live::publish`] offers the message to the bounded queue
 //!   ([`QUEUE`] messages) of each client subscribed to its channel and returns; each
 //!   client's task sends from its queue at the pace its socket takes, through a send
@@ -90,7 +90,7 @@ fn channel_id(topic: Topic) -> u32 {
 
 /// Whether a channel is latched (see the module docs).
 fn latched(topic: Topic) -> bool {
-    matches!(topic, Topic::World | Topic::Episode)
+    matches!(topic, Topic::World | Topic::Drones | Topic::Episode)
 }
 
 /// `[ADDR:]PORT` as a socket address; a bare port listens on 127.0.0.1 only.

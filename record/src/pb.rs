@@ -377,6 +377,17 @@ pub(crate) fn put_msg<M: Pb + ?Sized>(b: &mut Vec<u8>, field: u32, m: &M) {
     }
 }
 
+/// A packed repeated `fixed32` field (nothing when empty).
+pub(crate) fn put_packed_u32(b: &mut Vec<u8>, field: u32, xs: &[u32]) {
+    if !xs.is_empty() {
+        put_key(b, field, 2);
+        put_varint(b, 4 * xs.len() as u64);
+        for x in xs {
+            b.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+}
+
 /// Repeated message fields.
 pub(crate) fn put_msgs<M: Pb>(b: &mut Vec<u8>, field: u32, ms: &[M]) {
     for m in ms {

@@ -44,8 +44,8 @@ pub fn json_schema(name: &str) -> String {
             "states": array(state()),
             "actions": {
                 "type": "array",
-                "description": "velocity setpoints ENU (m/s), one per drone (the model's own physics; else `states`)",
-                "items": array(num()),
+                "description": "velocity setpoints ENU (m/s), one per drone, null for a drone no longer flying (the model's own physics; else `states`)",
+                "items": {"type": ["array", "null"], "items": num()},
             },
         })),
         "starling.VehicleState" => object(json!({

@@ -336,15 +336,15 @@ impl VehicleRecorder {
         };
         let entity = fox::Entity {
             timestamp: ts,
-            frame_id: "world",
+            frame_id: "world".into(),
             id: self.id.clone(),
             lifetime: Time::default(),
             frame_locked: false,
-            metadata: [fox::KeyValue {
+            metadata: Some(fox::KeyValue {
                 key: "setpoint",
                 value: status.into(),
-            }],
-            spheres: [fox::Sphere {
+            }),
+            spheres: Some(fox::Sphere {
                 pose: Pose::of(&p, &q),
                 size: V3 {
                     x: SPHERE_M,
@@ -352,7 +352,7 @@ impl VehicleRecorder {
                     z: SPHERE_M,
                 },
                 color,
-            }],
+            }),
             arrows,
             lines,
         };

@@ -4,8 +4,11 @@ Prints one JSON object: the `starling` metadata, every channel (topic, schema na
 schema encoding, message encoding, message count from the messages read and from the
 summary's statistics), the chunks' compressions (from the summary's chunk indexes; ""
 for none), what the per-tick inputs held (`actions` or `states`, and how
-many per tick), and per episode the drones' positions at its last recorded tick from
-the `/tf` transforms (protobuf, decoded through the file's own FileDescriptorSet).
+many per tick), per episode the drones' positions at its last recorded tick from
+the `/tf` transforms (protobuf, decoded through the file's own FileDescriptorSet), and
+per episode the drones' bodies (`/drones`): how many times they were sent, and each
+drone's status in the last one (the entity's `status` metadata), with the frame its
+sphere is locked to.
 """
 
 import json
@@ -23,13 +26,29 @@ def main(path):
         decode = Decoder()
         inputs = {"actions": 0, "states": 0, "per_tick": []}
         last_tf = {}
+        bodies = {}
         current = None
+        started = None
         # File order: each tick's /starling/input, then its /tf; an episode's first
         # /tf (its start) comes before any of its inputs and is not a final pose.
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             channels[channel.topic]["count"] += 1
             if channel.topic == "/starling/episode":
                 current = None
+                started = json.loads(message.data)["episode"]
+            elif channel.topic == "/drones":
+                m = decode.message(schema, channel, message.data)
+                b = bodies.setdefault(str(started), {"sent": 0})
+                b["sent"] += 1
+                b["last"] = {
+                    e.id: {
+                        "status": {kv.key: kv.value for kv in e.metadata}.get("status"),
+                        "frame": e.frame_id,
+                        "frame_locked": e.frame_locked,
+                        "spheres": len(e.spheres),
+                    }
+                    for e in m.entities
+                }
             elif channel.topic == "/starling/input":
                 m = decode.message(schema, channel, message.data)
                 current = m["episode"]
@@ -52,6 +71,7 @@ def main(path):
             "channels": channels,
             "inputs": inputs,
             "final_tf": {str(k): v for k, v in last_tf.items()},
+            "bodies": bodies,
         }))
 
 

@@ -98,6 +98,7 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
     for (topic, schema) in [
         ("/world", "foxglove.SceneUpdate"),
         ("/drones", "foxglove.SceneUpdate"),
+        ("/drones/vectors", "foxglove.SceneUpdate"),
         ("/tf", "foxglove.FrameTransforms"),
         ("/events", "foxglove.Log"),
         ("/starling/episode", "starling.Episode"),
@@ -148,8 +149,49 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
     assert_eq!(inputs["actions"], count("/starling/input"), "{inputs}");
     assert_eq!(inputs["states"], 0, "{inputs}");
     assert_eq!(inputs["per_tick"], serde_json::json!([5]), "{inputs}");
-    assert_eq!(count("/drones"), frames);
+    assert_eq!(count("/drones/vectors"), frames);
     assert_eq!(count("/tf"), frames);
+    // The bodies: sent at each episode's start and at every tick at which a drone
+    // arrived or collided (the run's events.csv); in the last one, each drone's status
+    // is its arrival or collision with that tick, its sphere locked to its own frame.
+    let mut changes: std::collections::BTreeMap<String, std::collections::BTreeSet<String>> =
+        Default::default();
+    let mut ended: std::collections::BTreeMap<(String, String), String> = Default::default();
+    for e in csv_rows(&out.join("events.csv")) {
+        let (ep, tick, agent, kind) = (&e[0], &e[1], &e[3], e[4].as_str());
+        let status = match kind {
+            "arrival" => "Arrived",
+            k if k.starts_with("collision") => "Crashed",
+            _ => continue,
+        };
+        changes.entry(ep.clone()).or_default().insert(tick.clone());
+        ended
+            .entry((ep.clone(), agent.clone()))
+            .or_insert(format!("{status}({tick})"));
+    }
+    let bodies = &r["bodies"];
+    assert_eq!(
+        bodies.as_object().map(|b| b.len()),
+        Some(episodes.len()),
+        "{bodies}"
+    );
+    for (k, e) in episodes.iter().enumerate() {
+        let ep = e[0].clone();
+        let b = &bodies[&ep];
+        let changed = changes.get(&ep).map_or(0, |c| c.len()) as u64;
+        assert_eq!(b["sent"].as_u64(), Some(1 + changed), "episode {ep}: {b}");
+        let agents: usize = e[2].parse().expect("agents");
+        for i in 0..agents {
+            let body = &b["last"][format!("drone_{i}")];
+            let want = ended
+                .get(&(ep.clone(), i.to_string()))
+                .map_or("Flying", String::as_str);
+            assert_eq!(body["status"], want, "episode {k} drone {i}");
+            assert_eq!(body["frame"], format!("drone_{i}"));
+            assert_eq!(body["frame_locked"], true);
+            assert_eq!(body["spheres"], 1);
+        }
+    }
     assert_eq!(count("/world"), 2);
     assert_eq!(count("/starling/episode"), 2);
     assert_eq!(count("/starling/metrics"), 2);
@@ -314,6 +356,7 @@ fn a_live_foxglove_viewer_sees_the_run_and_a_frozen_one_does_not_stall_it() {
         .collect();
     for want in [
         r#"["/drones","foxglove.SceneUpdate","protobuf"]"#,
+        r#"["/drones/vectors","foxglove.SceneUpdate","protobuf"]"#,
         r#"["/events","foxglove.Log","protobuf"]"#,
         r#"["/starling/input","starling.TickInput","json"]"#,
         r#"["/tf","foxglove.FrameTransforms","protobuf"]"#,
