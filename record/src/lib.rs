@@ -13,9 +13,9 @@
 //! | topic | schema | when |
 //! |---|---|---|
 //! | `/world` | `foxglove.SceneUpdate` | each episode's start: obstacles (cylinders, cubes, full height), corridor segments (translucent boxes), goal sphere, start points |
-//! | `/drones` | `foxglove.SceneUpdate` | the start and every tick at which a drone's status changed: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed) in its frame `drone_i`, frame-locked (it moves with `/tf`), its status as metadata |
+//! | `/drones` | `foxglove.SceneUpdate` | the start and every tick at which a drone's status changed: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed), its status as metadata; a flying drone's in its frame `drone_i`, frame-locked (it moves with `/tf`), one that stopped flying in `world` where it stopped |
 //! | `/drones/vectors` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone its velocity and its setpoint (arrows, 1 s long), its rays that hit something within d_scan, to the hit (a ray that sees nothing is not drawn), and its heard neighbours (lines) |
-//! | `/tf` | `foxglove.FrameTransforms` | with `/drones/vectors`: `world` → `drone_i` |
+//! | `/tf` | `foxglove.FrameTransforms` | with `/drones/vectors`: `world` → `drone_i` of the flying drones, and of each that stopped flying once more, at its final pose |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
 //! | `/starling/input` | `starling.TickInput` (CBOR, no schema record: the channel's metadata `type`) | every tick: what it stepped on, the velocity setpoints of every drone (`actions`: `trainer eval`, the model's own physics) or the exact states the model's detection ran on (`states`: the world server), the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
@@ -89,7 +89,7 @@ mod fox {
         }
     }
 
-    #[derive(Serialize, Clone, Copy)]
+    #[derive(Serialize, Clone, Copy, Debug)]
     pub struct V3 {
         pub x: f64,
         pub y: f64,
@@ -221,13 +221,13 @@ mod fox {
     }
 
     #[derive(Serialize)]
-    pub struct Line {
+    pub struct Line<'a> {
         #[serde(rename = "type")]
         pub kind: u8,
         pub pose: Pose,
         pub thickness: f64,
         pub scale_invariant: bool,
-        pub points: Vec<V3>,
+        pub points: std::borrow::Cow<'a, [V3]>,
         pub color: Color,
         pub colors: [Color; 0],
         /// Segments between `points[indices[2k]]` and `points[indices[2k + 1]]` (empty:
@@ -235,22 +235,31 @@ mod fox {
         pub indices: Vec<u32>,
     }
 
-    impl Line {
+    impl<'a> Line<'a> {
         /// Segments between consecutive pairs of `points` (LINE_LIST), in `world`.
-        pub fn list(points: Vec<V3>, thickness: f64, color: Color) -> Self {
+        pub fn list(
+            points: impl Into<std::borrow::Cow<'a, [V3]>>,
+            thickness: f64,
+            color: Color,
+        ) -> Self {
             Self::at(&Vector3::zeros(), points, thickness, color)
         }
 
         /// Segments between consecutive pairs of `points` given from `origin` (world
         /// axes): a drone's rays and neighbours from the drone, whose own point is then
         /// the empty message (2 bytes in protobuf, not 29).
-        pub fn at(origin: &Vector3<f64>, points: Vec<V3>, thickness: f64, color: Color) -> Self {
+        pub fn at(
+            origin: &Vector3<f64>,
+            points: impl Into<std::borrow::Cow<'a, [V3]>>,
+            thickness: f64,
+            color: Color,
+        ) -> Self {
             Self {
                 kind: 2,
                 pose: Pose::of(origin, &UnitQuaternion::identity()),
                 thickness,
                 scale_invariant: false,
-                points,
+                points: points.into(),
                 color,
                 colors: [],
                 indices: Vec::new(),
@@ -265,7 +274,7 @@ mod fox {
     }
 
     #[derive(Serialize)]
-    pub struct Entity {
+    pub struct Entity<'a> {
         pub timestamp: Time,
         pub frame_id: std::borrow::Cow<'static, str>,
         pub id: String,
@@ -276,7 +285,7 @@ mod fox {
         pub arrows: Vec<Arrow>,
         #[serde(serialize_with = "as_list")]
         pub spheres: Option<Sphere>,
-        pub lines: Vec<Line>,
+        pub lines: Vec<Line<'a>>,
     }
 
     /// A field of at most one element (a repeated field in the schema) as a list.
@@ -285,23 +294,23 @@ mod fox {
     }
 
     #[derive(Serialize)]
-    pub struct SceneUpdate {
+    pub struct SceneUpdate<'a> {
         pub deletions: [u8; 0],
-        pub entities: Vec<Entity>,
+        pub entities: Vec<Entity<'a>>,
     }
 
     #[derive(Serialize)]
-    pub struct FrameTransform {
+    pub struct FrameTransform<'a> {
         pub timestamp: Time,
         pub parent_frame_id: &'static str,
-        pub child_frame_id: String,
+        pub child_frame_id: &'a str,
         pub translation: V3,
         pub rotation: Q,
     }
 
     #[derive(Serialize)]
-    pub struct FrameTransforms {
-        pub transforms: Vec<FrameTransform>,
+    pub struct FrameTransforms<'a> {
+        pub transforms: Vec<FrameTransform<'a>>,
     }
 
     // Protobuf, by Foxglove's field numbers (`pb::DEFS` declares the same).
@@ -312,6 +321,9 @@ mod fox {
             pb::put_uint(b, 1, self.sec);
             pb::put_uint(b, 2, self.nsec);
         }
+        fn len(&self) -> usize {
+            pb::uint_len(1, self.sec) + pb::uint_len(2, self.nsec)
+        }
     }
 
     /// `foxglove.Vector3` and `foxglove.Point3`.
@@ -320,6 +332,9 @@ mod fox {
             pb::put_f64(b, 1, self.x);
             pb::put_f64(b, 2, self.y);
             pb::put_f64(b, 3, self.z);
+        }
+        fn len(&self) -> usize {
+            pb::f64_len(1, self.x) + pb::f64_len(2, self.y) + pb::f64_len(3, self.z)
         }
     }
 
@@ -330,12 +345,21 @@ mod fox {
             pb::put_f64(b, 3, self.z);
             pb::put_f64(b, 4, self.w);
         }
+        fn len(&self) -> usize {
+            pb::f64_len(1, self.x)
+                + pb::f64_len(2, self.y)
+                + pb::f64_len(3, self.z)
+                + pb::f64_len(4, self.w)
+        }
     }
 
     impl Pb for Pose {
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.position);
             pb::put_msg(b, 2, &self.orientation);
+        }
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.position) + pb::msg_len(2, &self.orientation)
         }
     }
 
@@ -346,6 +370,12 @@ mod fox {
             pb::put_f64(b, 3, self.b);
             pb::put_f64(b, 4, self.a);
         }
+        fn len(&self) -> usize {
+            pb::f64_len(1, self.r)
+                + pb::f64_len(2, self.g)
+                + pb::f64_len(3, self.b)
+                + pb::f64_len(4, self.a)
+        }
     }
 
     impl Pb for Sphere {
@@ -353,6 +383,9 @@ mod fox {
             pb::put_msg(b, 1, &self.pose);
             pb::put_msg(b, 2, &self.size);
             pb::put_msg(b, 3, &self.color);
+        }
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.pose) + pb::msg_len(2, &self.size) + pb::msg_len(3, &self.color)
         }
     }
 
@@ -365,10 +398,18 @@ mod fox {
             pb::put_f64(b, 5, self.head_diameter);
             pb::put_msg(b, 6, &self.color);
         }
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.pose)
+                + pb::f64_len(2, self.shaft_length)
+                + pb::f64_len(3, self.shaft_diameter)
+                + pb::f64_len(4, self.head_length)
+                + pb::f64_len(5, self.head_diameter)
+                + pb::msg_len(6, &self.color)
+        }
     }
 
     /// `foxglove.LinePrimitive` (no per-point colours, no indices).
-    impl Pb for Line {
+    impl Pb for Line<'_> {
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_uint(b, 1, u64::from(self.kind));
             pb::put_msg(b, 2, &self.pose);
@@ -378,6 +419,15 @@ mod fox {
             pb::put_msg(b, 6, &self.color);
             pb::put_packed_u32(b, 8, &self.indices);
         }
+        fn len(&self) -> usize {
+            pb::uint_len(1, u64::from(self.kind))
+                + pb::msg_len(2, &self.pose)
+                + pb::f64_len(3, self.thickness)
+                + pb::uint_len(4, u64::from(self.scale_invariant))
+                + pb::msgs_len(5, &self.points)
+                + pb::msg_len(6, &self.color)
+                + pb::packed_u32_len(8, &self.indices)
+        }
     }
 
     impl Pb for KeyValue {
@@ -385,10 +435,13 @@ mod fox {
             pb::put_str(b, 1, self.key);
             pb::put_str(b, 2, &self.value);
         }
+        fn len(&self) -> usize {
+            pb::str_len(1, self.key) + pb::str_len(2, &self.value)
+        }
     }
 
     /// `foxglove.SceneEntity`.
-    impl Pb for Entity {
+    impl Pb for Entity<'_> {
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msg(b, 1, &self.timestamp);
             pb::put_str(b, 2, &self.frame_id);
@@ -400,28 +453,52 @@ mod fox {
             pb::put_msgs(b, 9, self.spheres.as_slice());
             pb::put_msgs(b, 11, &self.lines);
         }
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.timestamp)
+                + pb::str_len(2, &self.frame_id)
+                + pb::str_len(3, &self.id)
+                + pb::msg_len(4, &self.lifetime)
+                + pb::uint_len(5, u64::from(self.frame_locked))
+                + pb::msgs_len(6, self.metadata.as_slice())
+                + pb::msgs_len(7, &self.arrows)
+                + pb::msgs_len(9, self.spheres.as_slice())
+                + pb::msgs_len(11, &self.lines)
+        }
     }
 
     /// `foxglove.SceneUpdate` (entities only).
-    impl Pb for SceneUpdate {
+    impl Pb for SceneUpdate<'_> {
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msgs(b, 2, &self.entities);
         }
-    }
-
-    impl Pb for FrameTransform {
-        fn put(&self, b: &mut Vec<u8>) {
-            pb::put_msg(b, 1, &self.timestamp);
-            pb::put_str(b, 2, self.parent_frame_id);
-            pb::put_str(b, 3, &self.child_frame_id);
-            pb::put_msg(b, 4, &self.translation);
-            pb::put_msg(b, 5, &self.rotation);
+        fn len(&self) -> usize {
+            pb::msgs_len(2, &self.entities)
         }
     }
 
-    impl Pb for FrameTransforms {
+    impl Pb for FrameTransform<'_> {
+        fn put(&self, b: &mut Vec<u8>) {
+            pb::put_msg(b, 1, &self.timestamp);
+            pb::put_str(b, 2, self.parent_frame_id);
+            pb::put_str(b, 3, self.child_frame_id);
+            pb::put_msg(b, 4, &self.translation);
+            pb::put_msg(b, 5, &self.rotation);
+        }
+        fn len(&self) -> usize {
+            pb::msg_len(1, &self.timestamp)
+                + pb::str_len(2, self.parent_frame_id)
+                + pb::str_len(3, self.child_frame_id)
+                + pb::msg_len(4, &self.translation)
+                + pb::msg_len(5, &self.rotation)
+        }
+    }
+
+    impl Pb for FrameTransforms<'_> {
         fn put(&self, b: &mut Vec<u8>) {
             pb::put_msgs(b, 1, &self.transforms);
+        }
+        fn len(&self) -> usize {
+            pb::msgs_len(1, &self.transforms)
         }
     }
 }
@@ -513,10 +590,14 @@ pub struct EpisodeRec {
     live: Option<live::Live>,
     /// Whether the messages are kept for the file (`false`: live only).
     drop_after_live: bool,
-    /// Bytes of the last `/tf` and `/drones/vectors` messages (the next one's buffer).
-    sizes: (usize, usize),
     /// The statuses of the last `/drones` message.
     bodies: Vec<Status>,
+    /// The drones' frames, `drone_i`.
+    ids: Vec<String>,
+    /// The drones that no longer fly and whose final pose `/tf` has had.
+    tf_done: Vec<bool>,
+    /// The rays' points of the last scene (a buffer kept between scenes).
+    rays: Vec<fox::V3>,
 }
 
 fn stamp(ns: u64) -> Value {
@@ -531,8 +612,8 @@ fn proto(schema: &str, v: &Value) -> Vec<u8> {
 }
 
 /// CBOR (RFC 8949) by hand for `/starling/input`, the one message of every tick: what
-/// `serde` + `ciborium` write for a [`TickInput`] (the same map, keys and order), floats
-/// always as 64-bit (exact; no search for a shorter form), in a tenth of the time.
+/// `serde` + `ciborium` write for a [`TickInput`] (the same map, keys and order), each
+/// float in its shortest exact form, in a tenth of the time.
 /// `the_tick_input_cbor_is_what_serde_writes` checks it against ciborium's decoder.
 mod cbor {
     use super::{StateRec, TickInput};
@@ -562,11 +643,27 @@ mod cbor {
         b.extend_from_slice(s.as_bytes());
     }
 
-    fn f64s(b: &mut Vec<u8>, xs: &[f64]) {
-        head(b, 4, xs.len() as u64);
-        for x in xs {
+    /// A float in its shortest exact form (RFC 8949's preferred serialization): a
+    /// half-precision zero, a single-precision float where that is exact (a policy's
+    /// f32 actions, MAVLink's f32 states), else a double. Every form decodes to the
+    /// same f64, bit for bit.
+    fn float(b: &mut Vec<u8>, x: f64) {
+        let f = x as f32;
+        if x == 0.0 {
+            b.extend_from_slice(&[0xF9, if x.is_sign_negative() { 0x80 } else { 0 }, 0]);
+        } else if f64::from(f).to_bits() == x.to_bits() {
+            b.push(0xFA);
+            b.extend_from_slice(&f.to_be_bytes());
+        } else {
             b.push(0xFB);
             b.extend_from_slice(&x.to_be_bytes());
+        }
+    }
+
+    fn f64s(b: &mut Vec<u8>, xs: &[f64]) {
+        head(b, 4, xs.len() as u64);
+        for &x in xs {
+            float(b, x);
         }
     }
 
@@ -1013,10 +1110,19 @@ impl EpisodeRec {
 
     fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
         use pb::Pb;
-        let (tf, scene) = drone_scene(env, setpoints, t);
-        let tf = tf.encode_with_capacity(self.sizes.0);
-        let scene = scene.encode_with_capacity(self.sizes.1);
-        self.sizes = (tf.len(), scene.len());
+        let n = env.states().len();
+        if self.ids.len() != n {
+            self.ids = (0..n).map(|i| format!("drone_{i}")).collect();
+            self.tf_done = vec![false; n];
+        }
+        // In /tf: the flying drones, and each other one once more, at its final pose.
+        let in_tf: Vec<bool> = self.tf_done.iter().map(|d| !d).collect();
+        for (d, st) in self.tf_done.iter_mut().zip(env.status()) {
+            *d = *st != Status::Flying;
+        }
+        let (tf, scene) = drone_scene(env, &self.ids, &in_tf, setpoints, t, &mut self.rays);
+        let tf = tf.encode();
+        let scene = scene.encode();
         self.emit(Topic::Tf, t, tf);
         self.emit(Topic::Vectors, t, scene);
         self.bodies(env, t);
@@ -1089,9 +1195,10 @@ fn status_color(st: &Status) -> fox::Color {
 }
 
 /// The drones' bodies at log time `t` (`/drones`): per drone a sphere of its collision
-/// radius in its own frame `drone_i`, frame-locked, so it moves with `/tf` and is sent
-/// again only when a status (its colour) changes; the status as metadata.
-fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate {
+/// radius, sent again only when a status (its colour) changes, the status as metadata.
+/// A flying drone's is in its own frame `drone_i`, frame-locked, so it moves with `/tf`;
+/// one that no longer flies stands still, in `world` where it stopped (it leaves `/tf`).
+fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate<'static> {
     use fox::*;
     use std::borrow::Cow;
     let ts = Time::of(t);
@@ -1102,12 +1209,22 @@ fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate {
         .enumerate()
         .map(|(i, st)| {
             let id = format!("drone_{i}");
+            let flying = *st == Status::Flying;
+            let at = if flying {
+                Vector3::zeros()
+            } else {
+                env.states()[i].position_enu
+            };
             Entity {
                 timestamp: ts,
-                frame_id: Cow::Owned(id.clone()),
+                frame_id: if flying {
+                    Cow::Owned(id.clone())
+                } else {
+                    Cow::Borrowed("world")
+                },
                 id,
                 lifetime: Time::default(),
-                frame_locked: true,
+                frame_locked: flying,
                 metadata: Some(KeyValue {
                     key: "status",
                     // The tick of an arrival, crash or landing with it.
@@ -1119,7 +1236,7 @@ fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate {
                 arrows: Vec::new(),
                 // A sphere looks the same at any attitude.
                 spheres: Some(Sphere {
-                    pose: Pose::of(&Vector3::zeros(), &UnitQuaternion::identity()),
+                    pose: Pose::of(&at, &UnitQuaternion::identity()),
                     size: V3 {
                         x: 2.0 * r,
                         y: 2.0 * r,
@@ -1137,7 +1254,8 @@ fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate {
     }
 }
 
-/// The drones' transforms (`/tf`) and vectors (`/drones/vectors`) at log time `t`. The
+/// The drones' transforms (`/tf`, those of `in_tf`) and vectors (`/drones/vectors`) at
+/// log time `t`. The
 /// vectors are one entity `vectors` in `world`, of the flying drones only (a drone that
 /// arrived, crashed or landed is out of the world; its body shows it): velocity and
 /// setpoint as segments 1 s long from the drone (two line lists), the rays that hit
@@ -1146,11 +1264,14 @@ fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate {
 /// neighbour's own position when the heard one is within 1 mm of it, else to the heard
 /// position). Shared lists, not an entity per drone: a scene of 50 drones is half the
 /// bytes.
-fn drone_scene(
+fn drone_scene<'a>(
     env: &Env,
+    ids: &'a [String],
+    in_tf: &[bool],
     setpoints: Option<&[Vector3<f64>]>,
     t: u64,
-) -> (fox::FrameTransforms, fox::SceneUpdate) {
+    rays: &'a mut Vec<fox::V3>,
+) -> (fox::FrameTransforms<'a>, fox::SceneUpdate<'a>) {
     use fox::*;
     use std::borrow::Cow;
     let ts = Time::of(t);
@@ -1163,11 +1284,13 @@ fn drone_scene(
     let n = states.len();
     let transforms = states
         .iter()
-        .enumerate()
-        .map(|(i, s)| FrameTransform {
+        .zip(ids)
+        .zip(in_tf)
+        .filter(|(_, in_tf)| **in_tf)
+        .map(|((s, id), _)| FrameTransform {
             timestamp: ts,
             parent_frame_id: "world",
-            child_frame_id: format!("drone_{i}"),
+            child_frame_id: id,
             translation: V3::of(&s.position_enu),
             rotation: Q::of(&s.attitude),
         })
@@ -1194,7 +1317,9 @@ fn drone_scene(
         }
     }
     let mut link_idx = Vec::new();
-    let mut lines = Vec::with_capacity(flyers + 3);
+    // Each scanning drone's rays: its position and a range of `rays`.
+    rays.clear();
+    let mut scans = Vec::with_capacity(flyers);
     for (i, s) in states.iter().enumerate() {
         if !flying(i) {
             continue;
@@ -1214,20 +1339,20 @@ fn drone_scene(
         let o = &env.observations()[i];
         let hits = o.rays_m.iter().filter(|d| **d < se.d_scan_m).count();
         if hits > 0 {
-            let mut pts = Vec::with_capacity(2 * hits);
+            let from = rays.len();
             let (sy, cy) = o.yaw_rad.sin_cos();
             for (d, (co, so)) in o.rays_m.iter().zip(&offsets) {
                 if *d >= se.d_scan_m {
                     continue; // nothing within d_scan on this ray
                 }
-                pts.push(V3::ZERO);
-                pts.push(V3 {
+                rays.push(V3::ZERO);
+                rays.push(V3 {
                     x: (cy * co - sy * so) * d,
                     y: (sy * co + cy * so) * d,
                     z: 0.0,
                 });
             }
-            lines.push(Line::at(&p, pts, 0.02, Color::new(1.0, 0.2, 0.6, 0.5)));
+            scans.push((p, from..rays.len()));
         }
         for nb in &o.neighbours {
             let heard = p + nb.rel_position_enu;
@@ -1245,7 +1370,8 @@ fn drone_scene(
             link_idx.push(j);
         }
     }
-    let mut shared = Vec::with_capacity(3);
+    let rays: &'a [V3] = rays;
+    let mut shared = Vec::with_capacity(3 + scans.len());
     if !velocity.is_empty() {
         shared.push(Line::list(velocity, 0.06, Color::new(0.15, 0.45, 1.0, 0.9)));
     }
@@ -1257,7 +1383,11 @@ fn drone_scene(
         l.indices = link_idx;
         shared.push(l);
     }
-    shared.append(&mut lines);
+    shared.extend(
+        scans
+            .into_iter()
+            .map(|(p, r)| Line::at(&p, &rays[r], 0.02, Color::new(1.0, 0.2, 0.6, 0.5))),
+    );
     (
         FrameTransforms { transforms },
         SceneUpdate {
@@ -1889,7 +2019,16 @@ mod tests {
         // the table.
         use pb::Pb;
         let sp: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
-        let (tf, scene) = drone_scene(&env, Some(&sp), rec.now_ns(env.tick()));
+        let mut rays = Vec::new();
+        let all = vec![true; sc.config.agents];
+        let (tf, scene) = drone_scene(
+            &env,
+            &rec.ids,
+            &all,
+            Some(&sp),
+            rec.now_ns(env.tick()),
+            &mut rays,
+        );
         assert_eq!(Some(&tf.encode()), by_topic(Topic::Tf).next_back());
         assert_eq!(Some(&scene.encode()), by_topic(Topic::Vectors).next_back());
         let bodies = drone_bodies(&env, rec.now_ns(0));
@@ -1969,6 +2108,31 @@ mod tests {
             // As text: shortest round-trip decimals, so -0.0 and 0.0 differ too.
             assert_eq!(got.to_string(), want.to_string());
         }
+        // Floats in their shortest exact form (RFC 8949, 4.2.2's preferred one): an
+        // action [x, x, x] ends the message as an array of three such floats.
+        let ends = |x: f64, float: &[u8]| {
+            let t = TickInput {
+                episode: 0,
+                tick: 0,
+                failsafe: &[],
+                landed: &[],
+                states: None,
+                actions: Some(vec![Some([x, x, x])]),
+            };
+            let mut want = vec![0x83];
+            for _ in 0..3 {
+                want.extend_from_slice(float);
+            }
+            assert!(cbor::tick_input(&t).ends_with(&want), "{x}");
+        };
+        ends(0.0, &[0xF9, 0, 0]);
+        ends(-0.0, &[0xF9, 0x80, 0]);
+        ends(0.5, &[0xFA, 0x3F, 0, 0, 0]);
+        ends(
+            f64::from(0.1f32),
+            &[&[0xFA][..], &0.1f32.to_be_bytes()].concat(),
+        );
+        ends(0.1, &[&[0xFB][..], &0.1f64.to_be_bytes()].concat());
     }
 
     /// Parts of episodes that fly in parallel reach the file in episode order, each

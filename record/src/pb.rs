@@ -303,30 +303,50 @@ fn put_key(b: &mut Vec<u8>, field: u32, wire: u32) {
     put_varint(b, u64::from(field << 3 | wire));
 }
 
-/// A message written by hand, straight into the buffer: each nested message's length is
-/// written after it (see [`put_msg`]), so nothing is measured twice.
+/// A message written by hand, straight into the buffer. `len` is its encoded size,
+/// computed from its fields without writing them, so a nested message's length goes
+/// before it and nothing written is moved ([`put_msg`]).
 pub(crate) trait Pb {
     fn put(&self, b: &mut Vec<u8>);
 
-    /// The message on its own (a channel's payload), in a buffer of `capacity` bytes to
-    /// start with (the size of the last one of its kind: no regrowth).
-    fn encode_with_capacity(&self, capacity: usize) -> Vec<u8> {
-        let mut b = Vec::with_capacity(capacity);
+    /// The bytes [`Pb::put`] writes.
+    fn len(&self) -> usize;
+
+    /// The message on its own (a channel's payload), in a buffer of its size.
+    fn encode(&self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(self.len());
         self.put(&mut b);
         b
-    }
-
-    /// The message on its own.
-    fn encode(&self) -> Vec<u8> {
-        self.encode_with_capacity(256)
     }
 }
 
 #[inline]
 pub(crate) fn put_f64(b: &mut Vec<u8>, field: u32, x: f64) {
     if x.to_bits() != 0 {
-        put_key(b, field, 1);
-        b.extend_from_slice(&x.to_le_bytes());
+        if field < 16 {
+            // The key is one byte: key and value in one copy.
+            let mut f = [(field << 3 | 1) as u8, 0, 0, 0, 0, 0, 0, 0, 0];
+            f[1..].copy_from_slice(&x.to_le_bytes());
+            b.extend_from_slice(&f);
+        } else {
+            put_key(b, field, 1);
+            b.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+}
+
+#[inline]
+fn key_len(field: u32) -> usize {
+    varint_len(u64::from(field << 3))
+}
+
+/// The bytes of [`put_f64`].
+#[inline]
+pub(crate) fn f64_len(field: u32, x: f64) -> usize {
+    if x.to_bits() != 0 {
+        key_len(field) + 8
+    } else {
+        0
     }
 }
 
@@ -339,6 +359,16 @@ pub(crate) fn put_uint(b: &mut Vec<u8>, field: u32, x: u64) {
     }
 }
 
+/// The bytes of [`put_uint`].
+#[inline]
+pub(crate) fn uint_len(field: u32, x: u64) -> usize {
+    if x != 0 {
+        key_len(field) + varint_len(x)
+    } else {
+        0
+    }
+}
+
 #[inline]
 pub(crate) fn put_str(b: &mut Vec<u8>, field: u32, s: &str) {
     if !s.is_empty() {
@@ -348,33 +378,33 @@ pub(crate) fn put_str(b: &mut Vec<u8>, field: u32, s: &str) {
     }
 }
 
-/// A message field (always written: a present message, even if empty). The message is
-/// written after a one-byte length, which is patched when it is done; a message of 128
-/// bytes or more moves up by the length's extra bytes (a copy of what was just written,
-/// not a second walk of the message).
+/// The bytes of [`put_str`].
+#[inline]
+pub(crate) fn str_len(field: u32, s: &str) -> usize {
+    if s.is_empty() {
+        0
+    } else {
+        key_len(field) + varint_len(s.len() as u64) + s.len()
+    }
+}
+
+/// A message field (always written: a present message, even if empty), its length
+/// first.
 #[inline]
 pub(crate) fn put_msg<M: Pb + ?Sized>(b: &mut Vec<u8>, field: u32, m: &M) {
+    let n = m.len();
     put_key(b, field, 2);
+    put_varint(b, n as u64);
     let at = b.len();
-    b.push(0);
     m.put(b);
-    let n = b.len() - at - 1;
-    if n < 0x80 {
-        b[at] = n as u8;
-        return;
-    }
-    let width = varint_len(n as u64);
-    b.resize(b.len() + width - 1, 0);
-    b.copy_within(at + 1..at + 1 + n, at + width);
-    let mut x = n as u64;
-    for k in 0..width {
-        b[at + k] = if k + 1 < width {
-            x as u8 | 0x80
-        } else {
-            x as u8
-        };
-        x >>= 7;
-    }
+    debug_assert_eq!(b.len() - at, n, "Pb::len of a message field {field}");
+}
+
+/// The bytes of [`put_msg`].
+#[inline]
+pub(crate) fn msg_len<M: Pb + ?Sized>(field: u32, m: &M) -> usize {
+    let n = m.len();
+    key_len(field) + varint_len(n as u64) + n
 }
 
 /// A packed repeated `fixed32` field (nothing when empty).
@@ -388,11 +418,25 @@ pub(crate) fn put_packed_u32(b: &mut Vec<u8>, field: u32, xs: &[u32]) {
     }
 }
 
+/// The bytes of [`put_packed_u32`].
+pub(crate) fn packed_u32_len(field: u32, xs: &[u32]) -> usize {
+    if xs.is_empty() {
+        0
+    } else {
+        key_len(field) + varint_len(4 * xs.len() as u64) + 4 * xs.len()
+    }
+}
+
 /// Repeated message fields.
 pub(crate) fn put_msgs<M: Pb>(b: &mut Vec<u8>, field: u32, ms: &[M]) {
     for m in ms {
         put_msg(b, field, m);
     }
+}
+
+/// The bytes of [`put_msgs`].
+pub(crate) fn msgs_len<M: Pb>(field: u32, ms: &[M]) -> usize {
+    ms.iter().map(|m| msg_len(field, m)).sum()
 }
 
 // --- JSON objects by the table ---------------------------------------------------------

@@ -297,7 +297,7 @@ impl VehicleRecorder {
             transforms: vec![fox::FrameTransform {
                 timestamp: ts,
                 parent_frame_id: "world",
-                child_frame_id: self.id.clone(),
+                child_frame_id: &self.id,
                 translation: V3::of(&p),
                 rotation: fox::Q::of(&q),
             }],

@@ -5,10 +5,11 @@ schema encoding, message encoding, message count from the messages read and from
 summary's statistics), the chunks' compressions (from the summary's chunk indexes; ""
 for none), what the per-tick inputs held (`actions` or `states`, and how
 many per tick), per episode the drones' positions at its last recorded tick from
-the `/tf` transforms (protobuf, decoded through the file's own FileDescriptorSet), and
+the `/tf` transforms (each drone's last transform: one that no longer flies leaves `/tf`
+after its final pose) (protobuf, decoded through the file's own FileDescriptorSet), and
 per episode the drones' bodies (`/drones`): how many times they were sent, and each
 drone's status in the last one (the entity's `status` metadata), with the frame its
-sphere is locked to.
+sphere is in, whether it is locked to it, and the sphere's position in that frame.
 """
 
 import json
@@ -46,6 +47,10 @@ def main(path):
                         "frame": e.frame_id,
                         "frame_locked": e.frame_locked,
                         "spheres": len(e.spheres),
+                        "at": [
+                            [s.pose.position.x, s.pose.position.y, s.pose.position.z]
+                            for s in e.spheres
+                        ],
                     }
                     for e in m.entities
                 }
@@ -59,10 +64,12 @@ def main(path):
                     inputs["per_tick"].append(n)
             elif channel.topic == "/tf" and current is not None:
                 m = decode.message(schema, channel, message.data)
-                last_tf[current] = {
+                # A transform holds until the next one of its frame (a drone that no
+                # longer flies leaves /tf after its final pose).
+                last_tf.setdefault(current, {}).update({
                     t.child_frame_id: [t.translation.x, t.translation.y, t.translation.z]
                     for t in m.transforms
-                }
+                })
         summary = reader.get_summary()
         compressions = sorted({c.compression for c in summary.chunk_indexes})
         print(json.dumps({

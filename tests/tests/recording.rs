@@ -169,6 +169,7 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
             .entry((ep.clone(), agent.clone()))
             .or_insert(format!("{status}({tick})"));
     }
+    let final_positions = csv_rows(&out.join("final_positions.csv"));
     let bodies = &r["bodies"];
     assert_eq!(
         bodies.as_object().map(|b| b.len()),
@@ -187,9 +188,30 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
                 .get(&(ep.clone(), i.to_string()))
                 .map_or("Flying", String::as_str);
             assert_eq!(body["status"], want, "episode {k} drone {i}");
-            assert_eq!(body["frame"], format!("drone_{i}"));
-            assert_eq!(body["frame_locked"], true);
             assert_eq!(body["spheres"], 1);
+            if want == "Flying" {
+                // Locked to its own frame, moved by /tf.
+                assert_eq!(body["frame"], format!("drone_{i}"));
+                assert_eq!(body["frame_locked"], true);
+                assert_eq!(body["at"][0], serde_json::json!([0.0, 0.0, 0.0]));
+            } else {
+                // Standing where it stopped: its final position, bit for bit.
+                assert_eq!(body["frame"], "world");
+                assert_eq!(body["frame_locked"], false);
+                let fin = final_positions
+                    .iter()
+                    .find(|r| r[0] == ep && r[1] == i.to_string())
+                    .expect("final position");
+                let want: Vec<f64> = fin[2..5]
+                    .iter()
+                    .map(|x| x.parse().expect("number"))
+                    .collect();
+                assert_eq!(
+                    body["at"][0],
+                    serde_json::json!(want),
+                    "episode {k} drone {i}"
+                );
+            }
         }
     }
     assert_eq!(count("/world"), 2);
