@@ -18,7 +18,7 @@
 //! | `/tf` | `foxglove.FrameTransforms` | with `/drones/vectors`: `world` → `drone_i` of the flying drones, and of each that stopped flying once more, at its final pose |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
-//! | `/starling/input` | `starling.TickInput` (CBOR, no schema record: the channel's metadata `type`) | every tick: what it stepped on, the velocity setpoints of every drone (`actions`: `trainer eval`, the model's own physics) or the exact states the model's detection ran on (`states`: the world server), the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
+//! | `/starling/input` | `starling.TickInputs` (CBOR, no schema record: the channel's metadata `type`) | with each scene but the first, the ticks since the previous message, an array with one `starling.TickInput` per tick (a live view gets one JSON message per tick): what it stepped on, the velocity setpoints of every drone (`actions`: `trainer eval`, the model's own physics) or the exact states the model's detection ran on (`states`: the world server), the drones taken out by a failsafe before it, and those that touched down before it (`landed`, when any) |
 //! | `/starling/metrics` | `starling.EpisodeMetrics` | each episode's end: the metrics the run reported |
 //!
 //! A metadata record `starling` holds the scenario and airframe TOML, the controller,
@@ -598,6 +598,8 @@ pub struct EpisodeRec {
     tf_done: Vec<bool>,
     /// The rays' points of the last scene (a buffer kept between scenes).
     rays: Vec<fox::V3>,
+    /// The ticks' inputs not written yet (CBOR items), how many, the last one's time.
+    inputs: (Vec<u8>, u64, u64),
 }
 
 fn stamp(ns: u64) -> Value {
@@ -611,9 +613,10 @@ fn proto(schema: &str, v: &Value) -> Vec<u8> {
     pb::encode_json(schema, v).unwrap_or_default()
 }
 
-/// CBOR (RFC 8949) by hand for `/starling/input`, the one message of every tick: what
+/// CBOR (RFC 8949) by hand for `/starling/input`, the message of every tick: what
 /// `serde` + `ciborium` write for a [`TickInput`] (the same map, keys and order), each
-/// float in its shortest exact form, in a tenth of the time.
+/// float in its shortest exact form, in a tenth of the time; a scene's worth of ticks go
+/// in one message, an array of them.
 /// `the_tick_input_cbor_is_what_serde_writes` checks it against ciborium's decoder.
 mod cbor {
     use super::{StateRec, TickInput};
@@ -688,45 +691,59 @@ mod cbor {
         }
     }
 
+    /// An array of `n` items already written.
+    pub(super) fn array(n: u64, items: &[u8]) -> Vec<u8> {
+        let mut b = Vec::with_capacity(9 + items.len());
+        head(&mut b, 4, n);
+        b.extend_from_slice(items);
+        b
+    }
+
+    #[cfg(test)]
     pub(super) fn tick_input(t: &TickInput) -> Vec<u8> {
+        let mut b = Vec::new();
+        put_tick_input(&mut b, t);
+        b
+    }
+
+    pub(super) fn put_tick_input(b: &mut Vec<u8>, t: &TickInput) {
         let n = t.states.as_ref().map_or(0, Vec::len) + t.actions.as_ref().map_or(0, Vec::len);
-        let mut b = Vec::with_capacity(64 + 30 * n);
+        b.reserve(64 + 30 * n);
         let fields = 3
             + u64::from(!t.landed.is_empty())
             + u64::from(t.states.is_some())
             + u64::from(t.actions.is_some());
-        head(&mut b, 5, fields);
-        text(&mut b, "episode");
-        head(&mut b, 0, t.episode as u64);
-        text(&mut b, "tick");
-        head(&mut b, 0, t.tick);
-        text(&mut b, "failsafe");
-        uints(&mut b, t.failsafe);
+        head(b, 5, fields);
+        text(b, "episode");
+        head(b, 0, t.episode as u64);
+        text(b, "tick");
+        head(b, 0, t.tick);
+        text(b, "failsafe");
+        uints(b, t.failsafe);
         if !t.landed.is_empty() {
-            text(&mut b, "landed");
-            uints(&mut b, t.landed);
+            text(b, "landed");
+            uints(b, t.landed);
         }
         if let Some(states) = &t.states {
-            text(&mut b, "states");
-            head(&mut b, 4, states.len() as u64);
+            text(b, "states");
+            head(b, 4, states.len() as u64);
             for s in states {
                 match s {
-                    Some(s) => state(&mut b, s),
+                    Some(s) => state(b, s),
                     None => b.push(0xF6),
                 }
             }
         }
         if let Some(actions) = &t.actions {
-            text(&mut b, "actions");
-            head(&mut b, 4, actions.len() as u64);
+            text(b, "actions");
+            head(b, 4, actions.len() as u64);
             for a in actions {
                 match a {
-                    Some(a) => f64s(&mut b, a),
+                    Some(a) => f64s(b, a),
                     None => b.push(0xF6),
                 }
             }
         }
-        b
     }
 }
 
@@ -962,6 +979,7 @@ impl EpisodeRec {
     /// The end of a streamed episode: its last messages go out. (A writer that stopped
     /// on an error reports it when it is joined.)
     pub fn close(&mut self) {
+        self.flush_inputs();
         self.send(true);
     }
 
@@ -1053,6 +1071,7 @@ impl EpisodeRec {
         };
         self.input(&input, t);
         if k % self.every == 0 || env.done() {
+            self.flush_inputs();
             self.visuals(env, setpoints, t);
         } else {
             self.between(env, t);
@@ -1086,6 +1105,7 @@ impl EpisodeRec {
         };
         self.input(&input, t);
         if k % self.every == 0 || env.done() {
+            self.flush_inputs();
             let setpoints: Vec<Vector3<f64>> = actions.iter().map(|a| a.velocity_enu).collect();
             self.visuals(env, Some(&setpoints), t);
         } else {
@@ -1104,8 +1124,22 @@ impl EpisodeRec {
             );
         }
         if !self.drop_after_live {
-            self.keep(Topic::Input, t, cbor::tick_input(input));
+            cbor::put_tick_input(&mut self.inputs.0, input);
+            self.inputs.1 += 1;
+            self.inputs.2 = t;
         }
+    }
+
+    /// The inputs held since the last `/starling/input` message, as one (a CBOR array,
+    /// at the log time of its last tick).
+    fn flush_inputs(&mut self) {
+        let (items, n, t) = std::mem::take(&mut self.inputs);
+        if n > 0 {
+            self.keep(Topic::Input, t, cbor::array(n, &items));
+        }
+        // The buffer is kept for the next ones.
+        self.inputs.0 = items;
+        self.inputs.0.clear();
     }
 
     fn visuals(&mut self, env: &Env, setpoints: Option<&[Vector3<f64>]>, t: u64) {
@@ -1178,6 +1212,7 @@ impl EpisodeRec {
 
     /// The episode's end: the metrics the run reports for it.
     pub fn end(&mut self, env: &Env, metrics: &EpisodeMetrics) {
+        self.flush_inputs();
         let t = self.now_ns(env.tick());
         let m = json!({"episode": self.episode, "metrics": metrics});
         self.push(Topic::Metrics, t, &m);
@@ -1483,8 +1518,9 @@ impl Recorder {
         for (topic, name, schema) in TOPICS {
             let cid = if topic == Topic::Input {
                 // CBOR is self-describing: no schema record (MCAP's registry); the channel's
-                // metadata names the message type.
-                let md = BTreeMap::from([("type".to_string(), schema.to_string())]);
+                // metadata names the message type: an array of `starling.TickInput`, the
+                // ticks since the previous message.
+                let md = BTreeMap::from([("type".to_string(), format!("{schema}s"))]);
                 w.add_channel(0, name, "cbor", &md)
             } else if topic.is_foxglove() {
                 let sid = w
@@ -1763,70 +1799,88 @@ impl Recording {
             } else {
                 serde_json::from_slice(&m.data).map_err(|e| anyhow!("{at}: {e}"))?
             };
-            let index = v["episode"]
-                .as_u64()
-                .ok_or_else(|| anyhow!("{at}: `episode` missing"))?
-                as usize;
-            match topic {
-                "/starling/episode" => {
-                    if index != episodes.len() {
-                        bail!(
-                            "{at}: episode {index} starts after {} episodes",
-                            episodes.len()
-                        );
+            // `/starling/input`: the ticks since the previous message (format 3), or one
+            // tick (format 2).
+            let items = match v {
+                Value::Array(a) if topic == "/starling/input" => {
+                    if a.is_empty() {
+                        bail!("{at}: no ticks");
                     }
-                    let seed = v["seed"]
-                        .as_str()
-                        .and_then(|s| s.parse().ok())
-                        .ok_or_else(|| anyhow!("{at}: `seed` missing"))?;
-                    let reset = if v["reset"].is_null() {
-                        None
-                    } else {
-                        Some(states(&v["reset"], n, &at)?)
-                    };
-                    episodes.push(RecordedEpisode {
-                        index,
-                        seed,
-                        sat_out: ids(&v["sat_out"], &at)?,
-                        reset,
-                        ..RecordedEpisode::default()
-                    });
+                    a
                 }
-                "/starling/input" | "/starling/metrics" => {
-                    let ep = episodes
-                        .last_mut()
-                        .filter(|e| e.index == index)
-                        .ok_or_else(|| anyhow!("{at}: episode {index} was never started"))?;
-                    if topic == "/starling/input" {
-                        let k = v["tick"]
-                            .as_u64()
-                            .ok_or_else(|| anyhow!("{at}: `tick` missing"))?;
-                        if k != ep.ticks.len() as u64 + 1 {
-                            bail!("{at}: tick {k} follows tick {}", ep.ticks.len());
+                v => vec![v],
+            };
+            for (k, v) in items.iter().enumerate() {
+                let at = if items.len() > 1 {
+                    format!("{at}, tick {k} of it")
+                } else {
+                    at.clone()
+                };
+                let index = v["episode"]
+                    .as_u64()
+                    .ok_or_else(|| anyhow!("{at}: `episode` missing"))?
+                    as usize;
+                match topic {
+                    "/starling/episode" => {
+                        if index != episodes.len() {
+                            bail!(
+                                "{at}: episode {index} starts after {} episodes",
+                                episodes.len()
+                            );
                         }
-                        let landed = match &v["landed"] {
-                            Value::Null => Vec::new(),
-                            l => ids(l, &at)?,
+                        let seed = v["seed"]
+                            .as_str()
+                            .and_then(|s| s.parse().ok())
+                            .ok_or_else(|| anyhow!("{at}: `seed` missing"))?;
+                        let reset = if v["reset"].is_null() {
+                            None
+                        } else {
+                            Some(states(&v["reset"], n, &at)?)
                         };
-                        let input = match (&v["states"], &v["actions"]) {
-                            (Value::Null, a @ Value::Array(_)) => {
-                                Stepped::Actions(actions(a, n, &at)?)
-                            }
-                            (s @ Value::Array(_), Value::Null) => {
-                                Stepped::States(states(s, n, &at)?)
-                            }
-                            _ => bail!("{at}: one of `states` and `actions` must be given"),
-                        };
-                        ep.ticks.push(RecordedTick {
-                            failsafe: ids(&v["failsafe"], &at)?,
-                            landed,
-                            input,
+                        episodes.push(RecordedEpisode {
+                            index,
+                            seed,
+                            sat_out: ids(&v["sat_out"], &at)?,
+                            reset,
+                            ..RecordedEpisode::default()
                         });
-                    } else {
-                        ep.metrics = Some(v["metrics"].clone());
                     }
+                    "/starling/input" | "/starling/metrics" => {
+                        let ep = episodes
+                            .last_mut()
+                            .filter(|e| e.index == index)
+                            .ok_or_else(|| anyhow!("{at}: episode {index} was never started"))?;
+                        if topic == "/starling/input" {
+                            let k = v["tick"]
+                                .as_u64()
+                                .ok_or_else(|| anyhow!("{at}: `tick` missing"))?;
+                            if k != ep.ticks.len() as u64 + 1 {
+                                bail!("{at}: tick {k} follows tick {}", ep.ticks.len());
+                            }
+                            let landed = match &v["landed"] {
+                                Value::Null => Vec::new(),
+                                l => ids(l, &at)?,
+                            };
+                            let input = match (&v["states"], &v["actions"]) {
+                                (Value::Null, a @ Value::Array(_)) => {
+                                    Stepped::Actions(actions(a, n, &at)?)
+                                }
+                                (s @ Value::Array(_), Value::Null) => {
+                                    Stepped::States(states(s, n, &at)?)
+                                }
+                                _ => bail!("{at}: one of `states` and `actions` must be given"),
+                            };
+                            ep.ticks.push(RecordedTick {
+                                failsafe: ids(&v["failsafe"], &at)?,
+                                landed,
+                                input,
+                            });
+                        } else {
+                            ep.metrics = Some(v["metrics"].clone());
+                        }
+                    }
+                    _ => {}
                 }
-                _ => {}
             }
         }
         Ok(Self {
@@ -2108,6 +2162,11 @@ mod tests {
             // As text: shortest round-trip decimals, so -0.0 and 0.0 differ too.
             assert_eq!(got.to_string(), want.to_string());
         }
+        // A scene's ticks in one message: an array of the ticks' maps.
+        let items: Vec<u8> = inputs.iter().flat_map(cbor::tick_input).collect();
+        let got: Value = ciborium::from_reader(&cbor::array(2, &items)[..]).expect("CBOR");
+        let want = serde_json::to_value(&inputs).expect("JSON");
+        assert_eq!(got.to_string(), want.to_string());
         // Floats in their shortest exact form (RFC 8949, 4.2.2's preferred one): an
         // action [x, x, x] ends the message as an array of three such floats.
         let ends = |x: f64, float: &[u8]| {

@@ -25,7 +25,7 @@ def main(path):
         reader = make_reader(f)
         meta, channels = describe(reader)
         decode = Decoder()
-        inputs = {"actions": 0, "states": 0, "per_tick": []}
+        inputs = {"actions": 0, "states": 0, "per_tick": [], "messages": 0}
         last_tf = {}
         bodies = {}
         current = None
@@ -55,13 +55,16 @@ def main(path):
                     for e in m.entities
                 }
             elif channel.topic == "/starling/input":
-                m = decode.message(schema, channel, message.data)
-                current = m["episode"]
-                kind = "actions" if "actions" in m else "states"
-                inputs[kind] += 1
-                n = len(m[kind])
-                if n not in inputs["per_tick"]:
-                    inputs["per_tick"].append(n)
+                # The ticks since the previous message, in order.
+                batch = decode.message(schema, channel, message.data)
+                inputs["messages"] += 1
+                for m in batch:
+                    current = m["episode"]
+                    kind = "actions" if "actions" in m else "states"
+                    inputs[kind] += 1
+                    n = len(m[kind])
+                    if n not in inputs["per_tick"]:
+                        inputs["per_tick"].append(n)
             elif channel.topic == "/tf" and current is not None:
                 m = decode.message(schema, channel, message.data)
                 # A transform holds until the next one of its frame (a drone that no

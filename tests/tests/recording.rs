@@ -124,7 +124,7 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
     let input = &ch["/starling/input"];
     assert_eq!(input["message_encoding"], "cbor", "{input}");
     assert!(input["schema"].is_null(), "{input}");
-    assert_eq!(input["metadata"]["type"], "starling.TickInput", "{input}");
+    assert_eq!(input["metadata"]["type"], "starling.TickInputs", "{input}");
     assert_eq!(input["count"], input["summary_count"]);
     assert_eq!(r["metadata"]["controller"], "vasarhelyi");
     assert_eq!(r["metadata"]["seed"], "3");
@@ -143,10 +143,13 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
         .sum();
     let events = csv_rows(&out.join("events.csv")).len() as u64;
     let count = |t: &str| ch[t]["count"].as_u64().expect("count");
-    assert_eq!(count("/starling/input"), ticks.iter().sum::<u64>());
-    // The model's own physics: every tick's input is its actions, one per drone.
+    // One input per tick, in a message at each scene but the first: the ticks since
+    // the previous one.
     let inputs = &r["inputs"];
-    assert_eq!(inputs["actions"], count("/starling/input"), "{inputs}");
+    assert_eq!(count("/starling/input"), frames - episodes.len() as u64);
+    assert_eq!(inputs["messages"], count("/starling/input"));
+    // The model's own physics: every tick's input is its actions, one per drone.
+    assert_eq!(inputs["actions"], ticks.iter().sum::<u64>(), "{inputs}");
     assert_eq!(inputs["states"], 0, "{inputs}");
     assert_eq!(inputs["per_tick"], serde_json::json!([5]), "{inputs}");
     assert_eq!(count("/drones/vectors"), frames);
