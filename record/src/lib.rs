@@ -572,7 +572,8 @@ pub struct Part {
 }
 
 /// One episode's messages, built where the episode runs (a worker thread in
-/// `trainer eval`) and written by the [`Recorder`] in episode order.
+/// `trainer eval`) and written by the [`Recorder`] (whole, or in parts as they are made:
+/// [`EpisodeRec::streamed`]).
 #[derive(Debug, Default)]
 pub struct EpisodeRec {
     episode: usize,
@@ -1564,35 +1565,24 @@ impl Recorder {
         self.write_msgs(ep.msgs)
     }
 
-    /// Writes the [`Part`]s of episodes `first`, `first + 1`, ... as they come, in
-    /// episode order: the parts of the lowest unfinished episode go straight to the file,
-    /// those of later episodes wait for it. Returns when every sender is gone; an
-    /// episode left unfinished then is an error.
-    pub fn write_parts(
-        &mut self,
-        rx: std::sync::mpsc::Receiver<Part>,
-        first: usize,
-    ) -> anyhow::Result<()> {
-        let mut next = first;
-        let mut waiting: BTreeMap<usize, Vec<Part>> = BTreeMap::new();
+    /// Writes the [`Part`]s of episodes flying in parallel as they come: the episodes
+    /// interleave in the file, each one's messages in their order, each episode's log
+    /// times in a range of their own (so a reader in log-time order, as Foxglove reads
+    /// with the file's index, sees one episode after the other; [`Recording::open`]
+    /// sorts them by index). Nothing waits in memory for a slower episode. Returns when
+    /// every sender is gone; an episode left unfinished then is an error.
+    pub fn write_parts(&mut self, rx: std::sync::mpsc::Receiver<Part>) -> anyhow::Result<()> {
+        let mut open = std::collections::BTreeSet::new();
         for p in rx {
-            if p.episode != next {
-                waiting.entry(p.episode).or_default().push(p);
-                continue;
+            if p.last {
+                open.remove(&p.episode);
+            } else {
+                open.insert(p.episode);
             }
-            let mut last = p.last;
             self.write_msgs(p.msgs)?;
-            while last {
-                next += 1;
-                last = false;
-                for q in waiting.remove(&next).unwrap_or_default() {
-                    last = q.last;
-                    self.write_msgs(q.msgs)?;
-                }
-            }
         }
-        if let Some(e) = waiting.keys().next() {
-            bail!("--record: episode {e} waited for episode {next}, which never ended");
+        if let Some(e) = open.first() {
+            bail!("--record: episode {e} never ended");
         }
         Ok(())
     }
@@ -1785,7 +1775,9 @@ impl Recording {
                 .map_err(|e| anyhow!("{p}: metadata `seed`: {e}"))?,
         };
         let n = scenario.config.agents;
-        let mut episodes: Vec<RecordedEpisode> = Vec::new();
+        // By index: `trainer eval` writes the parts of episodes flying in parallel as
+        // they come, so episodes interleave in the file (each one's messages in order).
+        let mut episodes: BTreeMap<usize, RecordedEpisode> = BTreeMap::new();
         let stream = mcap::MessageStream::new(&bytes).map_err(|e| anyhow!("{p}: {e}"))?;
         for m in stream {
             let m = m.map_err(|e| anyhow!("{p}: {e}"))?;
@@ -1822,11 +1814,8 @@ impl Recording {
                     as usize;
                 match topic {
                     "/starling/episode" => {
-                        if index != episodes.len() {
-                            bail!(
-                                "{at}: episode {index} starts after {} episodes",
-                                episodes.len()
-                            );
+                        if episodes.contains_key(&index) {
+                            bail!("{at}: episode {index} starts twice");
                         }
                         let seed = v["seed"]
                             .as_str()
@@ -1837,18 +1826,20 @@ impl Recording {
                         } else {
                             Some(states(&v["reset"], n, &at)?)
                         };
-                        episodes.push(RecordedEpisode {
+                        episodes.insert(
                             index,
-                            seed,
-                            sat_out: ids(&v["sat_out"], &at)?,
-                            reset,
-                            ..RecordedEpisode::default()
-                        });
+                            RecordedEpisode {
+                                index,
+                                seed,
+                                sat_out: ids(&v["sat_out"], &at)?,
+                                reset,
+                                ..RecordedEpisode::default()
+                            },
+                        );
                     }
                     "/starling/input" | "/starling/metrics" => {
                         let ep = episodes
-                            .last_mut()
-                            .filter(|e| e.index == index)
+                            .get_mut(&index)
                             .ok_or_else(|| anyhow!("{at}: episode {index} was never started"))?;
                         if topic == "/starling/input" {
                             let k = v["tick"]
@@ -1883,10 +1874,14 @@ impl Recording {
                 }
             }
         }
+        // Episodes 0, 1, ... with none missing.
+        if let Some((k, _)) = episodes.iter().enumerate().find(|(k, (i, _))| *k != **i) {
+            bail!("{p}: episode {k} is missing");
+        }
         Ok(Self {
             meta,
             scenario,
-            episodes,
+            episodes: episodes.into_values().collect(),
         })
     }
 }
@@ -2194,10 +2189,10 @@ mod tests {
         ends(0.1, &[&[0xFB][..], &0.1f64.to_be_bytes()].concat());
     }
 
-    /// Parts of episodes that fly in parallel reach the file in episode order, each
-    /// episode's in the order made; an episode that never ends is an error.
+    /// Parts go to the file as they come, episodes interleaved; an episode whose last
+    /// part never came is an error.
     #[test]
-    fn parts_are_written_in_episode_order() {
+    fn parts_are_written_as_they_come() {
         let path =
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
         let sc = Scenario::load(&path).expect("scenario");
@@ -2225,25 +2220,85 @@ mod tests {
             tx.send(p).expect("send");
         }
         drop(tx);
-        r.write_parts(rx, 0).expect("write");
+        r.write_parts(rx).expect("write");
         r.finish().expect("finish");
         let bytes = std::fs::read(&file).expect("read");
         let times: Vec<u64> = mcap::MessageStream::new(&bytes)
             .expect("mcap")
             .map(|m| m.expect("message").log_time)
             .collect();
-        assert_eq!(times, [1, 2, 10, 11, 20]);
+        assert_eq!(times, [10, 20, 1, 11, 2]);
         let mut r = Recorder::create(&dir.join("q.mcap"), &sc, &meta, ChunkCompression::None)
             .expect("create");
         let (tx, rx) = std::sync::mpsc::channel();
         tx.send(part(1, 10, true)).expect("send");
         tx.send(part(0, 1, false)).expect("send");
         drop(tx);
-        let e = r.write_parts(rx, 0).expect_err("episode 0 never ended");
+        let e = r.write_parts(rx).expect_err("episode 0 never ended");
+        assert_eq!(e.to_string(), "--record: episode 0 never ended");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Two episodes recorded tick by tick in turn, every message its own part, so they
+    /// interleave message by message in the file: the recording reads back as the two
+    /// episodes in order, and replays them to the metrics their runs had.
+    #[test]
+    fn interleaved_episodes_read_back_and_replay() {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
+        let sc = Scenario::load(&path).expect("scenario");
+        let dir = std::env::temp_dir().join(format!("starling-interleave-{}", std::process::id()));
+        let meta = RunMeta {
+            source: "test".into(),
+            controller: "vasarhelyi".into(),
+            seed: 2,
+        };
+        let file = dir.join("i.mcap");
+        let mut r = Recorder::create(&file, &sc, &meta, ChunkCompression::Lz4).expect("create");
+        let (tx, rx) = std::sync::mpsc::channel();
+        let mut runs: Vec<_> = (0..2)
+            .map(|k| {
+                let env = Env::new(&sc, 100 + k as u64);
+                let mut rec = EpisodeRec::new(&sc, k, EpisodeRec::sim_t0_ns(&sc, k), false, 5)
+                    .streamed(tx.clone(), 1);
+                rec.start(&env, &[], None);
+                let c = flock::controllers::by_name("vasarhelyi", &sc).expect("controller");
+                (env, rec, c)
+            })
+            .collect();
+        drop(tx);
+        let mut actions = vec![Action::default(); sc.config.agents];
+        // Episode 1 first, then turn by turn.
+        while runs.iter().any(|(env, _, _)| !env.done()) {
+            for (env, rec, c) in runs.iter_mut().rev() {
+                if !env.done() {
+                    c.act(env.observations(), &mut actions);
+                    env.step(&actions);
+                    rec.tick_actions(env, &actions);
+                }
+            }
+        }
+        let mut want = Vec::new();
+        for (env, mut rec, _) in runs {
+            let m = env.metrics();
+            rec.end(&env, &m);
+            rec.close();
+            want.push(m);
+        }
+        r.write_parts(rx).expect("write");
+        r.finish().expect("finish");
+        let got = Recording::open(&file).expect("open");
         assert_eq!(
-            e.to_string(),
-            "--record: episode 1 waited for episode 0, which never ended"
+            got.episodes.iter().map(|e| e.index).collect::<Vec<_>>(),
+            [0, 1]
         );
+        let replayed = replay(&got).expect("replay");
+        for (r, m) in replayed.iter().zip(&want) {
+            assert_eq!(
+                serde_json::to_value(r.metrics).expect("json"),
+                serde_json::to_value(m).expect("json")
+            );
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -30,9 +30,11 @@ def main(path):
         bodies = {}
         current = None
         started = None
-        # File order: each tick's /starling/input, then its /tf; an episode's first
-        # /tf (its start) comes before any of its inputs and is not a final pose.
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        # Log-time order, through the file's index (episodes flown in parallel
+        # interleave in the file; each has its own range of log times): an episode's
+        # start, then each scene's inputs, then its /tf; an episode's first /tf (its
+        # start) comes before any of its inputs and is not a final pose.
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
             channels[channel.topic]["count"] += 1
             if channel.topic == "/starling/episode":
                 current = None

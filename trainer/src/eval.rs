@@ -144,8 +144,9 @@ const PART_BYTES: usize = 1 << 20;
 
 /// [`evaluate`] with every episode recorded into `path`: one worker per core takes the
 /// next episode as it finishes one, and hands its messages to a writer thread as they are
-/// made; the writer writes them in episode order (the lowest unfinished episode straight
-/// away, a later one when its turn comes), so the file is written while the episodes fly.
+/// made; the writer writes them as they come (episodes flying in parallel interleave in
+/// the file, each in its own range of log times), so the file is written while the
+/// episodes fly and nothing waits in memory for a slower episode.
 pub fn evaluate_recorded(
     scenario: &Scenario,
     controller: &str,
@@ -174,7 +175,7 @@ pub fn evaluate_recorded(
     let (tx, rx) = std::sync::mpsc::channel::<record::Part>();
     let mut results: Vec<(usize, EpisodeResult)> = std::thread::scope(|scope| {
         let writer = scope.spawn(move || -> anyhow::Result<record::Recorder> {
-            recorder.write_parts(rx, 0)?;
+            recorder.write_parts(rx)?;
             Ok(recorder)
         });
         let flyers: Vec<_> = (0..workers)
