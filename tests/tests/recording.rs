@@ -57,21 +57,28 @@ fn recorded_eval_with(dir: &Path, extra: &[&str]) -> (PathBuf, PathBuf, serde_js
 
 #[test]
 fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
-    // lz4 chunks (the default), then uncompressed ones.
-    for (name, extra, compression) in [
-        ("reader", &[][..], "lz4"),
-        ("reader-none", &["--record-compression", "none"][..], ""),
+    // lz4 chunks and a scene every 5 ticks (the defaults), then uncompressed chunks
+    // and a scene every 3 ticks.
+    for (name, extra, compression, every) in [
+        ("reader", &[][..], "lz4", 5),
+        (
+            "reader-none",
+            &["--record-compression", "none", "--record-every", "3"][..],
+            "",
+            3,
+        ),
     ] {
         let dir = fresh_dir("recording", name);
         let (file, out, _) = recorded_eval_with(&dir, extra);
-        read_back(&dir, &file, &out, compression);
+        read_back(&dir, &file, &out, compression, every);
     }
 }
 
 /// The independent reader's view of `file` (a `trainer eval --record` of
 /// [`recorded_eval`] with its outputs in `out`): channels, counts, chunks compressed as
-/// `compression` says (MCAP's name: "" for none) and the final poses.
-fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
+/// `compression` says (MCAP's name: "" for none), a scene every `every` ticks, and the
+/// final poses.
+fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str, every: u64) {
     assert!(file.is_file());
     assert!(
         !dir.join("run.mcap.partial").exists(),
@@ -130,7 +137,7 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
     assert_eq!(r["metadata"]["seed"], "3");
     assert_eq!(r["metadata"]["source"], "trainer eval");
     // Message counts: one input per tick; one scene and one transform set per episode
-    // start, every 5th tick (the default `--record-every`) and the last tick; one
+    // start, every `every`-th tick (`--record-every`) and the last tick; one
     // world scene per episode, one log line per event.
     let episodes = csv_rows(&out.join("episodes.csv"));
     let ticks: Vec<u64> = episodes
@@ -139,7 +146,7 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str) {
         .collect();
     let frames: u64 = ticks
         .iter()
-        .map(|t| 1 + t / 5 + u64::from(t % 5 != 0))
+        .map(|t| 1 + t / every + u64::from(t % every != 0))
         .sum();
     let events = csv_rows(&out.join("events.csv")).len() as u64;
     let count = |t: &str| ch[t]["count"].as_u64().expect("count");
