@@ -416,16 +416,41 @@ fn a_locked_down_deployment_flies_as_before_and_keeps_intruders_out() {
         attack.clocks_heard,
         attack.setpoints_sent
     );
-    for f in ["episodes.csv", "final_positions.csv", "events.csv"] {
-        assert_eq!(
-            read(&out, f),
-            read(&reference, f),
-            "{f}: the locked-down run differs from trainer eval"
-        );
-    }
+    // The run's own account first: a failsafe (an agent that fell silent) or a rejected
+    // setpoint changes the run for a reason other than the attack.
     assert_eq!(s["rejected_setpoints"], 0, "{s}");
     assert_eq!(s["failsafe_events"], 0, "{s}");
     assert_eq!(s["agents"], AGENTS, "{s}");
+    for f in ["episodes.csv", "final_positions.csv", "events.csv"] {
+        let (got, want) = (read(&out, f), read(&reference, f));
+        assert!(
+            got == want,
+            "{f}: the locked-down run differs from trainer eval ({}); the sim-server said {s}",
+            differing_lines(&got, &want)
+        );
+    }
+}
+
+/// The lines two CSV files differ in, as `line N: got | want`, for a failure message.
+fn differing_lines(got: &str, want: &str) -> String {
+    let (g, w): (Vec<&str>, Vec<&str>) = (got.lines().collect(), want.lines().collect());
+    let mut out: Vec<String> = (0..g.len().max(w.len()))
+        .filter(|&i| g.get(i) != w.get(i))
+        .map(|i| {
+            format!(
+                "line {}: {} | {}",
+                i + 1,
+                g.get(i).unwrap_or(&"(none)"),
+                w.get(i).unwrap_or(&"(none)")
+            )
+        })
+        .collect();
+    let more = out.len().saturating_sub(12);
+    out.truncate(12);
+    if more > 0 {
+        out.push(format!("and {more} more"));
+    }
+    out.join("; ")
 }
 
 #[test]
