@@ -11,6 +11,10 @@
 # replacing an existing file makes ext4 flush the new one to disk before the rename
 # (its `auto_da_alloc`), a wait of its own that has nothing to do with recording.
 #
+# The summary gives means and medians, and the median of the runs' paired ratios (with /
+# without, each pair back to back): on a noisy machine (single runs of the same command
+# spread by 20 % on some days) the paired median is the figure to quote.
+#
 # Environment knobs: SCENARIO (configs/scenarios/obstacles-50.toml), CONTROLLER
 # (vasarhelyi), EPISODES (8), SEED (3), RUNS (8), RECORD_ARGS (extra arguments for the
 # recorded run, e.g. "--record-compression none" or "--record-every 10"), BENCH_DIR
@@ -57,6 +61,16 @@ for _ in $(seq "$RUNS"); do
     b=$(timed "$T" eval --scenario "$SCENARIO" --controller "$CONTROLLER" \
         --episodes "$EPISODES" --seed "$SEED" --record "$file" $RECORD_ARGS)
     echo "$a $b $(stat -c %s "$file")"
-done | awk '{print; a += $1; ca += $2 + $3; b += $4; cb += $5 + $6; f = $7}
-    END {printf "mean wall %.3f s -> %.3f s (+%.1f %%), cpu %.2f s -> %.2f s (+%.1f %%), file %.1f MB\n",
-        a / NR, b / NR, 100 * (b / a - 1), ca / NR, cb / NR, 100 * (cb / ca - 1), f / 1e6}'
+done | awk '
+    function median(x, n,   i, j, t) {
+        for (i = 2; i <= n; i++) { t = x[i]; for (j = i - 1; j >= 1 && x[j] > t; j--) x[j + 1] = x[j]; x[j + 1] = t }
+        return n % 2 ? x[(n + 1) / 2] : (x[n / 2] + x[n / 2 + 1]) / 2
+    }
+    {print; a += $1; ca += $2 + $3; b += $4; cb += $5 + $6; f = $7; r[NR] = $4 / $1; wa[NR] = $1; wb[NR] = $4}
+    END {
+        printf "mean wall %.3f s -> %.3f s (+%.1f %%), cpu %.2f s -> %.2f s (+%.1f %%), file %.1f MB\n",
+            a / NR, b / NR, 100 * (b / a - 1), ca / NR, cb / NR, 100 * (cb / ca - 1), f / 1e6
+        ma = median(wa, NR); mb = median(wb, NR); mr = median(r, NR)
+        printf "median wall %.3f s -> %.3f s (+%.1f %%); median of the %d pairs ratios +%.1f %%\n",
+            ma, mb, 100 * (mb / ma - 1), NR, 100 * (mr - 1)
+    }'

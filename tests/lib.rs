@@ -277,32 +277,41 @@ pub fn python(modules: &[&str]) -> PathBuf {
 }
 
 /// `trainer replay FILE --json` of a recording, checked against the JSON the run printed:
-/// every field the replay prints has the run's value.
+/// every field the replay prints has the run's value. The same for the recording made
+/// again from it at every tick (`trainer replay FILE --record AGAIN`), which must hold
+/// the same inputs and metrics, failsafes included.
 ///
 /// # Panics
-/// If the replay fails or a field differs.
+/// If a replay fails or a field differs.
 pub fn assert_replay_matches(recording: &Path, run: &serde_json::Value) {
-    let mut c = Command::new(bin("trainer", "trainer"));
-    c.current_dir(root())
-        .arg("replay")
-        .arg(recording)
-        .arg("--json");
-    let out = run_bounded(c, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "replay of {}: {}",
-        recording.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("replay JSON");
-    let r = r.as_object().expect("replay JSON object");
-    assert!(r.len() > 10, "{r:?}");
-    for (k, v) in r {
-        assert_eq!(
-            &run[k], v,
-            "{k}: the run printed {} , the replay {v}",
-            run[k]
+    let mut again = recording.as_os_str().to_owned();
+    again.push(".every-tick.mcap");
+    let again = PathBuf::from(again);
+    for (file, record) in [(recording, Some(&again)), (&again, None)] {
+        let mut c = Command::new(bin("trainer", "trainer"));
+        c.current_dir(root()).arg("replay").arg(file).arg("--json");
+        if let Some(r) = record {
+            c.arg("--record").arg(r);
+        }
+        let out = run_bounded(c, Duration::from_secs(120));
+        assert!(
+            out.status.success(),
+            "replay of {}: {}",
+            file.display(),
+            String::from_utf8_lossy(&out.stderr)
         );
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("replay JSON");
+        let r = r.as_object().expect("replay JSON object");
+        assert!(r.len() > 10, "{r:?}");
+        for (k, v) in r {
+            assert_eq!(
+                &run[k],
+                v,
+                "{k}: the run printed {} , the replay of {} {v}",
+                run[k],
+                file.display()
+            );
+        }
     }
 }
 

@@ -14,7 +14,7 @@
 //! |---|---|---|
 //! | `/world` | `foxglove.SceneUpdate` | each episode's start: obstacles (cylinders, cubes, full height), corridor segments (translucent boxes), goal sphere, start points |
 //! | `/drones` | `foxglove.SceneUpdate` | the start and every tick at which a drone's status changed: per drone a sphere of its collision radius (blue flying, green arrived, red crashed, grey landed), its status as metadata; a flying drone's in its frame `drone_i`, frame-locked (it moves with `/tf`), one that stopped flying in `world` where it stopped |
-//! | `/drones/vectors` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 5: 10 Hz at 50 Hz control), the start and the last tick: per drone its velocity and its setpoint (arrows, 1 s long), its rays that hit something within d_scan, to the hit (a ray that sees nothing is not drawn), and its heard neighbours (lines) |
+//! | `/drones/vectors` | `foxglove.SceneUpdate` | every `--record-every` ticks (default 10 for `trainer eval`, 5 Hz at 50 Hz control; 5 for `sim-server`), the start and the last tick: per drone its velocity and its setpoint (segments 1 s long), its rays that hit something within d_scan, to the hit (a ray that sees nothing is not drawn), and its heard neighbours (lines) |
 //! | `/tf` | `foxglove.FrameTransforms` | with `/drones/vectors`: `world` → `drone_i` of the flying drones, and of each that stopped flying once more, at its final pose |
 //! | `/events` | `foxglove.Log` | each event (arrival, collision, corridor exit, failsafe, ...) |
 //! | `/starling/episode` | `starling.Episode` | each episode's start: index, seed, the observed start states (external vehicles) and the drones that sat it out |
@@ -513,13 +513,31 @@ impl EpisodeRec {
     /// One tick of the model's own physics, after `env.step(actions)`: the actions are
     /// the input (a twentieth of the states' bytes), which [`replay`] steps again.
     pub fn tick_actions(&mut self, env: &Env, actions: &[Action]) {
+        self.actions_tick(env, actions, &[], &[]);
+    }
+
+    /// A replayed tick ([`replay_to`]), after the environment stepped on its inputs.
+    fn replayed(&mut self, env: &Env, t: &RecordedTick) {
+        match &t.input {
+            Stepped::States(o) => self.tick(env, Some(o), &t.failsafe, &t.landed, None),
+            Stepped::Actions(a) => self.actions_tick(env, a, &t.failsafe, &t.landed),
+        }
+    }
+
+    fn actions_tick(
+        &mut self,
+        env: &Env,
+        actions: &[Action],
+        failsafe: &[usize],
+        landed: &[usize],
+    ) {
         let k = env.tick();
         let t = self.now_ns(k);
         let input = TickInput {
             episode: self.episode,
             tick: k,
-            failsafe: &[],
-            landed: &[],
+            failsafe,
+            landed,
             states: None,
             // `bodies` still holds the statuses before this step.
             actions: Some(
@@ -928,9 +946,7 @@ impl Recorder {
         meta: &RunMeta,
         compression: ChunkCompression,
     ) -> anyhow::Result<Self> {
-        let mut partial = path.as_os_str().to_owned();
-        partial.push(".partial");
-        let partial = PathBuf::from(partial);
+        let partial = partial_path(path);
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("--record: creating {}", dir.display()))?;
@@ -1069,6 +1085,8 @@ pub struct RecordedEpisode {
     pub index: usize,
     /// Episode seed.
     pub seed: u64,
+    /// The log time of its start (ns).
+    pub start_ns: u64,
     /// Drones landed before the episode started (not ready).
     pub sat_out: Vec<usize>,
     /// Observed start states (external vehicles).
@@ -1262,6 +1280,7 @@ impl Recording {
                             RecordedEpisode {
                                 index,
                                 seed,
+                                start_ns: m.log_time,
                                 sat_out: ids(&v["sat_out"], &at)?,
                                 reset,
                                 ..RecordedEpisode::default()
@@ -1325,79 +1344,177 @@ pub fn replay(rec: &Recording) -> anyhow::Result<Vec<EpisodeResult>> {
     let sc = &rec.scenario;
     let mut out = Vec::with_capacity(rec.episodes.len());
     for e in &rec.episodes {
-        let mut env = Env::new(sc, e.seed);
-        for &i in &e.sat_out {
-            if i >= sc.config.agents {
-                bail!(
-                    "episode {}: drone {i} sat out of a {}-drone scenario",
-                    e.index,
-                    sc.config.agents
-                );
+        out.push(replay_episode(sc, e, None)?);
+    }
+    Ok(out)
+}
+
+/// How [`replay_to`] records the replay again.
+#[derive(Debug, Clone, Copy)]
+pub struct Rerecord<'a> {
+    /// The new file.
+    pub path: &'a Path,
+    /// The scene and transforms every this many ticks (1: every tick).
+    pub every: u64,
+    /// The chunks' compression.
+    pub compression: ChunkCompression,
+}
+
+/// [`replay`], recording the replayed episodes again into a new file with their scenes
+/// and transforms every `to.every` ticks: a run recorded with few scenes (`--record-every
+/// 10`) can be seen at every tick, as its inputs are all in the file. Each episode keeps
+/// its start's log time; its ticks are stamped at that time plus tick × control step
+/// (a wall-clock recording's ticks get their simulated times). The new file has the
+/// same inputs and metrics, so it replays to the same results. Returns the results and
+/// where the file went.
+pub fn replay_to(
+    rec: &Recording,
+    to: Rerecord<'_>,
+) -> anyhow::Result<(Vec<EpisodeResult>, PathBuf)> {
+    let sc = &rec.scenario;
+    let meta = RunMeta {
+        source: format!("trainer replay (of {})", rec.meta.source),
+        ..rec.meta.clone()
+    };
+    let mut recorder = Recorder::create(to.path, sc, &meta, to.compression)?;
+    let (tx, rx) = std::sync::mpsc::channel::<Part>();
+    let results = std::thread::scope(|scope| -> anyhow::Result<_> {
+        let writer = scope.spawn(move || -> anyhow::Result<Recorder> {
+            recorder.write_parts(rx)?;
+            Ok(recorder)
+        });
+        let mut out = Vec::with_capacity(rec.episodes.len());
+        let mut failed = None;
+        for e in &rec.episodes {
+            let r = EpisodeRec::new(sc, e.index, e.start_ns, false, to.every)
+                .streamed(tx.clone(), PART_BYTES);
+            match replay_episode(sc, e, Some(r)) {
+                Ok(r) => out.push(r),
+                Err(err) => {
+                    failed = Some(err);
+                    break;
+                }
             }
-            env.land(i);
         }
-        if let Some(r) = &e.reset {
-            env.reset_observed(r);
+        drop(tx);
+        let written = writer
+            .join()
+            .map_err(|_| anyhow!("--record: the writer thread panicked"))?;
+        if let Some(e) = failed {
+            return Err(e);
         }
-        let mut traj = (e.index == 0).then(|| Trajectory::new(5, sc.control_dt_s()));
-        if let Some(t) = traj.as_mut() {
-            t.observe(&env);
+        Ok((out, written?))
+    });
+    match results {
+        Ok((out, recorder)) => Ok((out, recorder.finish()?)),
+        Err(e) => {
+            let _ = std::fs::remove_file(partial_path(to.path));
+            Err(e)
         }
-        let mut runtime = Vec::new();
-        for RecordedTick {
+    }
+}
+
+/// Where a recording is written until it is finished: `<path>.partial`.
+fn partial_path(path: &Path) -> PathBuf {
+    let mut partial = path.as_os_str().to_owned();
+    partial.push(".partial");
+    PathBuf::from(partial)
+}
+
+/// A streamed episode's messages go to the writer in parts of about this many bytes.
+pub const PART_BYTES: usize = 1 << 20;
+
+/// One episode of [`replay`], recorded again into `re` if given.
+fn replay_episode(
+    sc: &Scenario,
+    e: &RecordedEpisode,
+    mut re: Option<EpisodeRec>,
+) -> anyhow::Result<EpisodeResult> {
+    let mut env = Env::new(sc, e.seed);
+    for &i in &e.sat_out {
+        if i >= sc.config.agents {
+            bail!(
+                "episode {}: drone {i} sat out of a {}-drone scenario",
+                e.index,
+                sc.config.agents
+            );
+        }
+        env.land(i);
+    }
+    if let Some(r) = &e.reset {
+        env.reset_observed(r);
+    }
+    if let Some(r) = re.as_mut() {
+        r.start(&env, &e.sat_out, e.reset.as_deref());
+    }
+    let mut traj = (e.index == 0).then(|| Trajectory::new(5, sc.control_dt_s()));
+    if let Some(t) = traj.as_mut() {
+        t.observe(&env);
+    }
+    let mut runtime = Vec::new();
+    for tick in &e.ticks {
+        let RecordedTick {
             failsafe,
             landed,
             input,
-        } in &e.ticks
-        {
-            if env.done() {
-                bail!(
-                    "episode {}: inputs recorded after the episode ended",
-                    e.index
-                );
-            }
-            let k = env.tick();
-            for &i in failsafe {
-                if i >= sc.config.agents {
-                    bail!("episode {}: failsafe of drone {i}", e.index);
-                }
-                if env.land(i) {
-                    let p = env.states()[i].position_enu;
-                    runtime.push(Event {
-                        tick: k,
-                        agent: i,
-                        kind: EventKind::Failsafe,
-                        position_enu: [p.x, p.y, p.z],
-                    });
-                }
-            }
-            for &i in landed {
-                if i >= sc.config.agents {
-                    bail!("episode {}: landing of drone {i}", e.index);
-                }
-                env.land(i);
-            }
-            match input {
-                Stepped::States(observed) => env.step_observed(observed),
-                Stepped::Actions(a) => env.step(a),
-            }
-            if let Some(t) = traj.as_mut() {
-                t.observe(&env);
-            }
-        }
-        let r = EpisodeResult::from_env(e.index, &env, traj, &runtime);
-        let got = serde_json::to_value(r.metrics)?;
-        match &e.metrics {
-            Some(m) if *m == got => {}
-            Some(m) => bail!(
-                "episode {}: the replayed metrics differ from the recorded ones:\nrecorded {m}\nreplayed {got}",
+        } = tick;
+        if env.done() {
+            bail!(
+                "episode {}: inputs recorded after the episode ended",
                 e.index
-            ),
-            None => bail!("episode {}: no metrics recorded (an unfinished episode)", e.index),
+            );
         }
-        out.push(r);
+        let k = env.tick();
+        for &i in failsafe {
+            if i >= sc.config.agents {
+                bail!("episode {}: failsafe of drone {i}", e.index);
+            }
+            if env.land(i) {
+                let p = env.states()[i].position_enu;
+                let ev = Event {
+                    tick: k,
+                    agent: i,
+                    kind: EventKind::Failsafe,
+                    position_enu: [p.x, p.y, p.z],
+                };
+                if let Some(r) = re.as_mut() {
+                    r.runtime_event(&ev, sc.control_dt_s());
+                }
+                runtime.push(ev);
+            }
+        }
+        for &i in landed {
+            if i >= sc.config.agents {
+                bail!("episode {}: landing of drone {i}", e.index);
+            }
+            env.land(i);
+        }
+        match input {
+            Stepped::States(observed) => env.step_observed(observed),
+            Stepped::Actions(a) => env.step(a),
+        }
+        if let Some(r) = re.as_mut() {
+            r.replayed(&env, tick);
+        }
+        if let Some(t) = traj.as_mut() {
+            t.observe(&env);
+        }
     }
-    Ok(out)
+    let r = EpisodeResult::from_env(e.index, &env, traj, &runtime);
+    let got = serde_json::to_value(r.metrics)?;
+    match &e.metrics {
+        Some(m) if *m == got => {}
+        Some(m) => bail!(
+            "episode {}: the replayed metrics differ from the recorded ones:\nrecorded {m}\nreplayed {got}",
+            e.index
+        ),
+        None => bail!("episode {}: no metrics recorded (an unfinished episode)", e.index),
+    }
+    if let Some(mut re) = re {
+        re.end(&env, &r.metrics);
+        re.close();
+    }
+    Ok(r)
 }
 
 #[cfg(test)]

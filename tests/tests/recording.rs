@@ -57,10 +57,10 @@ fn recorded_eval_with(dir: &Path, extra: &[&str]) -> (PathBuf, PathBuf, serde_js
 
 #[test]
 fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
-    // lz4 chunks and a scene every 5 ticks (the defaults), then uncompressed chunks
+    // lz4 chunks and a scene every 10 ticks (the defaults), then uncompressed chunks
     // and a scene every 3 ticks.
     for (name, extra, compression, every) in [
-        ("reader", &[][..], "lz4", 5),
+        ("reader", &[][..], "lz4", 10),
         (
             "reader-none",
             &["--record-compression", "none", "--record-every", "3"][..],
@@ -70,18 +70,20 @@ fn an_independent_reader_sees_foxglove_channels_and_the_run_s_final_poses() {
     ] {
         let dir = fresh_dir("recording", name);
         let (file, out, _) = recorded_eval_with(&dir, extra);
-        read_back(&dir, &file, &out, compression, every);
+        read_back(&file, &out, compression, every, "trainer eval");
     }
 }
 
 /// The independent reader's view of `file` (a `trainer eval --record` of
 /// [`recorded_eval`] with its outputs in `out`): channels, counts, chunks compressed as
-/// `compression` says (MCAP's name: "" for none), a scene every `every` ticks, and the
-/// final poses.
-fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str, every: u64) {
+/// `compression` says (MCAP's name: "" for none), a scene every `every` ticks, written
+/// by `source`, and the final poses.
+fn read_back(file: &Path, out: &Path, compression: &str, every: u64, source: &str) {
     assert!(file.is_file());
+    let mut partial = file.as_os_str().to_owned();
+    partial.push(".partial");
     assert!(
-        !dir.join("run.mcap.partial").exists(),
+        !Path::new(&partial).exists(),
         "the partial file is renamed when finished"
     );
     let py = python(&["mcap", "mcap_protobuf", "cbor2"]);
@@ -135,7 +137,7 @@ fn read_back(dir: &Path, file: &Path, out: &Path, compression: &str, every: u64)
     assert_eq!(input["count"], input["summary_count"]);
     assert_eq!(r["metadata"]["controller"], "vasarhelyi");
     assert_eq!(r["metadata"]["seed"], "3");
-    assert_eq!(r["metadata"]["source"], "trainer eval");
+    assert_eq!(r["metadata"]["source"], source);
     // Message counts: one input per tick; one scene and one transform set per episode
     // start, every `every`-th tick (`--record-every`) and the last tick; one
     // world scene per episode, one log line per event.
@@ -267,6 +269,26 @@ fn replay_recomputes_the_run_exactly_and_a_broken_file_is_refused() {
         );
     }
     assert!(again.join("trajectories.png").is_file());
+
+    // Recorded again at every tick from the inputs (the eval had a scene every 10):
+    // the independent reader sees a scene and transforms at every tick, the final poses
+    // of the run, and the new file replays to what eval printed.
+    let every_tick = dir.join("every-tick.mcap");
+    let (ok, stdout, stderr) =
+        trainer(&["replay", f, "--record", every_tick.to_str().expect("utf8")]);
+    assert!(ok, "replay --record failed: {stderr}");
+    assert!(stdout.contains("recorded again into"), "{stdout}");
+    read_back(
+        &every_tick,
+        &out,
+        "lz4",
+        1,
+        "trainer replay (of trainer eval)",
+    );
+    let (ok, stdout, stderr) = trainer(&["replay", every_tick.to_str().expect("utf8"), "--json"]);
+    assert!(ok, "replay of the re-recording failed: {stderr}");
+    let again: serde_json::Value = serde_json::from_str(stdout.trim()).expect("replay JSON");
+    assert_eq!(again, eval, "the re-recording replays to what eval printed");
 
     // A truncated recording (a run killed mid-write) is refused, naming the file.
     let bytes = std::fs::read(&file).expect("read");

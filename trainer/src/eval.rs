@@ -140,7 +140,7 @@ fn run_recorded(
 }
 
 /// An episode's messages go to the writer in parts of about this many bytes.
-const PART_BYTES: usize = 1 << 20;
+const PART_BYTES: usize = record::PART_BYTES;
 
 /// [`evaluate`] with every episode recorded into `path`: one worker per core takes the
 /// next episode as it finishes one, and hands its messages to a writer thread as they are
@@ -231,8 +231,20 @@ pub fn replay(a: &ReplayArgs) -> anyhow::Result<()> {
     if rec.episodes.is_empty() {
         bail!("{}: no episodes recorded", a.file.display());
     }
-    let results =
-        record::replay(&rec).with_context(|| format!("replaying {}", a.file.display()))?;
+    let replayed = match &a.record {
+        Some(path) => record::replay_to(
+            &rec,
+            record::Rerecord {
+                path,
+                every: a.record_every,
+                compression: a.record_compression,
+            },
+        )
+        .map(|(r, p)| (r, Some(p))),
+        None => record::replay(&rec).map(|r| (r, None)),
+    };
+    let (results, rerecorded) =
+        replayed.with_context(|| format!("replaying {}", a.file.display()))?;
     let summary = Summary::of(&results.iter().map(|r| r.metrics).collect::<Vec<_>>());
     let info = report::RunInfo {
         controller: rec.meta.controller.clone(),
@@ -252,6 +264,9 @@ pub fn replay(a: &ReplayArgs) -> anyhow::Result<()> {
             rec.meta.source
         );
         report::print_table(&summary, &rec.scenario, &info);
+        if let Some(p) = rerecorded {
+            println!("recorded again into {}", p.display());
+        }
     }
     Ok(())
 }

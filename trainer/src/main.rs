@@ -77,8 +77,9 @@ pub struct EvalArgs {
     #[arg(long)]
     pub record: Option<PathBuf>,
     /// With `--record`: the scene and transforms every this many ticks (and at each
-    /// episode's start and end); the exact inputs are recorded every tick.
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    /// episode's start and end; 10: 5 Hz at 50 Hz control); the exact inputs are
+    /// recorded every tick, so `trainer replay --record` can redraw every tick.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: u64,
     /// With `--record`: the chunks' compression, `lz4` or `none` (twice the file, for
     /// about a third less of the recording's CPU time).
@@ -97,6 +98,16 @@ pub struct ReplayArgs {
     /// Write the run's per-episode CSV, event log and plots into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Record the replayed run again into this MCAP file, with its scene and transforms
+    /// every `--record-every` ticks (the same inputs and metrics: it replays alike).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// With `--record`: the scene and transforms every this many ticks (1: every tick).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub record_every: u64,
+    /// With `--record`: the chunks' compression, `lz4` or `none`.
+    #[arg(long, default_value_t = record::ChunkCompression::Lz4)]
+    pub record_compression: record::ChunkCompression,
 }
 
 /// Arguments of `trainer bench`.
