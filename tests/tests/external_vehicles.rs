@@ -34,6 +34,12 @@ const OBSTACLES_5_SHIELD: &str = "configs/scenarios/obstacles-5-shield.toml";
 /// machine measure the machine's load, not the flight stack.
 static ONE_FLIGHT: Mutex<()> = Mutex::new(());
 
+/// Episodes of the two full flights: with two, the way from one episode to the next
+/// (each bridge flies from where its drone ended to its next start pose, holds and
+/// reports ready) is flown once per flight; a third would add a minute of real time per
+/// flight and no code path of its own.
+const FULL_EPISODES: usize = 2;
+
 const GOAL: [f64; 3] = [80.0, 0.0, 6.0];
 const GOAL_RADIUS_M: f64 = 4.0;
 const D_COM_M: f64 = 8.0;
@@ -312,8 +318,15 @@ fn check_full_flight(f: &Flight, episodes: usize) {
 
 #[test]
 fn a_rule_based_swarm_flies_sitl_vehicles_from_scattered_spawns() {
-    let f = fly("vasarhelyi", OBSTACLES_5, "vasarhelyi", 3, 5, None);
-    check_full_flight(&f, 3);
+    let f = fly(
+        "vasarhelyi",
+        OBSTACLES_5,
+        "vasarhelyi",
+        FULL_EPISODES,
+        5,
+        None,
+    );
+    check_full_flight(&f, FULL_EPISODES);
 }
 
 #[test]
@@ -322,11 +335,11 @@ fn the_shipped_policy_flies_sitl_vehicles_from_scattered_spawns() {
         "policy",
         OBSTACLES_5_SHIELD,
         "policy:policies/flock-mappo",
-        3,
+        FULL_EPISODES,
         6,
         None,
     );
-    check_full_flight(&f, 3);
+    check_full_flight(&f, FULL_EPISODES);
 }
 
 #[test]
