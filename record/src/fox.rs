@@ -208,8 +208,8 @@ pub struct KeyValue {
 #[derive(Serialize)]
 pub struct Entity<'a> {
     pub timestamp: Time,
-    pub frame_id: std::borrow::Cow<'static, str>,
-    pub id: String,
+    pub frame_id: std::borrow::Cow<'a, str>,
+    pub id: std::borrow::Cow<'a, str>,
     pub lifetime: Time,
     pub frame_locked: bool,
     #[serde(serialize_with = "as_list")]

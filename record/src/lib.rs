@@ -2,7 +2,7 @@
 //!
 //! `trainer eval --record FILE.mcap` and `sim-server --record FILE.mcap` write every
 //! episode of a run into one [MCAP](https://mcap.dev) file (lz4 chunks): Foxglove's
-//! schemas in protobuf ([`pb`]: the schema records hold `FileDescriptorSet`s with
+//! schemas in protobuf (`pb`: the schema records hold `FileDescriptorSet`s with
 //! Foxglove's field names and numbers), Starling's own messages in JSON, and the per-tick
 //! inputs in CBOR (MCAP's well-known binary encoding: exact floats without decimal
 //! formatting on the tick path; a live view gets them as JSON).
@@ -126,6 +126,10 @@ const TOPICS: [(Topic, &str, &str); 8] = [
         "starling.EpisodeMetrics",
     ),
 ];
+
+/// The type of a `/starling/input` message (its channel's metadata `type`): an array of
+/// `starling.TickInput`, the ticks since the previous message.
+const TICK_INPUTS: &str = "starling.TickInputs";
 
 /// A run of one episode's messages, in order ([`EpisodeRec::streamed`]); `last` ends
 /// the episode.
@@ -618,7 +622,7 @@ impl EpisodeRec {
         use pb::Pb;
         if self.bodies.as_slice() != env.status() {
             self.bodies = env.status().to_vec();
-            self.emit(Topic::Drones, t, drone_bodies(env, t).encode());
+            self.emit(Topic::Drones, t, drone_bodies(env, &self.ids, t).encode());
         }
     }
 
@@ -683,7 +687,7 @@ fn status_color(st: &Status) -> fox::Color {
 /// radius, sent again only when a status (its colour) changes, the status as metadata.
 /// A flying drone's is in its own frame `drone_i`, frame-locked, so it moves with `/tf`;
 /// one that no longer flies stands still, in `world` where it stopped (it leaves `/tf`).
-fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate<'static> {
+fn drone_bodies<'a>(env: &Env, ids: &'a [String], t: u64) -> fox::SceneUpdate<'a> {
     use fox::*;
     use std::borrow::Cow;
     let ts = Time::of(t);
@@ -692,8 +696,8 @@ fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate<'static> {
         .status()
         .iter()
         .enumerate()
-        .map(|(i, st)| {
-            let id = format!("drone_{i}");
+        .zip(ids)
+        .map(|((i, st), id)| {
             let flying = *st == Status::Flying;
             let at = if flying {
                 Vector3::zeros()
@@ -702,12 +706,8 @@ fn drone_bodies(env: &Env, t: u64) -> fox::SceneUpdate<'static> {
             };
             Entity {
                 timestamp: ts,
-                frame_id: if flying {
-                    Cow::Owned(id.clone())
-                } else {
-                    Cow::Borrowed("world")
-                },
-                id,
+                frame_id: Cow::Borrowed(if flying { id.as_str() } else { "world" }),
+                id: Cow::Borrowed(id.as_str()),
                 lifetime: Time::default(),
                 frame_locked: flying,
                 metadata: Some(KeyValue {
@@ -880,7 +880,7 @@ fn drone_scene<'a>(
             entities: vec![Entity {
                 timestamp: ts,
                 frame_id: Cow::Borrowed("world"),
-                id: "vectors".to_string(),
+                id: Cow::Borrowed("vectors"),
                 lifetime: Time::default(),
                 frame_locked: false,
                 metadata: None,
@@ -968,7 +968,7 @@ impl Recorder {
                 // CBOR is self-describing: no schema record (MCAP's registry); the channel's
                 // metadata names the message type: an array of `starling.TickInput`, the
                 // ticks since the previous message.
-                let md = BTreeMap::from([("type".to_string(), format!("{schema}s"))]);
+                let md = BTreeMap::from([("type".to_string(), TICK_INPUTS.to_string())]);
                 w.add_channel(0, name, "cbor", &md)
             } else if topic.is_foxglove() {
                 let sid = w
@@ -1628,7 +1628,7 @@ mod tests {
         );
         assert_eq!(Some(&tf.encode()), by_topic(Topic::Tf).next_back());
         assert_eq!(Some(&scene.encode()), by_topic(Topic::Vectors).next_back());
-        let bodies = drone_bodies(&env, rec.now_ns(0));
+        let bodies = drone_bodies(&env, &rec.ids, rec.now_ns(0));
         assert_eq!(Some(&bodies.encode()), by_topic(Topic::Drones).next());
         assert_eq!(
             pb::encode_json(

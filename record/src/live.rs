@@ -3,7 +3,7 @@
 //! to `ws://HOST:PORT` while a run is flying and shows what a recording would.
 //!
 //! - On connection the server sends `serverInfo` (no optional capabilities) and one
-//!   `advertise` of every channel of a recording ([`crate::TOPICS`]: Foxglove's
+//!   `advertise` of every channel of a recording (`TOPICS`: Foxglove's
 //!   schemas in protobuf, the schema a base64 `FileDescriptorSet`; Starling's own in
 //!   JSON with their JSON schemas); a client `subscribe`s to channel ids and
 //!   `unsubscribe`s by its subscription ids; each message then arrives as a binary
@@ -11,7 +11,7 @@
 //!   u64, both little-endian, then the message).
 //! - `/world`, `/drones` and `/starling/episode` are latched: a client that subscribes
 //!   mid-episode first gets the episode's scene, the drones' bodies and the start.
-//! - Publishing never waits: [`Live::publish`] offers the message to the bounded queue
+//! - Publishing never waits: `Live::publish` offers the message to the bounded queue
 //!   ([`QUEUE`] messages) of each client subscribed to its channel and returns; each
 //!   client's task sends from its queue at the pace its socket takes, through a send
 //!   buffer of [`SEND_BUFFER`] bytes (a live view wants fresh data, not seconds of

@@ -337,7 +337,7 @@ impl VehicleRecorder {
         let entity = fox::Entity {
             timestamp: ts,
             frame_id: "world".into(),
-            id: self.id.clone(),
+            id: std::borrow::Cow::Borrowed(&self.id),
             lifetime: Time::default(),
             frame_locked: false,
             metadata: Some(fox::KeyValue {
