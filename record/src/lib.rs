@@ -1737,19 +1737,26 @@ mod tests {
         ends(0.1, &[&[0xFB][..], &0.1f64.to_be_bytes()].concat());
     }
 
+    /// What a test writing a recording needs: obstacles-5, a folder of its own (`name`)
+    /// and the run's metadata.
+    fn file_test(name: &str, controller: &str, seed: u64) -> (Scenario, PathBuf, RunMeta) {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
+        let sc = Scenario::load(&path).expect("scenario");
+        let dir = std::env::temp_dir().join(format!("starling-{name}-{}", std::process::id()));
+        let meta = RunMeta {
+            source: "test".into(),
+            controller: controller.into(),
+            seed,
+        };
+        (sc, dir, meta)
+    }
+
     /// Parts go to the file as they come, episodes interleaved; an episode whose last
     /// part never came is an error.
     #[test]
     fn parts_are_written_as_they_come() {
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
-        let sc = Scenario::load(&path).expect("scenario");
-        let dir = std::env::temp_dir().join(format!("starling-parts-{}", std::process::id()));
-        let meta = RunMeta {
-            source: "test".into(),
-            controller: "none".into(),
-            seed: 1,
-        };
+        let (sc, dir, meta) = file_test("parts", "none", 1);
         let part = |episode: usize, t: u64, last: bool| Part {
             episode,
             msgs: vec![(Topic::Events, t, vec![])],
@@ -1792,15 +1799,7 @@ mod tests {
     /// episodes in order, and replays them to the metrics their runs had.
     #[test]
     fn interleaved_episodes_read_back_and_replay() {
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/obstacles-5.toml");
-        let sc = Scenario::load(&path).expect("scenario");
-        let dir = std::env::temp_dir().join(format!("starling-interleave-{}", std::process::id()));
-        let meta = RunMeta {
-            source: "test".into(),
-            controller: "vasarhelyi".into(),
-            seed: 2,
-        };
+        let (sc, dir, meta) = file_test("interleave", "vasarhelyi", 2);
         let file = dir.join("i.mcap");
         let mut r = Recorder::create(&file, &sc, &meta, ChunkCompression::Lz4).expect("create");
         let (tx, rx) = std::sync::mpsc::channel();

@@ -117,7 +117,7 @@ fn run_recorded(
         false,
         every,
     )
-    .streamed(tx, PART_BYTES);
+    .streamed(tx, record::PART_BYTES);
     rec.start(&env, &[], None);
     let mut actions = vec![controllers::Action::default(); scenario.config.agents];
     let mut traj =
@@ -138,9 +138,6 @@ fn run_recorded(
     rec.close();
     r
 }
-
-/// An episode's messages go to the writer in parts of about this many bytes.
-const PART_BYTES: usize = record::PART_BYTES;
 
 /// [`evaluate`] with every episode recorded into `path`: one worker per core takes the
 /// next episode as it finishes one, and hands its messages to a writer thread as they are
