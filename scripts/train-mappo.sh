@@ -31,6 +31,11 @@
 # next bend), 120 M steps: a policy that has seen bends, to fly the out-of-distribution
 # suite's bent corridor (a shape it has not seen).
 #
+# Recipe `corridor-route`: `corridor-bent` with observation layout 5 (flock::obs: the goal
+# slice points along the route, as the baselines' guidance does, instead of straight at
+# the goal), 120 M steps: a policy whose input on any polyline says where the corridor
+# leads, so a bent corridor of a new shape is not a new task.
+#
 # STARLING_TRAIN_ARGS (optional) is appended to every `trainer train`, e.g.
 # `--workers 2 --listen tcp/127.0.0.1:7460` to run the rollouts in `trainer worker`
 # processes (the same bits; README "Scaling out").
@@ -39,7 +44,7 @@
 # counters and RNG streams carry on, and the learning-rate decay follows the new
 # `--steps`.
 #
-#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor | corridor-bent]
+#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor | corridor-bent | corridor-route]
 #
 # OUT_DIR defaults to out/train-mappo, SEED to 0, the recipe to full. A step whose step
 # count the run has already reached is skipped, so an interrupted run is continued by
@@ -54,7 +59,8 @@ case "$recipe" in
   fast) plan=(1:180000000 7:240000000) ;;
   corridor) plan=(c1:120000000 c2:180000000) ;;
   corridor-bent) plan=(cb1:120000000) ;;
-  *) echo "the recipe must be 'full', 'fast', 'corridor' or 'corridor-bent', got '$recipe'" >&2; exit 2 ;;
+  corridor-route) plan=(cr1:120000000) ;;
+  *) echo "the recipe must be 'full', 'fast', 'corridor', 'corridor-bent' or 'corridor-route', got '$recipe'" >&2; exit 2 ;;
 esac
 # STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.
 if [[ -n "${STARLING_TRAINER:-}" ]]; then
@@ -72,9 +78,9 @@ at_steps() { # agent steps the run in $out has reached (0 if none)
     echo 0
   fi
 }
-scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `corridor`, cb1)
+scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `corridor`, cb1, cr1)
   local dir file=obstacles
-  if [[ "$1" == cb1 ]]; then
+  if [[ "$1" == cb1 || "$1" == cr1 ]]; then
     scenario_args c1
     printf -- '--scenario\n%s\n--agents-range\n%s\n' \
       configs/training/corridor-bent/bent-a-20.toml 10..30 \
@@ -100,11 +106,13 @@ for step in "${plan[@]}"; do
   done_steps=$(at_steps)
   (( done_steps >= to )) && { echo "stage $stage to $to: already at $done_steps steps"; continue; }
   mapfile -t sc < <(scenario_args "$stage")
-  if [[ "$stage" == 1 || "$stage" == c1 || "$stage" == cb1 ]]; then
+  if [[ "$stage" == 1 || "$stage" == c1 || "$stage" == cb1 || "$stage" == cr1 ]]; then
     extra=(--seed "$seed" --envs 6 --minibatches 8 --ent-coef 0.001 --lr-decay --eval-episodes 0)
     # Bends: observation layout 4 (the distance to the next bend, the offset along the
-    # direction it grows in), so the policy can time its turn.
+    # direction it grows in), so the policy can time its turn; layout 5 adds the route's
+    # direction.
     [[ "$stage" == cb1 && done_steps -eq 0 ]] && extra+=(--obs-layout 4)
+    [[ "$stage" == cr1 && done_steps -eq 0 ]] && extra+=(--obs-layout 5)
     (( done_steps > 0 )) && extra+=(--resume)
   else
     # A stage already under way (its files recorded in the train state) resumes as is.

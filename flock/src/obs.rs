@@ -26,6 +26,15 @@
 //! distance to the bend, clamp(distance to the nearest segment's end / (4 ·
 //! half-width), −1, 1) (1 on the last segment), so a policy can time a turn.
 //!
+//! Version 5 (opt-in: `trainer train --obs-layout 5`) is version 4 with the route's
+//! direction in the goal slice instead of the straight line to the goal: before the
+//! last segment of a corridor with bends, the direction a follower of the corridor
+//! takes ([`Observation::route_direction_enu`]: the nearest segment's, turning towards
+//! the next one's within one half-width of the bend, as the baselines' guidance does);
+//! on the last segment, and on a straight corridor, the goal's direction as before.
+//! The distance entry is still the straight-line distance to the goal. A policy then
+//! sees the same kind of input on any polyline, however its bends place the goal.
+//!
 //! Empty neighbour slots are all zeros. The layout version is recorded in every
 //! checkpoint; a change of any slice bumps it. Version 1 was world-frame ENU, 9 +
 //! 7·K + R + 4 entries. Version 2 is version 3 without the next segment's direction
@@ -41,7 +50,7 @@ pub const OBS_LAYOUT_VERSION: u32 = 3;
 
 /// Every layout version [`ObsLayout::write`] can produce (checkpoints trained with one
 /// of them load).
-pub const SUPPORTED_LAYOUT_VERSIONS: [u32; 3] = [2, 3, 4];
+pub const SUPPORTED_LAYOUT_VERSIONS: [u32; 4] = [2, 3, 4, 5];
 
 /// One observed neighbour (as received, possibly delayed).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -127,7 +136,7 @@ impl ObsLayout {
     pub const SELF: usize = 12;
     /// Self-state entries of layout version 2.
     pub const SELF_V2: usize = 10;
-    /// Self-state entries of layout version 4.
+    /// Self-state entries of layout versions 4 and 5.
     pub const SELF_V4: usize = 13;
     /// Layout version 4's scale of the distance to the bend, in half-widths.
     pub const BEND_CLIP_HALF_WIDTHS: f64 = 4.0;
@@ -164,7 +173,7 @@ impl ObsLayout {
     pub fn self_len(&self) -> usize {
         match self.version {
             2 => Self::SELF_V2,
-            4 => Self::SELF_V4,
+            4 | 5 => Self::SELF_V4,
             _ => Self::SELF,
         }
     }
@@ -200,10 +209,10 @@ impl ObsLayout {
         put(o.roll_pitch_rad[1]);
         let [ax, ay] = o.corridor_axis_xy;
         // The lateral offset as a vector: `lateral` metres along the axis' left normal
-        // (version 4: along the direction the offset grows in, where it is known).
+        // (versions 4 and 5: along the direction the offset grows in, where it is known).
         let lat = o.corridor_lateral_m / self.half_width_m;
         let [gx, gy] = match o.corridor_left_xy {
-            g if self.version == 4 && (g[0] != 0.0 || g[1] != 0.0) => g,
+            g if self.version >= 4 && (g[0] != 0.0 || g[1] != 0.0) => g,
             _ => [-ay, ax],
         };
         let (lf, ll) = h(gx * lat, gy * lat);
@@ -219,7 +228,7 @@ impl ObsLayout {
             put(nf);
             put(nl);
         }
-        if self.version == 4 {
+        if self.version >= 4 {
             let clip = Self::BEND_CLIP_HALF_WIDTHS * self.half_width_m;
             put(if o.corridor_segments_left == 0 {
                 1.0
@@ -250,7 +259,11 @@ impl ObsLayout {
         for r in 0..self.rays {
             put(o.rays_m.get(r).map_or(1.0, |d| d / self.d_scan_m));
         }
-        let g = o.goal_direction_enu;
+        let g = if self.version == 5 {
+            o.route_direction_enu(self.half_width_m)
+        } else {
+            o.goal_direction_enu
+        };
         let (gf, gl) = h(g.x, g.y);
         put(gf);
         put(gl);
@@ -275,6 +288,33 @@ pub fn ray_angle(yaw_rad: f64, fov_rad: f64, rays: usize, k: usize) -> f64 {
 }
 
 impl Observation {
+    /// Where the corridor leads from here, horizontally (ENU; a blend of two unit
+    /// vectors, not normalised): before the last segment of a corridor with bends, the
+    /// nearest segment's direction, turning linearly towards the next segment's within
+    /// one half-width `half_width_m` of the bend (the next direction alone at the bend
+    /// and past it), so a follower takes the bend round instead of overshooting to the
+    /// outer wall. `None` on the last segment and on a straight corridor, where the
+    /// route leads to the goal.
+    pub fn route_axis_xy(&self, half_width_m: f64) -> Option<Vector3<f64>> {
+        if self.corridor_segments_left == 0 {
+            return None;
+        }
+        let [ax, ay] = self.corridor_axis_xy;
+        let [nx, ny] = self.corridor_next_axis_xy;
+        let s = (1.0 - self.corridor_to_bend_m / half_width_m).clamp(0.0, 1.0);
+        Some(Vector3::new(ax, ay, 0.0) * (1.0 - s) + Vector3::new(nx, ny, 0.0) * s)
+    }
+
+    /// Unit direction of the route ([`Observation::route_axis_xy`] normalised); the goal
+    /// direction where the route leads to the goal (or the blend vanishes, which a
+    /// bend of at most 90° never gives).
+    pub fn route_direction_enu(&self, half_width_m: f64) -> Vector3<f64> {
+        match self.route_axis_xy(half_width_m) {
+            Some(d) if d.norm() > 1e-9 => d / d.norm(),
+            _ => self.goal_direction_enu,
+        }
+    }
+
     /// Sets the self, corridor and goal parts from drone `id`'s state and clears the
     /// neighbours and rays (filled by the caller: [`CommModel`] and the scan).
     pub fn reset_from_state(
@@ -548,10 +588,61 @@ mod tests {
         }
     }
 
+    /// Version 5: version 4 with the route's direction in the goal slice.
+    #[test]
+    fn v5_points_the_goal_slice_along_the_route() {
+        // Yaw 90° (nose north: north forward, west left); corridor east, next north;
+        // half-width 4 m. The goal is up and to the east: (0.6, 0, 0.8).
+        let mut o = obs(0.0);
+        o.yaw_rad = std::f64::consts::FRAC_PI_2;
+        o.corridor_axis_xy = [1.0, 0.0];
+        o.corridor_next_axis_xy = [0.0, 1.0];
+        o.corridor_left_xy = [0.0, 1.0];
+        o.goal_direction_enu = Vector3::new(0.6, 0.0, 0.8);
+        let l5 = layout().with_version(5).expect("v5");
+        let l4 = layout().with_version(4).expect("v4");
+        let (mut v5, mut v4) = (vec![0.0f32; l5.len()], vec![0.0f32; l4.len()]);
+        let g = l5.len() - 4;
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        for (to_bend, left, want) in [
+            (8.0, 1, [0.0, -1.0, 0.0]), // two half-widths before the bend: east
+            (4.0, 1, [0.0, -1.0, 0.0]), // one half-width before it: still east
+            (2.0, 1, [h, -h, 0.0]),     // half-way into the turn: north-east
+            (0.0, 1, [1.0, 0.0, 0.0]),  // at the bend: north
+            (-3.0, 2, [1.0, 0.0, 0.0]), // past it: north
+            (5.0, 0, [0.0, -0.6, 0.8]), // last segment: the goal's direction
+        ] {
+            o.corridor_to_bend_m = to_bend;
+            o.corridor_segments_left = left;
+            l5.write(&o, &mut v5);
+            l4.write(&o, &mut v4);
+            for (k, w) in want.iter().enumerate() {
+                assert!(
+                    (v5[g + k] - w).abs() < 1e-6,
+                    "{to_bend} m, {left} left, entry {k}: {:?}",
+                    &v5[g..]
+                );
+            }
+            // Everything else, the goal distance included, is version 4's.
+            assert_eq!(v5[..g], v4[..g]);
+            assert_eq!(v5[g + 3], v4[g + 3]);
+        }
+        // A straight corridor's route leads to the goal: version 5 is version 4.
+        o.corridor_segments_left = 0;
+        o.corridor_to_bend_m = f64::INFINITY;
+        l5.write(&o, &mut v5);
+        l4.write(&o, &mut v4);
+        assert_eq!(v5, v4);
+    }
+
     #[test]
     fn only_supported_versions_are_written() {
         assert_eq!(layout().with_version(1), None);
-        assert_eq!(layout().with_version(5), None);
+        assert_eq!(layout().with_version(6), None);
+        assert_eq!(
+            layout().with_version(5).map(|l| l.len()),
+            Some(13 + 16 + 3 + 4)
+        );
         assert_eq!(
             layout().with_version(4).map(|l| l.len()),
             Some(13 + 16 + 3 + 4)
@@ -564,7 +655,7 @@ mod tests {
 
     #[test]
     fn flat_vector_is_invariant_to_rotating_the_whole_situation() {
-        for version in [3, 4] {
+        for version in [3, 4, 5] {
             let l = layout().with_version(version).expect("version");
             let mut v0 = vec![0.0f32; l.len()];
             l.write(&obs(0.0), &mut v0);

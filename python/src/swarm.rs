@@ -147,7 +147,7 @@ pub fn observation_bounds(layout: &ObsLayout) -> (Vec<f32>, Vec<f32>) {
         hi.push(h);
     };
     // self: velocity (3), roll, pitch, lateral offset (2), vertical offset, segment
-    // direction (2), [next segment direction (2)]
+    // direction (2), [next segment direction (2)], [distance to the bend (1)]
     for _ in 0..3 {
         push(-inf, inf);
     }
@@ -159,6 +159,9 @@ pub fn observation_bounds(layout: &ObsLayout) -> (Vec<f32>, Vec<f32>) {
     let directions = if layout.version == 2 { 2 } else { 4 };
     for _ in 0..directions {
         push(-1.0, 1.0);
+    }
+    if layout.version >= 4 {
+        push(-1.0, 1.0); // distance to the bend, clamped
     }
     for _ in 0..layout.max_neighbours {
         for _ in 0..6 {

@@ -211,16 +211,14 @@ pub(crate) fn corridor_left(m: &Mission, o: &Observation) -> Vector3<f64> {
 /// half-width: about 27° at the wall), so the swarm follows the bends instead of
 /// cutting them. Within one half-width W of a bend it turns towards the next
 /// segment's direction, linearly in the distance left (the next direction alone at
-/// the bend and past it), so drones take the bend round instead of overshooting to
-/// the outer wall, where the guard would hold them against any obstacle there.
+/// the bend and past it: [`Observation::route_axis_xy`], which observation layout 5
+/// gives a policy), so drones take the bend round instead of overshooting to the
+/// outer wall, where the guard would hold them against any obstacle there.
 pub(crate) fn guidance(m: &Mission, o: &Observation) -> Vector3<f64> {
-    if !m.corridor || o.corridor_segments_left == 0 {
-        return horizontal_unit(&o.goal_direction_enu);
-    }
-    let [ax, ay] = o.corridor_axis_xy;
-    let [nx, ny] = o.corridor_next_axis_xy;
-    let s = (1.0 - o.corridor_to_bend_m / m.half_width_m).clamp(0.0, 1.0);
-    let dir = Vector3::new(ax, ay, 0.0) * (1.0 - s) + Vector3::new(nx, ny, 0.0) * s;
+    let dir = match o.route_axis_xy(m.half_width_m) {
+        Some(d) if m.corridor => d,
+        _ => return horizontal_unit(&o.goal_direction_enu),
+    };
     let back = corridor_left(m, o) * (-0.5 * o.corridor_lateral_m / m.half_width_m);
     horizontal_unit(&(dir + back))
 }

@@ -105,8 +105,9 @@ pub struct TrainArgs {
     /// Continue from the checkpoint and train state in `--out`.
     #[arg(long)]
     pub resume: bool,
-    /// Observation layout version of a fresh run (2, 3 or 4; `flock::obs`), default
-    /// `flock::obs::OBS_LAYOUT_VERSION`. Version 4 adds the distance to the next bend.
+    /// Observation layout version of a fresh run (2, 3, 4 or 5; `flock::obs`), default
+    /// `flock::obs::OBS_LAYOUT_VERSION`. Version 4 adds the distance to the next bend;
+    /// version 5 also points the goal slice along the corridor's route.
     /// A resumed or `--init-from` run keeps its checkpoint's (another one is an error).
     #[arg(long)]
     pub obs_layout: Option<u32>,
