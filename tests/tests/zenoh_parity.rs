@@ -187,6 +187,27 @@ fn lockstep_with_the_corridor_guard_matches_trainer_eval() {
 }
 
 #[test]
+fn lockstep_route_policy_on_a_bent_corridor_matches_trainer_eval() {
+    // Observation layout 5 (the route's direction in the goal slice, the distance to the
+    // bend) on a 90° turn under the guard: each agent builds that observation from its
+    // own view of the polyline and must decide exactly as the in-process evaluation.
+    assert_parity(
+        "route",
+        &[
+            "--scenario",
+            "configs/training/corridor-bent/bent-b-5.toml",
+            "--controller",
+            "policy:policies/flock-mappo-corridor-route",
+            "--episodes",
+            "1",
+            "--seed",
+            "7001",
+        ],
+        5,
+    );
+}
+
+#[test]
 fn lockstep_with_realism_matches_trainer_eval() {
     // Wind, gusts and airframe variation live in the sim-server's physics; the agents
     // apply the same own-state and neighbour noise as the in-process env (pure functions
