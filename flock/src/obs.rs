@@ -309,10 +309,13 @@ impl Observation {
     /// direction where the route leads to the goal (or the blend vanishes, which a
     /// bend of at most 90° never gives).
     pub fn route_direction_enu(&self, half_width_m: f64) -> Vector3<f64> {
-        match self.route_axis_xy(half_width_m) {
-            Some(d) if d.norm() > 1e-9 => d / d.norm(),
-            _ => self.goal_direction_enu,
+        if let Some(d) = self.route_axis_xy(half_width_m) {
+            let n = d.norm();
+            if n > 1e-9 {
+                return d / n;
+            }
         }
+        self.goal_direction_enu
     }
 
     /// Sets the self, corridor and goal parts from drone `id`'s state and clears the
@@ -540,6 +543,16 @@ mod tests {
         );
     }
 
+    /// [`obs`] with the nose north (north forward, west left) on a corridor running east
+    /// whose next segment runs north: a left turn ahead.
+    fn at_a_left_turn() -> Observation {
+        let mut o = obs(0.0);
+        o.yaw_rad = std::f64::consts::FRAC_PI_2;
+        o.corridor_axis_xy = [1.0, 0.0];
+        o.corridor_next_axis_xy = [0.0, 1.0];
+        o
+    }
+
     /// Version 4: the offset vector along the direction the offset grows in, and the
     /// distance to the bend after the next segment's direction (self slice of 13).
     #[test]
@@ -548,10 +561,7 @@ mod tests {
         // Around the outside of the bend the offset (2 m, / half-width 4 = 0.5) grows
         // along (0.6, 0.8): (0.3, 0.4) in the world → forward 0.4, left −0.3. The bend
         // is 8 m ahead: 8 / (4 · 4) = 0.5.
-        let mut o = obs(0.0);
-        o.yaw_rad = std::f64::consts::FRAC_PI_2;
-        o.corridor_axis_xy = [1.0, 0.0];
-        o.corridor_next_axis_xy = [0.0, 1.0];
+        let mut o = at_a_left_turn();
         o.corridor_left_xy = [0.6, 0.8];
         o.corridor_to_bend_m = 8.0;
         let l = layout().with_version(4).expect("v4");
@@ -593,10 +603,7 @@ mod tests {
     fn v5_points_the_goal_slice_along_the_route() {
         // Yaw 90° (nose north: north forward, west left); corridor east, next north;
         // half-width 4 m. The goal is up and to the east: (0.6, 0, 0.8).
-        let mut o = obs(0.0);
-        o.yaw_rad = std::f64::consts::FRAC_PI_2;
-        o.corridor_axis_xy = [1.0, 0.0];
-        o.corridor_next_axis_xy = [0.0, 1.0];
+        let mut o = at_a_left_turn();
         o.corridor_left_xy = [0.0, 1.0];
         o.goal_direction_enu = Vector3::new(0.6, 0.0, 0.8);
         let l5 = layout().with_version(5).expect("v5");
