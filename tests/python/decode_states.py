@@ -21,8 +21,11 @@ It connects as a peer to exactly one endpoint (multicast scouting and gossip off
 on nothing), waits until the sim-server's liveliness token is visible (so its own
 subscription reaches the server), declares a subscriber on every state cell and every
 drone's view, prints `READY` on stderr, and collects the batches and views of episode 0 for
-ticks 0 .. --ticks-1. It stops at the first batch of a later tick and prints one JSON object
-on stdout:
+ticks 0 .. --ticks-1. Batches and views arrive through two subscribers, so a view of the
+last tick may be delivered after the next tick's first batch: it stops once a batch of a
+later tick has arrived and the last tick has one view per drone its batches mark flying, or
+at the first batch two ticks later (whatever is missing by then is missing), and prints one
+JSON object on stdout:
 
     {"encodings": [...], "batches": [{"key", "episode", "tick", "time_s", "cell",
       "states": [{"id", "flying", "position_enu_m", "velocity_enu_m_s",
@@ -164,6 +167,15 @@ def main() -> int:
         encodings: set = set()
         batches = []
         views = []
+        later = -1  # the latest tick >= --ticks whose batch has arrived
+
+        def last_tick_complete() -> bool:
+            last = a.ticks - 1
+            flying = {
+                d["id"] for x in batches if x["tick"] == last for d in x["states"] if d["flying"]
+            }
+            return {v["id"] for v in views if v["tick"] == last} >= flying
+
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -184,17 +196,14 @@ def main() -> int:
                 return 3
             if b["episode"] != 0:
                 continue
-            if is_view:
-                if b["tick"] < a.ticks:
-                    b["key"] = key
-                    encodings.add(enc)
-                    views.append(b)
-                continue
-            if b["tick"] >= a.ticks:
+            if b["tick"] < a.ticks:
+                b["key"] = key
+                encodings.add(enc)
+                (views if is_view else batches).append(b)
+            elif not is_view:
+                later = max(later, b["tick"])
+            if later >= a.ticks + 2 or (later >= a.ticks and last_tick_complete()):
                 break
-            b["key"] = key
-            encodings.add(enc)
-            batches.append(b)
         sub.undeclare()
         view_sub.undeclare()
         json.dump(
