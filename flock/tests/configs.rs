@@ -95,6 +95,43 @@ fn every_config_file_loads() {
                 assert_eq!(s.config.name, format!("ood-{stem}"), "{}", f.display());
                 scenarios += 1;
             }
+            "ood-envelope" => {
+                // The out-of-distribution cases on the wider envelope: each the file of the
+                // same name in configs/suites/ood/ with only the airframe changed, to
+                // sih-quadx-45, which differs from sih-quadx only in its envelope.
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+                let b = configs_dir().join(format!("suites/ood/{stem}.toml"));
+                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                assert_eq!(s.config.name, format!("ood-{stem}-45"), "{}", f.display());
+                let mut c = s.config.clone();
+                c.name = b.config.name.clone();
+                c.airframe = b.config.airframe.clone();
+                assert_eq!(
+                    c,
+                    b.config,
+                    "{} changes more than its airframe",
+                    f.display()
+                );
+                let (mut a, w) = (s.airframe.config.clone(), &b.airframe.config);
+                assert_eq!(a.name, "sih-quadx-45", "{}", f.display());
+                assert_eq!(
+                    (a.max_tilt_deg, a.gains.max_accel_m_s2),
+                    (45.0, 9.8),
+                    "{}",
+                    f.display()
+                );
+                assert_eq!(a.gains.velocity_i_limit_m_s2, 6.0, "{}", f.display());
+                a.name = w.name.clone();
+                a.max_tilt_deg = w.max_tilt_deg;
+                a.gains.max_accel_m_s2 = w.gains.max_accel_m_s2;
+                a.gains.velocity_i_limit_m_s2 = w.gains.velocity_i_limit_m_s2;
+                assert_eq!(
+                    &a, w,
+                    "sih-quadx-45 differs from sih-quadx outside its envelope"
+                );
+                scenarios += 1;
+            }
             "randomized" => {
                 // The domain-randomized training mixture: overlays of the stage-7 file of
                 // the same name that change only [realism] and the loss and delay of
