@@ -217,6 +217,7 @@ mod tests {
             waypoints_enu_m: Vec::new(),
             guard_margin_m: None,
             guard_gain_per_s: 1.0,
+            detour_speed_m_s: None,
         }
     }
     fn base<'a>(n: &'a [NeighbourObs]) -> RewardInputs<'a> {

@@ -176,6 +176,12 @@ pub struct CorridorConfig {
     /// is this gain times the distance left to the margin (1/s).
     #[serde(default = "default_guard_gain")]
     pub guard_gain_per_s: f64,
+    /// The corner detour of the guard with a shield
+    /// ([`crate::controllers::SafetyFilter`]): a drone held at the guard's bound and
+    /// stopped there by an obstacle ahead backs away from the wall at this speed (m/s)
+    /// until its way ahead is clear. Absent (the default): off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detour_speed_m_s: Option<f64>,
 }
 
 fn default_guard_gain() -> f64 {
@@ -702,6 +708,9 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         0.01,
         100.0,
     )?;
+    if let Some(v) = c.corridor.detour_speed_m_s {
+        ck.range("corridor.detour_speed_m_s", v, 0.05, c.v_max_m_s)?;
+    }
     let horizontal = validate_waypoints(c, &ck, file)?.unwrap_or(horizontal);
     if let Some(sh) = &c.shield {
         for (key, m) in [

@@ -123,3 +123,62 @@ fn shield_keys_are_checked_and_travel_in_the_mission_text() {
     let (t, _) = open5("").expect("plain").to_toml();
     assert!(!t.contains("shield"), "{t}");
 }
+
+#[test]
+fn the_detour_key_is_checked_and_travels_in_the_mission_text() {
+    let err = |extra: &str| open5(extra).expect_err("must fail").to_string();
+    let e = err("[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 0.0\n");
+    assert!(e.contains("corridor.detour_speed_m_s"), "{e}");
+    // At most v_max (3 m/s in open-5).
+    let e = err("[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 3.5\n");
+    assert!(e.contains("corridor.detour_speed_m_s"), "{e}");
+    let s = open5("[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 1.0\n").expect("ok");
+    let (text, af) = s.to_toml();
+    let back = Scenario::parse_with_airframe(&text, &af, Path::new("<mission>")).expect("parses");
+    assert_eq!(back.config.corridor.detour_speed_m_s, Some(1.0));
+    assert_eq!(back.config.corridor, s.config.corridor);
+}
+
+/// corridor-true-5 (obstacles inside and outside the corridor, guard, shield and detour)
+/// with `extra` overlaid.
+fn corridor_true_5(extra: &str) -> Scenario {
+    let text = format!("base = \"corridor-true-5.toml\"\n{extra}");
+    Scenario::parse(&text, &scenarios_dir().join("test-overlay.toml")).expect("scenario")
+}
+
+#[test]
+fn the_corner_detour_frees_drones_pinned_where_an_obstacle_meets_the_guards_bound() {
+    // Episode 63 of evaluation seed 7001 on corridor-true-5, as `trainer eval` flies
+    // it: an obstacle of radius ~1.4 m at y = −5.1 m leaves 0.5 m to the guard's bound
+    // (y = −7 m). Vásárhelyi steers drones 0 and 2 round its outside, the guard holds
+    // them at the bound in front of it, and they wait there until the timeout. With the
+    // detour they back away from the wall, pass inside, and every drone arrives.
+    let run = |s: &Scenario| {
+        let mut c = flock::controllers::by_name("vasarhelyi", s).expect("vasarhelyi");
+        flock::episode::run(s, c.as_mut(), 63, flock::rng::episode_seed(7001, 63), None)
+    };
+    // corridor-true-5 ships with the detour: without it first.
+    let mut without = corridor_true_5("");
+    assert_eq!(without.config.corridor.detour_speed_m_s, Some(1.0));
+    without.config.corridor.detour_speed_m_s = None;
+    let pinned = run(&without);
+    let stuck: Vec<usize> = pinned
+        .events
+        .iter()
+        .filter(|e| e.kind == flock::metrics::EventKind::Timeout)
+        .map(|e| {
+            assert!(
+                (e.position_enu[1] + 7.0).abs() < 0.05,
+                "drone {} timed out off the bound: {:?}",
+                e.agent,
+                e.position_enu
+            );
+            e.agent
+        })
+        .collect();
+    assert_eq!(stuck, [0, 2], "the drones pinned at the bound");
+    let freed = run(&corridor_true_5(""));
+    assert_eq!(freed.metrics.success_rate, 1.0, "{:?}", freed.events);
+    assert_eq!(freed.metrics.collision_rate, 0.0);
+    assert_eq!(freed.metrics.corridor_conformance, 1.0);
+}

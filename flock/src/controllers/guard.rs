@@ -42,6 +42,9 @@ pub struct CorridorGuard {
     pub margin_m: f64,
     /// Gain k (1/s).
     pub gain_per_s: f64,
+    /// The corner detour's speed (m/s; `None`: no detour; see
+    /// [`crate::controllers::SafetyFilter`]).
+    pub detour_speed_m_s: Option<f64>,
 }
 
 impl CorridorGuard {
@@ -55,6 +58,7 @@ impl CorridorGuard {
                 half_height_m: c.half_height_m,
                 margin_m,
                 gain_per_s: c.guard_gain_per_s,
+                detour_speed_m_s: c.detour_speed_m_s,
             }),
             _ => None,
         }
@@ -83,7 +87,7 @@ impl CorridorGuard {
 /// The unit vector along which the drone's lateral offset grows (ENU):
 /// [`Observation::corridor_left_xy`], else the left of its segment direction; `None`
 /// when the observation carries neither.
-fn lateral_gradient(o: &Observation) -> Option<Vector3<f64>> {
+pub(crate) fn lateral_gradient(o: &Observation) -> Option<Vector3<f64>> {
     let [lx, ly] = o.corridor_left_xy;
     let [ax, ay] = o.corridor_axis_xy;
     if lx != 0.0 || ly != 0.0 {
@@ -105,6 +109,7 @@ mod tests {
             half_height_m: 3.0,
             margin_m: 1.0,
             gain_per_s: 1.0,
+            detour_speed_m_s: None,
         }
     }
 

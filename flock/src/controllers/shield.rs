@@ -45,6 +45,30 @@
 //! lives with the filter's user, one [`ShieldMemory`] per drone and episode
 //! ([`SafetyFilter::apply_remembering`]).
 //!
+//! # The corner detour (`[corridor] detour_speed_m_s`)
+//! Where an obstacle stands in the band between the guard's bound and the wall, a drone
+//! that comes along the bound meets a corner: the shield stops it in front of the
+//! obstacle and the guard stops it going round on the outside, which is where a
+//! controller that keeps clear of the obstacle steers (away from the obstacle's centre,
+//! so outwards). No projection leaves that corner: every bound holds, and the drone waits
+//! there until the episode times out. With a detour speed w, a drone starts a detour
+//! when all of these hold:
+//! - it is within [`DETOUR_BAND_M`] of the guard's lateral bound (|s| ≥ W − m − 0.3 m);
+//! - its filtered setpoint along the corridor (the segment's direction a, the guard's l
+//!   turned right) is below [`DETOUR_STOPPED_M_S`];
+//! - the nearest hit of its scan in the forward half-plane (offset h, h·a > 0, within
+//!   [`DETOUR_AHEAD_M`]) lies on the inner side of the drone: h·l has the opposite sign
+//!   of s.
+//!
+//! While the detour lasts, the setpoint is w along `−σ·l·cos 30° − a·sin 30°` (σ the sign
+//! of s when it started): away from the wall and a little back, filtered again by the
+//! shield and the guard (so it slides along the obstacle and stops for neighbours). It
+//! ends as soon as the nearest hit ahead no longer lies on the inner side (the drone has
+//! come level with the obstacle's centre, or past it) or nothing is ahead within 3 m;
+//! then the controller's own setpoint, filtered, flies again. The state is one sign per
+//! drone in its [`ShieldMemory`], from what the drone observes, so the agents run it
+//! exactly as the in-process environment does.
+//!
 //! # Combining the bounds
 //! Every bound is a half-space and the guard's a box, all convex and all holding the
 //! zero setpoint while the drone is outside every margin and its neighbours stand
@@ -69,6 +93,16 @@ pub const MEMORY_POINTS: usize = 64;
 /// Remembered points closer than this (m) to a kept one merge with it.
 const MEMORY_MERGE_M: f64 = 0.25;
 
+/// The corner detour starts within this distance (m) of the guard's bound ...
+const DETOUR_BAND_M: f64 = 0.3;
+/// ... when the filtered speed along the corridor is below this (m/s) ...
+const DETOUR_STOPPED_M_S: f64 = 0.3;
+/// ... and the nearest hit ahead (in the forward half-plane, within this range, m) is on
+/// the inner side of the drone.
+const DETOUR_AHEAD_M: f64 = 3.0;
+/// The detour's direction leans back from the inward normal by this angle (rad): 30°.
+const DETOUR_BACK_RAD: f64 = std::f64::consts::FRAC_PI_6;
+
 /// One drone's memory of obstacle hits that left its field of view (see the module
 /// docs). Start each episode with an empty one.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -77,6 +111,9 @@ pub struct ShieldMemory {
     last: Vec<[f64; 2]>,
     /// Remembered points out of view: offset from the drone (m, ENU) and age (ticks).
     points: Vec<([f64; 2], u32)>,
+    /// The corner detour under way: the side of its wall (+1: the left of the
+    /// corridor's axis, −1: its right).
+    detour: Option<f64>,
 }
 
 impl ShieldMemory {
@@ -287,13 +324,70 @@ impl SafetyFilter {
             };
         };
         let mut v = v;
-        for _ in 0..PASSES {
-            shield.project(o, mem, &mut v);
-            if let Some(g) = &self.corridor {
-                v = g.apply(o, v);
+        self.project(shield, o, mem, &mut v);
+        if let Some(g) = &self.corridor {
+            if let Some(speed) = g.detour_speed_m_s {
+                if let Some(d) = self.detour(shield, g, o, mem, &v) {
+                    v = d * speed;
+                    self.project(shield, o, mem, &mut v);
+                }
             }
         }
         v
+    }
+
+    /// [`PASSES`] alternating projections onto the shield's bounds and the guard's.
+    fn project(&self, shield: &Shield, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
+        for _ in 0..PASSES {
+            shield.project(o, mem, v);
+            if let Some(g) = &self.corridor {
+                *v = g.apply(o, *v);
+            }
+        }
+    }
+
+    /// The corner detour (see the module docs): updates `mem`'s detour state for a drone
+    /// that observes `o` and would fly `v` (filtered), and gives the unit direction to
+    /// fly instead while a detour is under way.
+    fn detour(
+        &self,
+        shield: &Shield,
+        g: &CorridorGuard,
+        o: &Observation,
+        mem: &mut ShieldMemory,
+        v: &Vector3<f64>,
+    ) -> Option<Vector3<f64>> {
+        let l = super::guard::lateral_gradient(o)?;
+        let a = Vector3::new(l.y, -l.x, 0.0); // along the corridor: l is its left
+        let rays = o.rays_m.len();
+        // The nearest hit ahead: its offset from the drone.
+        let mut nearest: Option<(f64, Vector3<f64>)> = None;
+        for (k, &d) in o.rays_m.iter().enumerate() {
+            // Nothing within range (or a NaN): no hit.
+            let in_range = d < shield.d_scan_m.min(DETOUR_AHEAD_M);
+            if !in_range || nearest.is_some_and(|(n, _)| n <= d) {
+                continue;
+            }
+            let (s, c) = ray_angle(o.yaw_rad, shield.fov_rad, rays, k).sin_cos();
+            let h = Vector3::new(c, s, 0.0) * d;
+            if h.dot(&a) > 0.0 {
+                nearest = Some((d, h));
+            }
+        }
+        let s = o.corridor_lateral_m;
+        // Whether the nearest hit ahead stands on the inner side of a drone whose wall is
+        // on `side`: the way round it on the outside is the wall's.
+        let inside = |side: f64| nearest.is_some_and(|(_, h)| h.dot(&l) * side < 0.0);
+        mem.detour = match mem.detour {
+            Some(side) => inside(side).then_some(side),
+            None => (s.abs() >= g.half_width_m - g.margin_m - DETOUR_BAND_M
+                && v.dot(&a) < DETOUR_STOPPED_M_S
+                && inside(s.signum()))
+            .then_some(s.signum()),
+        };
+        let side = mem.detour?;
+        let (sb, cb) = DETOUR_BACK_RAD.sin_cos();
+        Some(-l * (side * cb) - a * sb)
     }
 
     /// Filters every active drone's action in place, drone i remembering `mems[i]`
@@ -464,6 +558,7 @@ mod tests {
                 half_height_m: 3.0,
                 margin_m: 1.0,
                 gain_per_s: 1.0,
+                detour_speed_m_s: None,
             }),
             shield: Some(shield()),
         };
@@ -757,5 +852,119 @@ mod tests {
     fn non_finite_setpoints_are_left_to_the_environment() {
         let v = only_shield().apply(&seeing([1.0; 4], 0.0), Vector3::new(f64::NAN, 0.0, 0.0));
         assert!(v.x.is_nan());
+    }
+
+    /// The guard of `shield_and_guard_hold_together` (axis east, half-width 8 m, margin
+    /// 1 m, gain 1/s) with the shield of these tests, and a detour speed.
+    fn cornered(detour: Option<f64>) -> SafetyFilter {
+        SafetyFilter {
+            corridor: Some(CorridorGuard {
+                half_width_m: 8.0,
+                half_height_m: 3.0,
+                margin_m: 1.0,
+                gain_per_s: 1.0,
+                detour_speed_m_s: detour,
+            }),
+            shield: Some(shield()),
+        }
+    }
+
+    /// A drone `lateral` m left of the axis (east), nose east, seeing `rays`.
+    fn beside_the_wall(lateral: f64, rays: [f64; 4]) -> Observation {
+        let mut o = seeing(rays, 0.0);
+        o.corridor_lateral_m = lateral;
+        o.corridor_axis_xy = [1.0, 0.0];
+        o.corridor_left_xy = [0.0, 1.0];
+        o
+    }
+
+    /// Ray 1 (−45°: ahead, on the inner side of a drone at the left wall) hits at 2 m.
+    const AHEAD_INSIDE: [f64; 4] = [6.0, 2.0, 6.0, 6.0];
+    /// Ray 2 (+45°: ahead, on the wall's side) hits at 2 m.
+    const AHEAD_OUTSIDE: [f64; 4] = [6.0, 6.0, 2.0, 6.0];
+
+    #[test]
+    fn a_drone_pinned_at_the_bound_by_an_obstacle_ahead_inside_backs_away_from_the_wall() {
+        // At the bound (lateral 7 m = 8 − 1), commanded 0.4 m/s outwards (round the
+        // obstacle's outside): the guard allows 0 outwards, so the drone stands still.
+        let want = Vector3::new(0.0, 0.4, 0.0);
+        let pinned = beside_the_wall(7.0, AHEAD_INSIDE);
+        close(cornered(None).apply(&pinned, want), Vector3::zeros());
+        // With a detour at 1 m/s: w (−σ l cos 30° − a sin 30°) with σ = +1, l north,
+        // a east: (−0.5, −0.866). The shield passes it: towards ray 1's hit,
+        // u = (1, −1)/√2, it is (−0.5 + 0.866)/√2 = 0.259 m/s, under 1/s × (2 − 0.3 −
+        // 0.5) = 1.2 m/s; the guard passes any inward speed.
+        let f = cornered(Some(1.0));
+        let mut mem = ShieldMemory::default();
+        let back = Vector3::new(-0.5, -(3f64.sqrt()) / 2.0, 0.0);
+        close(f.apply_remembering(&pinned, &mut mem, want), back);
+        // 1 m further in, the obstacle still ahead on the inside: the detour goes on,
+        // though the drone has left the bound's band.
+        let inside = beside_the_wall(6.0, AHEAD_INSIDE);
+        close(f.apply_remembering(&inside, &mut mem, want), back);
+        // Level with the obstacle (its nearest point now on the wall's side), it ends:
+        // the command passes (0.4 m/s outwards is under 1/s × (7 − 6) m; towards ray
+        // 2's hit it is 0.283 m/s, under 1.2 m/s).
+        let level = beside_the_wall(6.0, AHEAD_OUTSIDE);
+        close(f.apply_remembering(&level, &mut mem, want), want);
+        // And it does not start again there (not at the bound, the obstacle outside).
+        close(f.apply_remembering(&level, &mut mem, want), want);
+    }
+
+    #[test]
+    fn the_detour_ends_when_nothing_is_ahead() {
+        let f = cornered(Some(1.0));
+        let mut mem = ShieldMemory::default();
+        let want = Vector3::new(0.0, 0.4, 0.0);
+        let pinned = beside_the_wall(7.0, AHEAD_INSIDE);
+        assert!(f.apply_remembering(&pinned, &mut mem, want).y < 0.0);
+        // Nothing within 3 m ahead (ray 1 now at 3.5 m): the command, guarded.
+        let clear = beside_the_wall(6.5, [6.0, 3.5, 6.0, 6.0]);
+        let v = f.apply_remembering(&clear, &mut mem, want);
+        close(v, want);
+    }
+
+    #[test]
+    fn no_detour_off_the_bound_while_moving_or_with_the_obstacle_outside() {
+        let (with, without) = (cornered(Some(1.0)), cornered(None));
+        for (o, want) in [
+            // 2 m inside the bound, commanded outwards.
+            (
+                beside_the_wall(5.0, AHEAD_INSIDE),
+                Vector3::new(0.0, 0.4, 0.0),
+            ),
+            // At the bound but still flying on along the corridor (about 1.7 m/s).
+            (
+                beside_the_wall(7.0, AHEAD_INSIDE),
+                Vector3::new(2.0, 0.0, 0.0),
+            ),
+            // At the bound, stopped, with the obstacle ahead on the wall's side.
+            (
+                beside_the_wall(7.0, AHEAD_OUTSIDE),
+                Vector3::new(0.0, 0.4, 0.0),
+            ),
+            // At the bound, stopped, nothing in range.
+            (beside_the_wall(7.0, [6.0; 4]), Vector3::new(0.0, 0.4, 0.0)),
+            // On the right wall with the obstacle ahead on its wall's side (ray 1).
+            (
+                beside_the_wall(-7.0, AHEAD_INSIDE),
+                Vector3::new(0.0, -0.4, 0.0),
+            ),
+        ] {
+            let mut mem = ShieldMemory::default();
+            let got = with.apply_remembering(&o, &mut mem, want);
+            close(got, without.apply(&o, want));
+            assert_eq!(mem.detour, None, "{o:?}");
+        }
+        // The mirror image of the pinned case, on the right wall: ray 2 (+45°) is ahead
+        // on the inner side; the detour goes north and a little back.
+        let mut mem = ShieldMemory::default();
+        let got = with.apply_remembering(
+            &beside_the_wall(-7.0, AHEAD_OUTSIDE),
+            &mut mem,
+            Vector3::new(0.0, -0.4, 0.0),
+        );
+        close(got, Vector3::new(-0.5, 3f64.sqrt() / 2.0, 0.0));
+        assert_eq!(mem.detour, Some(-1.0));
     }
 }
