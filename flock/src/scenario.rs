@@ -176,10 +176,11 @@ pub struct CorridorConfig {
     /// is this gain times the distance left to the margin (1/s).
     #[serde(default = "default_guard_gain")]
     pub guard_gain_per_s: f64,
-    /// The corner detour of the guard with a shield
-    /// ([`crate::controllers::SafetyFilter`]): a drone held at the guard's bound and
-    /// stopped there by an obstacle ahead backs away from the wall at this speed (m/s)
-    /// until its way ahead is clear. Absent (the default): off.
+    /// The corner detour of the guard with the shield
+    /// ([`crate::controllers::SafetyFilter`]; needs `guard_margin_m` and
+    /// `shield.obstacle_margin_m`): a drone held at the guard's bound and stopped there
+    /// by an obstacle ahead on its inner side backs away from the wall at this speed
+    /// (m/s) until it is level with the obstacle. Absent (the default): off.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detour_speed_m_s: Option<f64>,
 }
@@ -710,6 +711,18 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
     )?;
     if let Some(v) = c.corridor.detour_speed_m_s {
         ck.range("corridor.detour_speed_m_s", v, 0.05, c.v_max_m_s)?;
+        // The detour acts through the guard's bound and the shield's scan.
+        let shield_sees = c
+            .shield
+            .as_ref()
+            .is_some_and(|sh| sh.obstacle_margin_m.is_some());
+        if c.corridor.guard_margin_m.is_none() || !shield_sees {
+            return Err(ConfigError::invalid(
+                file,
+                "corridor.detour_speed_m_s",
+                "needs corridor.guard_margin_m and shield.obstacle_margin_m (the detour starts at the guard's bound, from the shield's scan)",
+            ));
+        }
     }
     let horizontal = validate_waypoints(c, &ck, file)?.unwrap_or(horizontal);
     if let Some(sh) = &c.shield {

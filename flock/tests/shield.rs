@@ -127,12 +127,33 @@ fn shield_keys_are_checked_and_travel_in_the_mission_text() {
 #[test]
 fn the_detour_key_is_checked_and_travels_in_the_mission_text() {
     let err = |extra: &str| open5(extra).expect_err("must fail").to_string();
-    let e = err("[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 0.0\n");
+    let shield = "[shield]\nobstacle_margin_m = 0.3\n";
+    let e = err(&format!(
+        "[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 0.0\n{shield}"
+    ));
     assert!(e.contains("corridor.detour_speed_m_s"), "{e}");
     // At most v_max (3 m/s in open-5).
-    let e = err("[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 3.5\n");
+    let e = err(&format!(
+        "[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 3.5\n{shield}"
+    ));
     assert!(e.contains("corridor.detour_speed_m_s"), "{e}");
-    let s = open5("[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 1.0\n").expect("ok");
+    // Without the guard or the shield's scan it could never act: refused.
+    for extra in [
+        format!("[corridor]\ndetour_speed_m_s = 1.0\n{shield}"),
+        "[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 1.0\n".to_string(),
+        "[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 1.0\n[shield]\nneighbour_margin_m = 0.3\n"
+            .to_string(),
+    ] {
+        let e = err(&extra);
+        assert!(
+            e.contains("corridor.detour_speed_m_s") && e.contains("guard_margin_m"),
+            "{e}"
+        );
+    }
+    let s = open5(&format!(
+        "[corridor]\nguard_margin_m = 1.0\ndetour_speed_m_s = 1.0\n{shield}"
+    ))
+    .expect("ok");
     let (text, af) = s.to_toml();
     let back = Scenario::parse_with_airframe(&text, &af, Path::new("<mission>")).expect("parses");
     assert_eq!(back.config.corridor.detour_speed_m_s, Some(1.0));
