@@ -74,9 +74,28 @@
 //! zero setpoint while the drone is outside every margin and its neighbours stand
 //! still. [`SafetyFilter::apply`] projects onto them in turn (each violated half-space:
 //! remove the excess along its direction; then the guard's clamp), [`PASSES`] times
-//! over: alternating projections onto convex sets move towards their intersection, and
-//! ending on the guard keeps the corridor bound exact. A fixed number of passes keeps
-//! the result deterministic and the cost bounded ((R + K) · [`PASSES`] dot products).
+//! over: alternating projections onto convex sets move towards their intersection. A
+//! fixed number of passes keeps the result deterministic and the cost bounded
+//! ((R + K) · [`PASSES`] dot products, twice).
+//!
+//! **When the bounds conflict** (their intersection is empty), the projection applied
+//! last wins, so the order is a priority, most urgent last:
+//! - **neighbours farthest first, the nearest last.** In a crowd a drone is pushed from
+//!   several sides: a slower drone 0.6 m ahead asks it to back off while a faster one
+//!   1.3 m behind asks it to speed up; the nearer one is the collision to avoid.
+//! - **obstacles after neighbours.** A neighbour inside its margin pushes the drone
+//!   away, possibly into an obstacle; the neighbour also brakes (each drone of a pair
+//!   applies the bound), an obstacle does not. So, when the shield has both kinds of
+//!   bound, [`PASSES`] more passes over the guard's and the obstacles' bounds alone
+//!   follow, ending on the obstacles': within sight of an obstacle the drone never
+//!   speeds towards it, whatever its neighbours do, and a drone pressed against the
+//!   guard's bound by an obstacle may overstep that bound (it lies 1 m inside the wall
+//!   in the corridor-true files) rather than hit the obstacle.
+//!
+//! Before this order (the neighbours' bounds last, nearest first), a drone pressed by
+//! its neighbours in the 200-drone case of `configs/suites/ood` was pushed into an
+//! obstacle at about 0.7 m/s with its filtered setpoint 1 m/s over the obstacle's bound
+//! (README, "The shield's priorities").
 
 use nalgebra::Vector3;
 
@@ -235,12 +254,26 @@ impl Shield {
         }
     }
 
-    /// One pass over the bounds of a drone that observes `o` and remembers `mem`.
+    /// The distance still covered at approach speed `a` while the velocity follows.
+    #[inline]
+    fn lead(&self, a: f64) -> f64 {
+        if a > 0.0 {
+            self.response_time_s * a
+        } else {
+            0.0
+        }
+    }
+
+    /// One pass over the bounds of a drone that observes `o` and remembers `mem`:
+    /// the obstacles', then the neighbours'.
     fn project(&self, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
+        self.project_obstacles(o, mem, v);
+        self.project_neighbours(o, v);
+    }
+
+    /// One pass over the obstacle bounds (the scan's hits and the remembered points).
+    fn project_obstacles(&self, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
         let g = self.gain_per_s;
-        let tau = self.response_time_s;
-        // The distance still covered at approach speed `a` while the velocity follows.
-        let lead = |a: f64| if a > 0.0 { tau * a } else { 0.0 };
         if let Some(m) = self.obstacle_margin_m {
             let rays = o.rays_m.len();
             let hits = o
@@ -258,12 +291,18 @@ impl Shield {
                 (d > 1e-6).then(|| (d, Vector3::new(p[0] / d, p[1] / d, 0.0)))
             });
             for (d, u) in hits.chain(remembered) {
-                let room = d - self.radius_m - m - lead(o.velocity_enu.dot(&u));
+                let room = d - self.radius_m - m - self.lead(o.velocity_enu.dot(&u));
                 bound_along(v, &u, g * room);
             }
         }
+    }
+
+    /// One pass over the neighbour bounds.
+    fn project_neighbours(&self, o: &Observation, v: &mut Vector3<f64>) {
+        let g = self.gain_per_s;
         if let Some(m) = self.neighbour_margin_m {
-            for n in &o.neighbours {
+            // Farthest first: where the bounds conflict the nearest wins (module docs).
+            for n in o.neighbours.iter().rev() {
                 if n.distance_m.is_nan() || n.distance_m <= 1e-6 {
                     continue; // no direction to brake along
                 }
@@ -271,7 +310,7 @@ impl Shield {
                 let theirs = (o.velocity_enu + n.rel_velocity_enu).dot(&u);
                 // Closing speed now: ours towards them minus theirs.
                 let closing = o.velocity_enu.dot(&u) - theirs;
-                let room = n.distance_m - self.separation_m - m - lead(closing);
+                let room = n.distance_m - self.separation_m - m - self.lead(closing);
                 bound_along(v, &u, theirs + g * room);
             }
         }
@@ -336,12 +375,23 @@ impl SafetyFilter {
         v
     }
 
-    /// [`PASSES`] alternating projections onto the shield's bounds and the guard's.
+    /// [`PASSES`] alternating projections onto the shield's bounds and the guard's,
+    /// then, when the shield has both kinds of bound, [`PASSES`] onto the guard's and
+    /// the obstacles' only, ending on the obstacles' (see the module docs: where a
+    /// neighbour's push conflicts with an obstacle, the obstacle wins).
     fn project(&self, shield: &Shield, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
         for _ in 0..PASSES {
             shield.project(o, mem, v);
             if let Some(g) = &self.corridor {
                 *v = g.apply(o, *v);
+            }
+        }
+        if shield.obstacle_margin_m.is_some() && shield.neighbour_margin_m.is_some() {
+            for _ in 0..PASSES {
+                if let Some(g) = &self.corridor {
+                    *v = g.apply(o, *v);
+                }
+                shield.project_obstacles(o, mem, v);
             }
         }
     }
@@ -528,6 +578,68 @@ mod tests {
             f.apply(&o, Vector3::new(1.5, 1.0, 0.0)),
             Vector3::new(1.5, -0.2, 0.0),
         );
+    }
+
+    /// A neighbour at rest, `d` m from us along `dir` (unit, horizontal), moving at
+    /// `vel` (world, m/s); we are at rest.
+    fn neighbour_at(
+        id: usize,
+        d: f64,
+        dir: Vector3<f64>,
+        vel: Vector3<f64>,
+    ) -> crate::obs::NeighbourObs {
+        crate::obs::NeighbourObs {
+            id,
+            rel_position_enu: dir * d,
+            rel_velocity_enu: vel,
+            distance_m: d,
+        }
+    }
+
+    #[test]
+    fn an_obstacle_bound_wins_over_a_neighbour_pushing_towards_it() {
+        // Yaw 45°: ray 1 looks east. A hit 1.0 m east leaves 1.0 − 0.3 − 0.5 = 0.2 m:
+        // east at most 0.2 m/s. A neighbour 1.2 m west, at rest, is 0.3 m inside its
+        // margin (1.0 + 0.5): it asks for 0.3 m/s east, which the obstacle refuses. The
+        // obstacle's bound holds exactly; the neighbour brakes from its side.
+        let f = only_shield();
+        let mut o = seeing([6.0, 1.0, 6.0, 6.0], std::f64::consts::FRAC_PI_4);
+        let west = Vector3::new(-1.0, 0.0, 0.0);
+        o.neighbours
+            .push(neighbour_at(3, 1.2, west, Vector3::zeros()));
+        close(f.apply(&o, Vector3::zeros()), Vector3::new(0.2, 0.0, 0.0));
+        // Without the obstacle the neighbour's push stands.
+        o.rays_m[1] = 6.0;
+        close(f.apply(&o, Vector3::zeros()), Vector3::new(0.3, 0.0, 0.0));
+    }
+
+    #[test]
+    fn between_two_neighbours_the_nearer_ones_bound_wins() {
+        // Ahead (east) 0.9 m, at rest: 0.6 m inside the margin, back off at 0.6 m/s.
+        // Behind (west) 1.6 m, closing at 1 m/s: room 0.1 m, so keep ahead of it at
+        // 1 − 0.1 = 0.9 m/s east. Both cannot hold; the nearer one (listed first, as
+        // observations list them) is the collision to avoid.
+        let f = only_shield();
+        let mut o = seeing([6.0; 4], 0.0);
+        o.neighbours.push(neighbour_at(
+            1,
+            0.9,
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::zeros(),
+        ));
+        o.neighbours.push(neighbour_at(
+            2,
+            1.6,
+            Vector3::new(-1.0, 0.0, 0.0),
+            Vector3::new(1.0, 0.0, 0.0),
+        ));
+        close(
+            f.apply(&o, Vector3::new(1.0, 0.5, 0.0)),
+            Vector3::new(-0.6, 0.5, 0.0),
+        );
+        // Alone, the one behind pushes us ahead at 0.9 m/s.
+        o.neighbours.remove(0);
+        close(f.apply(&o, Vector3::zeros()), Vector3::new(0.9, 0.0, 0.0));
     }
 
     #[test]
