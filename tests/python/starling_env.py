@@ -276,6 +276,10 @@ def vector_env_equals_parallel_env_with_autoreset():
 @check
 def vector_env_releases_the_gil():
     v = starling.VecEnv("obstacles-20", num_envs=8, seed=1)
+    # One call long enough to see the other thread run (>= 0.25 s): 150 ticks take
+    # 0.04 s on an idle 2-core machine, so size the measured call from a first one.
+    _, calib = v.native.bench_native(150)
+    ticks = min(20_000, max(150, int(150 * 0.25 / max(calib, 1e-3)) + 1))
     count = [0]
     stop = threading.Event()
 
@@ -287,11 +291,11 @@ def vector_env_releases_the_gil():
     th.start()
     time.sleep(0.05)
     before = count[0]
-    agent_steps, seconds = v.native.bench_native(150)
+    agent_steps, seconds = v.native.bench_native(ticks)
     during = count[0] - before
     stop.set()
     th.join()
-    assert agent_steps > 0 and seconds > 0.05, (agent_steps, seconds)
+    assert agent_steps > 0 and seconds > 0.05, (agent_steps, seconds, ticks)
     # With the GIL held for the whole call the other thread could not count at all.
     assert during > 10_000, f"the Python thread counted {during} while Rust stepped for {seconds:.2f} s"
 

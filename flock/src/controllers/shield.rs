@@ -580,8 +580,8 @@ mod tests {
         );
     }
 
-    /// A neighbour at rest, `d` m from us along `dir` (unit, horizontal), moving at
-    /// `vel` (world, m/s); we are at rest.
+    /// A neighbour `d` m from us along `dir` (unit, horizontal) with relative velocity
+    /// `vel` (m/s, ENU; we are at rest, so it is the neighbour's own).
     fn neighbour_at(
         id: usize,
         d: f64,
