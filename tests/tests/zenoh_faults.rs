@@ -398,6 +398,11 @@ fn garbage_on_setpoint_keys_is_rejected_and_changes_nothing() {
                 "--seed",
                 "9",
                 "--lockstep",
+                // Paced, so the observer is subscribed before the episode ends (at full
+                // speed on an idle machine it ran 2,012 ticks in 0.36 s, before tick 1
+                // was seen); the trajectory is the same.
+                "--max-speed",
+                "10",
                 "--spawn-agents",
                 "--controller",
                 "reynolds",
