@@ -19,13 +19,15 @@ wire/src/codec/mod.rs (written from that documentation, not from the Rust code):
 
 It connects as a peer to exactly one endpoint (multicast scouting and gossip off, listening
 on nothing), waits until the sim-server's liveliness token is visible (so its own
-subscription reaches the server), declares a subscriber on every state cell and every
-drone's view, prints `READY` on stderr, and collects the batches and views of episode 0 for
-ticks 0 .. --ticks-1. Batches and views arrive through two subscribers, so a view of the
-last tick may be delivered after the next tick's first batch: it stops once a batch of a
-later tick has arrived and the last tick has one view per drone its batches mark flying, or
-at the first batch two ticks later (whatever is missing by then is missing), and prints one
-JSON object on stdout:
+subscription reaches the server), declares one subscriber on everything under the swarm's
+prefix and keeps the state batches and the drones' views, prints `READY` on stderr, and
+collects the batches and views of episode 0 for ticks 0 .. --ticks-1. One subscriber, not
+one per key family: zenoh-python runs each subscriber's callback on its own thread, so two
+subscribers' streams drift apart by any number of ticks on a loaded machine, while one
+subscriber hears one link's samples in the order the server put them (a tick's batches,
+then its views, then the next tick's). So it stops at the first batch of a later tick:
+whatever of the earlier ticks is missing by then never came. It prints one JSON object on
+stdout:
 
     {"encodings": [...], "batches": [{"key", "episode", "tick", "time_s", "cell",
       "states": [{"id", "flying", "position_enu_m", "velocity_enu_m_s",
@@ -157,25 +159,25 @@ def main() -> int:
 
         inbox: "queue.Queue[tuple[str, str, bytes]]" = queue.Queue()
 
-        def on_sample(s: zenoh.Sample) -> None:
-            inbox.put((str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+        def kind(key: str) -> "str | None":
+            parts = key[len(base) + 1 :].split("/")
+            if len(parts) == 4 and parts[0] == "cell" and parts[3] == "state":
+                return "batch"
+            if len(parts) == 3 and parts[0] == "uav" and parts[2] == "view":
+                return "view"
+            return None
 
-        sub = session.declare_subscriber(f"{base}/cell/*/*/state", on_sample)
-        view_sub = session.declare_subscriber(f"{base}/uav/*/view", on_sample)
+        def on_sample(s: zenoh.Sample) -> None:
+            key = str(s.key_expr)
+            if kind(key) is not None:
+                inbox.put((key, str(s.encoding), s.payload.to_bytes()))
+
+        sub = session.declare_subscriber(f"{base}/**", on_sample)
         print("READY", file=sys.stderr, flush=True)
 
         encodings: set = set()
         batches = []
         views = []
-        later = -1  # the latest tick >= --ticks whose batch has arrived
-
-        def last_tick_complete() -> bool:
-            last = a.ticks - 1
-            flying = {
-                d["id"] for x in batches if x["tick"] == last for d in x["states"] if d["flying"]
-            }
-            return {v["id"] for v in views if v["tick"] == last} >= flying
-
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -188,24 +190,22 @@ def main() -> int:
                 key, enc, payload = inbox.get(timeout=left)
             except queue.Empty:
                 continue
+            is_view = kind(key) == "view"
             try:
-                is_view = key.endswith("/view")
                 b = decode_view(payload) if is_view else decode_batch(payload)
             except DecodeFailure as e:
                 print(f"decode_states: {key}: {e}", file=sys.stderr)
                 return 3
             if b["episode"] != 0:
                 continue
-            if b["tick"] < a.ticks:
-                b["key"] = key
-                encodings.add(enc)
-                (views if is_view else batches).append(b)
-            elif not is_view:
-                later = max(later, b["tick"])
-            if later >= a.ticks + 2 or (later >= a.ticks and last_tick_complete()):
+            if b["tick"] >= a.ticks:
+                if is_view:
+                    continue
                 break
+            b["key"] = key
+            encodings.add(enc)
+            (views if is_view else batches).append(b)
         sub.undeclare()
-        view_sub.undeclare()
         json.dump(
             {"encodings": sorted(encodings), "batches": batches, "views": views}, sys.stdout
         )
