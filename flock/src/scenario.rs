@@ -108,6 +108,14 @@ pub struct ShieldConfig {
     /// [`crate::controllers::Shield`]).
     #[serde(default)]
     pub memory_s: f64,
+    /// The time constant (s) of each drone's estimate of its drift: the part of its
+    /// velocity that its setpoint and the vehicle's lag (`response_time_s`) do not
+    /// explain, such as what wind blows it at faster than its velocity loop rejects it.
+    /// The room to each obstacle is then reduced by that drift towards it, so the drone
+    /// is commanded away by as much as it is blown on. 0 (the default): no estimate
+    /// (see [`crate::controllers::Shield`]).
+    #[serde(default)]
+    pub drift_time_constant_s: f64,
 }
 
 fn default_physics_hz() -> u32 {
@@ -737,6 +745,12 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         ck.range("shield.gain_per_s", sh.gain_per_s, 0.01, 100.0)?;
         ck.range("shield.response_time_s", sh.response_time_s, 0.0, 5.0)?;
         ck.range("shield.memory_s", sh.memory_s, 0.0, 10.0)?;
+        ck.range(
+            "shield.drift_time_constant_s",
+            sh.drift_time_constant_s,
+            0.0,
+            60.0,
+        )?;
     }
 
     for (i, o) in c.obstacles.fixed.iter().enumerate() {

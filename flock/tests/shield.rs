@@ -4,10 +4,11 @@
 
 use std::path::{Path, PathBuf};
 
-use flock::controllers::{Action, Controller, Guarded};
+use flock::controllers::{Action, Controller, Guarded, SafetyFilter, ShieldMemory};
 use flock::env::Env;
 use flock::obs::Observation;
 use flock::scenario::Scenario;
+use nalgebra::Vector3;
 
 fn scenarios_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios")
@@ -112,9 +113,11 @@ fn shield_keys_are_checked_and_travel_in_the_mission_text() {
     assert!(e.contains("shield.response_time_s"), "{e}");
     let e = err("[shield]\nobstacle_margin_m = 0.3\nmemory_s = 11.0\n");
     assert!(e.contains("shield.memory_s"), "{e}");
+    let e = err("[shield]\nobstacle_margin_m = 0.3\ndrift_time_constant_s = -0.5\n");
+    assert!(e.contains("shield.drift_time_constant_s"), "{e}");
     // Mission text: the agents rebuild the same filter from it.
     let s = open5(
-        "[shield]\nobstacle_margin_m = 0.4\nneighbour_margin_m = 0.2\nresponse_time_s = 0.5\nmemory_s = 10.0\n",
+        "[shield]\nobstacle_margin_m = 0.4\nneighbour_margin_m = 0.2\nresponse_time_s = 0.5\nmemory_s = 10.0\ndrift_time_constant_s = 0.5\n",
     )
     .expect("ok");
     let (text, af) = s.to_toml();
@@ -202,4 +205,57 @@ fn the_corner_detour_frees_drones_pinned_where_an_obstacle_meets_the_guards_boun
     assert_eq!(freed.metrics.success_rate, 1.0, "{:?}", freed.events);
     assert_eq!(freed.metrics.collision_rate, 0.0);
     assert_eq!(freed.metrics.corridor_conformance, 1.0);
+}
+
+/// One sih-quadx drone hovering 4.6 m south of a long wall (face at y = 3.5 m) in a
+/// steady 4 m/s wind blowing north, its scan all round (360°, 36 rays: the nose of a
+/// drone commanded south turns from the wall), behind the shield (margin 0.3 m, gain
+/// 2/s, lag 0.3 s) with `drift` as its drift time constant, commanded to hover (a zero
+/// setpoint) for 40 s. Returns the closest and the final distance from the drone's
+/// centre to the face, and the final filtered setpoint and drift estimate (north).
+fn blown_at_a_wall(drift: f64) -> (f64, f64, f64, f64) {
+    let s = open5(&format!(
+        "agents = 1\n[sensing]\ntheta_scan_deg = 360.0\nrays = 36\n\
+         [[obstacles.fixed]]\nkind = \"box\"\ncenter_m = [0.0, 4.5]\nhalf_extents_m = [30.0, 1.0]\n\
+         [realism.wind]\nsteady_speed_m_s = 4.0\nsteady_toward_deg = 90.0\n\
+         [shield]\nobstacle_margin_m = 0.3\ngain_per_s = 2.0\nresponse_time_s = 0.3\ndrift_time_constant_s = {drift}\n"
+    ))
+    .expect("scenario");
+    let mut env = Env::new(&s, 3);
+    let f = SafetyFilter::of(&s).expect("a filter");
+    let mut mem = ShieldMemory::default();
+    let mut a = vec![Action::default(); 1];
+    let mut closest = f64::MAX;
+    for _ in 0..(40 * s.config.control_hz) {
+        assert!(!env.done(), "the drone collided");
+        a[0].velocity_enu = f.apply_remembering(&env.observations()[0], &mut mem, Vector3::zeros());
+        env.step(&a);
+        closest = closest.min(3.5 - env.states()[0].position_enu.y);
+    }
+    let last = 3.5 - env.states()[0].position_enu.y;
+    (closest, last, a[0].velocity_enu.y, mem.drift().y)
+}
+
+#[test]
+fn a_drone_blown_at_a_wall_holds_the_margin_with_the_drift_estimate() {
+    // The shield holds a drone where γ·(room) − d̂ equals what it must command to stand
+    // still. The velocity loop leaves a steady error against the wind (its integrator
+    // is capped), so that setpoint u points away from the wall. Without the estimate
+    // (d̂ = 0) the drone stands inside the margin by −u/γ; with it d̂ → −u, room → 0 and
+    // it stands at the margin, r + m = 0.6 m from the face.
+    let (closest, last, u, d) = blown_at_a_wall(0.0);
+    assert_eq!(d, 0.0);
+    assert!(u < -0.3, "it must push back against the wind: {u} m/s");
+    assert!(
+        (last - (0.6 + u / 2.0)).abs() < 0.02,
+        "without: {last} m, u {u}"
+    );
+    assert!(closest < 0.4, "without: as close as {closest} m");
+    let (closest, last, u, d) = blown_at_a_wall(0.5);
+    assert!(
+        (d + u).abs() < 0.01,
+        "the estimate {d} is the push back {u}"
+    );
+    assert!((last - 0.6).abs() < 0.02, "with: {last} m");
+    assert!(closest > 0.5, "with: as close as {closest} m");
 }

@@ -45,6 +45,22 @@
 //! lives with the filter's user, one [`ShieldMemory`] per drone and episode
 //! ([`SafetyFilter::apply_remembering`]).
 //!
+//! **Drift** (`drift_time_constant_s` = T). The lag above assumes the velocity settles
+//! on the setpoint. A wind the velocity loop rejects only slowly (an integrator that
+//! takes seconds to build up) leaves the vehicle moving at the setpoint plus a drift d:
+//! `τv̇ = u − v + d` with u the setpoint it flies. A drone commanded away from an
+//! obstacle at the bound still moves towards it. With T > 0 each drone estimates d from
+//! what its own velocity v (observed) and the setpoint it was sent last tick do not
+//! explain, d = τv̇ + v − u, low-passed over T without differentiating v (α = dt/T,
+//! `v_lp += α(v − v_lp)`, `e_lp += α(v − u − e_lp)`, and since the low-passed v̇ is
+//! (v − v_lp)/T, `d̂ = e_lp + (τ/T)(v − v_lp)`), and each obstacle's bound is tightened by
+//! the drift towards it: `v·u_k ≤ γ·(room − τ·max(a, 0)) − max(d̂·u_k, 0)`. A drone is
+//! then commanded away by as much as it is blown on; in still air d̂ stays near zero
+//! and the bound is the one above. It only tightens (a drift away from a hit loosens
+//! nothing), and the neighbours' bounds are untouched (a gust blows neighbours alike).
+//! It cannot give a vehicle thrust it does not have: where the autopilot's tilt or
+//! acceleration limit is reached, the drone drifts however hard it is commanded.
+//!
 //! # The corner detour (`[corridor] detour_speed_m_s`)
 //! Where an obstacle stands in the band between the guard's bound and the wall, a drone
 //! that comes along the bound meets a corner: the shield stops it in front of the
@@ -133,12 +149,32 @@ pub struct ShieldMemory {
     /// The corner detour under way: the side of its wall (+1: the left of the
     /// corridor's axis, −1: its right).
     detour: Option<f64>,
+    /// The drift estimate (module docs); `None` before the first tick.
+    drift: Option<DriftState>,
+}
+
+/// The drift estimate's state (see [`ShieldMemory`]), m/s, ENU.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DriftState {
+    /// The filtered setpoint sent last tick (`None`: none, or not a finite one).
+    sent: Option<Vector3<f64>>,
+    /// The observed velocity, low-passed.
+    velocity_lp: Vector3<f64>,
+    /// The observed velocity minus the setpoint sent the tick before, low-passed.
+    error_lp: Vector3<f64>,
+    /// This tick's estimate.
+    estimate: Vector3<f64>,
 }
 
 impl ShieldMemory {
     /// The remembered points (offsets from the drone, m, ENU).
     pub fn points(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
         self.points.iter().map(|(p, _)| *p)
+    }
+
+    /// The drift estimate (m/s, ENU; zero without one, see the module docs).
+    pub fn drift(&self) -> Vector3<f64> {
+        self.drift.map_or_else(Vector3::zeros, |d| d.estimate)
     }
 }
 
@@ -165,6 +201,8 @@ pub struct Shield {
     pub memory_ticks: u32,
     /// The control step (s), to move remembered points by the drone's velocity.
     pub dt_s: f64,
+    /// The drift estimate's time constant T (s; 0: no estimate).
+    pub drift_time_constant_s: f64,
 }
 
 /// Removes from `v` its excess over `bound` along the unit vector `u`.
@@ -195,6 +233,7 @@ impl Shield {
             response_time_s: sh.response_time_s,
             memory_ticks: (sh.memory_s / s.control_dt_s()).round() as u32,
             dt_s: s.control_dt_s(),
+            drift_time_constant_s: sh.drift_time_constant_s,
         })
     }
 
@@ -208,8 +247,44 @@ impl Shield {
         off.abs() <= self.fov_rad / 2.0 - half_spacing
     }
 
+    /// Updates `mem`'s drift estimate for a drone that observes `o` this tick (module
+    /// docs): with α = dt/T, the observed velocity v low-passed, v_lp += α(v − v_lp), the
+    /// error against last tick's setpoint u low-passed, e_lp += α(v − u − e_lp), and the
+    /// estimate e_lp + (τ/T)(v − v_lp).
+    fn estimate_drift(&self, o: &Observation, mem: &mut ShieldMemory) {
+        let t = self.drift_time_constant_s;
+        let v = o.velocity_enu;
+        if t <= 0.0 || self.obstacle_margin_m.is_none() {
+            return;
+        }
+        if !v.iter().all(|x| x.is_finite()) {
+            mem.drift = None;
+            return;
+        }
+        let a = (self.dt_s / t).min(1.0);
+        let d = mem.drift.get_or_insert(DriftState {
+            sent: None,
+            velocity_lp: v,
+            error_lp: Vector3::zeros(),
+            estimate: Vector3::zeros(),
+        });
+        d.velocity_lp += (v - d.velocity_lp) * a;
+        if let Some(u) = d.sent {
+            d.error_lp += (v - u - d.error_lp) * a;
+        }
+        d.estimate = d.error_lp + (v - d.velocity_lp) * (self.response_time_s / t);
+    }
+
+    /// Records the setpoint sent this tick for the drift estimate (`None`: not finite).
+    fn sent(&self, mem: &mut ShieldMemory, v: &Vector3<f64>) {
+        if let Some(d) = &mut mem.drift {
+            d.sent = v.iter().all(|x| x.is_finite()).then_some(*v);
+        }
+    }
+
     /// Updates `mem` for a drone that observes `o` this tick (once per tick).
     fn remember(&self, o: &Observation, mem: &mut ShieldMemory) {
+        self.estimate_drift(o, mem);
         if self.memory_ticks == 0 || self.obstacle_margin_m.is_none() {
             return;
         }
@@ -290,9 +365,11 @@ impl Shield {
                 let d = p[0].hypot(p[1]);
                 (d > 1e-6).then(|| (d, Vector3::new(p[0] / d, p[1] / d, 0.0)))
             });
+            let drift = mem.drift();
             for (d, u) in hits.chain(remembered) {
                 let room = d - self.radius_m - m - self.lead(o.velocity_enu.dot(&u));
-                bound_along(v, &u, g * room);
+                // Commanded away by as much as the drone drifts towards the hit.
+                bound_along(v, &u, g * room - drift.dot(&u).max(0.0));
             }
         }
     }
@@ -350,18 +427,32 @@ impl SafetyFilter {
         mem: &mut ShieldMemory,
         v: Vector3<f64>,
     ) -> Vector3<f64> {
-        if let Some(shield) = &self.shield {
-            shield.remember(o, mem);
-        }
-        if !v.iter().all(|x| x.is_finite()) {
-            return v; // the environment turns it into a hover
-        }
         let Some(shield) = &self.shield else {
+            if !v.iter().all(|x| x.is_finite()) {
+                return v; // the environment turns it into a hover
+            }
             return match &self.corridor {
                 Some(g) => g.apply(o, v),
                 None => v,
             };
         };
+        shield.remember(o, mem);
+        let v = self.filtered(shield, o, mem, v);
+        shield.sent(mem, &v);
+        v
+    }
+
+    /// The setpoint `v` through `shield` and the guard, `mem` updated this tick.
+    fn filtered(
+        &self,
+        shield: &Shield,
+        o: &Observation,
+        mem: &mut ShieldMemory,
+        v: Vector3<f64>,
+    ) -> Vector3<f64> {
+        if !v.iter().all(|x| x.is_finite()) {
+            return v; // the environment turns it into a hover
+        }
         let mut v = v;
         self.project(shield, o, mem, &mut v);
         if let Some(g) = &self.corridor {
@@ -515,6 +606,7 @@ mod tests {
             response_time_s: 0.0,
             memory_ticks: 0,
             dt_s: 0.02,
+            drift_time_constant_s: 0.0,
         }
     }
 
@@ -593,6 +685,117 @@ mod tests {
             rel_position_enu: dir * d,
             rel_velocity_enu: vel,
             distance_m: d,
+        }
+    }
+
+    /// A drone at rest 3 m west of a wall (ray 1 looks east at yaw 45°) on a vehicle
+    /// `τv̇ = u − v + d` (τ = 0.3 s, Euler at 0.02 s) with a drift d of 0.6 m/s east that
+    /// its velocity loop never rejects, commanded to hover (0) through the shield with
+    /// lag τ and drift time constant `t` (0: no estimate), for 30 s: the final distance
+    /// to the wall and the final estimate (east).
+    fn blown_at_a_wall(t: f64) -> (f64, f64) {
+        let (tau, dt, d) = (0.3, 0.02, 0.6);
+        let f = SafetyFilter {
+            corridor: None,
+            shield: Some(Shield {
+                response_time_s: tau,
+                drift_time_constant_s: t,
+                ..shield()
+            }),
+        };
+        let mut mem = ShieldMemory::default();
+        let (mut x, mut v) = (0.0, 0.0);
+        for _ in 0..1500 {
+            let mut o = seeing([6.0, 3.0 - x, 6.0, 6.0], std::f64::consts::FRAC_PI_4);
+            o.velocity_enu = Vector3::new(v, 0.0, 0.0);
+            let u = f.apply_remembering(&o, &mut mem, Vector3::zeros());
+            v += (u.x + d - v) * dt / tau;
+            x += v * dt;
+        }
+        (3.0 - x, mem.drift().x)
+    }
+
+    #[test]
+    fn a_drift_the_vehicle_does_not_reject_is_estimated_and_the_margin_holds_against_it() {
+        // Without the estimate the drone settles where the bound's push back, γ·room,
+        // equals the drift: room = −0.6 m, so 0.8 − 0.6 = 0.2 m from the wall, inside
+        // its 0.3 m radius (a collision). With it, the bound is γ·room − d̂ and d̂ → d:
+        // the push back is γ·room − 0.6 = −0.6 at rest, so room → 0, at the margin, 0.8 m.
+        let (gap, est) = blown_at_a_wall(0.0);
+        assert!(
+            (gap - 0.2).abs() < 1e-6,
+            "no estimate: {gap} m from the wall"
+        );
+        assert_eq!(est, 0.0);
+        let (gap, est) = blown_at_a_wall(0.5);
+        assert!((gap - 0.8).abs() < 1e-6, "estimate: {gap} m from the wall");
+        assert!((est - 0.6).abs() < 1e-6, "estimate {est}");
+    }
+
+    #[test]
+    fn the_lag_alone_is_no_drift() {
+        // A setpoint step to 2 m/s east on a vehicle that follows it with lag τ = 0.3 s
+        // and nothing else: the velocity error v − u starts at −2 m/s and low-passed over
+        // T = 0.5 s it reaches −0.53 m/s, but the estimate, which takes τv̇ off it, stays
+        // within 0.016 m/s of zero (the Euler step's residue).
+        let (tau, dt) = (0.3, 0.02);
+        let sh = Shield {
+            response_time_s: tau,
+            drift_time_constant_s: 0.5,
+            ..shield()
+        };
+        let f = SafetyFilter {
+            corridor: None,
+            shield: Some(sh),
+        };
+        let mut mem = ShieldMemory::default();
+        let (mut v, mut worst, mut naive, mut naive_worst) = (0.0, 0.0f64, 0.0, 0.0f64);
+        for k in 0..250 {
+            let mut o = seeing([6.0; 4], 0.0);
+            o.velocity_enu = Vector3::new(v, 0.0, 0.0);
+            let u = f.apply_remembering(&o, &mut mem, Vector3::new(2.0, 0.0, 0.0));
+            assert_eq!(u, Vector3::new(2.0, 0.0, 0.0), "nothing in range");
+            worst = worst.max(mem.drift().norm());
+            if k > 0 {
+                naive += (v - 2.0 - naive) * dt / 0.5;
+                naive_worst = naive_worst.max(naive.abs());
+            }
+            v += (u.x - v) * dt / tau;
+        }
+        assert!(worst < 0.016, "estimate up to {worst} m/s");
+        assert!(
+            naive_worst > 0.5,
+            "the naive error low-passed: {naive_worst}"
+        );
+    }
+
+    #[test]
+    fn only_a_drift_towards_a_hit_tightens_its_bound() {
+        // Ray 1 (east) hits at 2.8 m: room 2.0 m, γ = 1/s, so east at most 2 m/s; with a
+        // drift of 0.5 m/s east at most 1.5 m/s. A drift west loosens nothing.
+        let sh = Shield {
+            drift_time_constant_s: 0.5,
+            ..shield()
+        };
+        let f = SafetyFilter {
+            corridor: None,
+            shield: Some(sh),
+        };
+        let o = seeing([6.0, 2.8, 6.0, 6.0], std::f64::consts::FRAC_PI_4);
+        for (drift, east) in [(0.5, 1.5), (-0.5, 2.0), (0.0, 2.0)] {
+            let mut mem = ShieldMemory {
+                drift: Some(DriftState {
+                    sent: None,
+                    velocity_lp: Vector3::zeros(),
+                    error_lp: Vector3::new(drift, 0.0, 0.0),
+                    estimate: Vector3::zeros(),
+                }),
+                ..ShieldMemory::default()
+            };
+            // The estimate this tick: e_lp (no new error: nothing was sent), v = v_lp = 0.
+            let v = f.apply_remembering(&o, &mut mem, Vector3::new(3.0, 0.0, 0.0));
+            close(v, Vector3::new(east, 0.0, 0.0));
+            close(mem.drift(), Vector3::new(drift, 0.0, 0.0));
         }
     }
 
