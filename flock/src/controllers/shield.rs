@@ -427,42 +427,28 @@ impl SafetyFilter {
         mem: &mut ShieldMemory,
         v: Vector3<f64>,
     ) -> Vector3<f64> {
+        // A non-finite setpoint passes as is: the environment turns it into a hover.
+        let finite = v.iter().all(|x| x.is_finite());
         let Some(shield) = &self.shield else {
-            if !v.iter().all(|x| x.is_finite()) {
-                return v; // the environment turns it into a hover
-            }
             return match &self.corridor {
-                Some(g) => g.apply(o, v),
-                None => v,
+                Some(g) if finite => g.apply(o, v),
+                _ => v,
             };
         };
         shield.remember(o, mem);
-        let v = self.filtered(shield, o, mem, v);
-        shield.sent(mem, &v);
-        v
-    }
-
-    /// The setpoint `v` through `shield` and the guard, `mem` updated this tick.
-    fn filtered(
-        &self,
-        shield: &Shield,
-        o: &Observation,
-        mem: &mut ShieldMemory,
-        v: Vector3<f64>,
-    ) -> Vector3<f64> {
-        if !v.iter().all(|x| x.is_finite()) {
-            return v; // the environment turns it into a hover
-        }
         let mut v = v;
-        self.project(shield, o, mem, &mut v);
-        if let Some(g) = &self.corridor {
-            if let Some(speed) = g.detour_speed_m_s {
-                if let Some(d) = self.detour(shield, g, o, mem, &v) {
-                    v = d * speed;
-                    self.project(shield, o, mem, &mut v);
+        if finite {
+            self.project(shield, o, mem, &mut v);
+            if let Some(g) = &self.corridor {
+                if let Some(speed) = g.detour_speed_m_s {
+                    if let Some(d) = self.detour(shield, g, o, mem, &v) {
+                        v = d * speed;
+                        self.project(shield, o, mem, &mut v);
+                    }
                 }
             }
         }
+        shield.sent(mem, &v);
         v
     }
 
