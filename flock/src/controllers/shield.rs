@@ -339,39 +339,48 @@ impl Shield {
         }
     }
 
-    /// One pass over the bounds of a drone that observes `o` and remembers `mem`:
-    /// the obstacles', then the neighbours'.
-    fn project(&self, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
-        self.project_obstacles(o, mem, v);
+    /// One pass over the bounds of a drone that observes `o`: the obstacles' (`bounds`,
+    /// from [`Shield::obstacle_bounds`]), then the neighbours'.
+    fn project(&self, o: &Observation, bounds: &[ObstacleBound], v: &mut Vector3<f64>) {
+        project_obstacles(bounds, v);
         self.project_neighbours(o, v);
     }
 
-    /// One pass over the obstacle bounds (the scan's hits and the remembered points).
-    fn project_obstacles(&self, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
+    /// The obstacle bounds (the scan's hits, then the remembered points) of a drone that
+    /// observes `o` and remembers `mem`, updated for this tick. They do not depend on
+    /// the setpoint, so they are computed once per tick and every projection pass
+    /// reuses them (a ray's direction is a `sin_cos`, a remembered point's a `hypot`).
+    fn obstacle_bounds(&self, o: &Observation, mem: &ShieldMemory) -> Vec<ObstacleBound> {
+        let Some(m) = self.obstacle_margin_m else {
+            return Vec::new();
+        };
         let g = self.gain_per_s;
-        if let Some(m) = self.obstacle_margin_m {
-            let rays = o.rays_m.len();
-            let hits = o
-                .rays_m
-                .iter()
-                .enumerate()
-                // Nothing within range (or a NaN from a broken sensor): no bound.
-                .filter(|(_, &d)| d < self.d_scan_m)
-                .map(|(k, &d)| {
-                    let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
-                    (d, Vector3::new(c, s, 0.0))
-                });
-            let remembered = mem.points.iter().filter_map(|(p, _)| {
-                let d = p[0].hypot(p[1]);
-                (d > 1e-6).then(|| (d, Vector3::new(p[0] / d, p[1] / d, 0.0)))
+        let rays = o.rays_m.len();
+        let hits = o
+            .rays_m
+            .iter()
+            .enumerate()
+            // Nothing within range (or a NaN from a broken sensor): no bound.
+            .filter(|(_, &d)| d < self.d_scan_m)
+            .map(|(k, &d)| {
+                let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
+                (d, Vector3::new(c, s, 0.0))
             });
-            let drift = mem.drift();
-            for (d, u) in hits.chain(remembered) {
+        let remembered = mem.points.iter().filter_map(|(p, _)| {
+            let d = p[0].hypot(p[1]);
+            (d > 1e-6).then(|| (d, Vector3::new(p[0] / d, p[1] / d, 0.0)))
+        });
+        let drift = mem.drift();
+        hits.chain(remembered)
+            .map(|(d, u)| {
                 let room = d - self.radius_m - m - self.lead(o.velocity_enu.dot(&u));
                 // Commanded away by as much as the drone drifts towards the hit.
-                bound_along(v, &u, g * room - drift.dot(&u).max(0.0));
-            }
-        }
+                ObstacleBound {
+                    u,
+                    max: g * room - drift.dot(&u).max(0.0),
+                }
+            })
+            .collect()
     }
 
     /// One pass over the neighbour bounds.
@@ -391,6 +400,21 @@ impl Shield {
                 bound_along(v, &u, theirs + g * room);
             }
         }
+    }
+}
+
+/// One obstacle's bound on the setpoint: at most `max` along the unit direction `u`
+/// towards it.
+#[derive(Debug, Clone, Copy)]
+struct ObstacleBound {
+    u: Vector3<f64>,
+    max: f64,
+}
+
+/// One pass over the obstacle bounds, in their order.
+fn project_obstacles(bounds: &[ObstacleBound], v: &mut Vector3<f64>) {
+    for b in bounds {
+        bound_along(v, &b.u, b.max);
     }
 }
 
@@ -438,12 +462,13 @@ impl SafetyFilter {
         shield.remember(o, mem);
         let mut v = v;
         if finite {
-            self.project(shield, o, mem, &mut v);
+            let bounds = shield.obstacle_bounds(o, mem);
+            self.project(shield, o, &bounds, &mut v);
             if let Some(g) = &self.corridor {
                 if let Some(speed) = g.detour_speed_m_s {
                     if let Some(d) = self.detour(shield, g, o, mem, &v) {
                         v = d * speed;
-                        self.project(shield, o, mem, &mut v);
+                        self.project(shield, o, &bounds, &mut v);
                     }
                 }
             }
@@ -456,9 +481,15 @@ impl SafetyFilter {
     /// then, when the shield has both kinds of bound, [`PASSES`] onto the guard's and
     /// the obstacles' only, ending on the obstacles' (see the module docs: where a
     /// neighbour's push conflicts with an obstacle, the obstacle wins).
-    fn project(&self, shield: &Shield, o: &Observation, mem: &ShieldMemory, v: &mut Vector3<f64>) {
+    fn project(
+        &self,
+        shield: &Shield,
+        o: &Observation,
+        bounds: &[ObstacleBound],
+        v: &mut Vector3<f64>,
+    ) {
         for _ in 0..PASSES {
-            shield.project(o, mem, v);
+            shield.project(o, bounds, v);
             if let Some(g) = &self.corridor {
                 *v = g.apply(o, *v);
             }
@@ -468,7 +499,7 @@ impl SafetyFilter {
                 if let Some(g) = &self.corridor {
                     *v = g.apply(o, *v);
                 }
-                shield.project_obstacles(o, mem, v);
+                project_obstacles(bounds, v);
             }
         }
     }
