@@ -50,6 +50,24 @@ fn every_config_file_loads() {
                     f.file_stem().and_then(|x| x.to_str()),
                     "name matches file"
                 );
+                if s.config.name.starts_with("corridor-true-") {
+                    // One guard, detour and shield for the corridor-true family.
+                    let t = configs_dir().join("scenarios/corridor-true-5.toml");
+                    let t = Scenario::load(&t).unwrap_or_else(|e| panic!("{}: {e}", t.display()));
+                    assert_eq!(s.config.shield, t.config.shield, "{}", f.display());
+                    assert_eq!(
+                        s.config.corridor.guard_margin_m,
+                        t.config.corridor.guard_margin_m,
+                        "{}",
+                        f.display()
+                    );
+                    assert_eq!(
+                        s.config.corridor.detour_speed_m_s,
+                        t.config.corridor.detour_speed_m_s,
+                        "{}",
+                        f.display()
+                    );
+                }
                 scenarios += 1;
             }
             k if k.starts_with("mappo-stage") => {
@@ -93,6 +111,21 @@ fn every_config_file_loads() {
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
                 assert_eq!(s.config.name, format!("ood-{stem}"), "{}", f.display());
+                // Every case has corridor-true's guard, detour and shield, so its cells
+                // compare with the corridor-true ones like for like (the blocks are
+                // written out in each file: one `base` per file).
+                let t = configs_dir().join("scenarios/corridor-true-5.toml");
+                let t = Scenario::load(&t).unwrap_or_else(|e| panic!("{}: {e}", t.display()));
+                let guard = |c: &flock::scenario::ScenarioConfig| {
+                    (
+                        c.corridor.guard_margin_m,
+                        c.corridor.guard_gain_per_s,
+                        c.corridor.detour_speed_m_s,
+                    )
+                };
+                assert_eq!(guard(&s.config), guard(&t.config), "{}", f.display());
+                assert_eq!(s.config.shield, t.config.shield, "{}", f.display());
+                assert!(s.config.shield.is_some(), "{}: no shield", f.display());
                 scenarios += 1;
             }
             "ood-envelope" => {
