@@ -26,6 +26,9 @@ use flock::metrics::Summary;
 
 use crate::eval::{evaluate, load_scenario};
 
+/// `trainer report --title`'s default.
+const DEFAULT_TITLE: &str = "Controllers on scenarios";
+
 /// Arguments of `trainer report`.
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
@@ -55,7 +58,7 @@ pub struct ReportArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Title of the table.
-    #[arg(long, default_value = "Controllers on scenarios")]
+    #[arg(long, default_value = DEFAULT_TITLE)]
     pub title: String,
 }
 
@@ -238,16 +241,11 @@ pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
             let _ = writeln!(md, "{l}");
         }
     }
-    let scen: Vec<String> = a
-        .scenarios
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect();
     let _ = writeln!(
         md,
         "\n{} episodes per cell, evaluation root seed {} (episode k: `episode_seed({}, k)`); \
          [lo, hi] is the 95 % Wilson interval with the episode as the cluster (design \
-         effect).{}\n\nCommand: `trainer report{}{}{}{} --episodes {} --seed {}{}`\n\nPer-cell \
+         effect).{}\n\nCommand: `{}`\n\nPer-cell \
          outputs (CSVs, trajectories.png, events.png): `<scenario>/<controller>/`.",
         a.episodes,
         a.seed,
@@ -255,26 +253,7 @@ pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
         a.agents.map_or(String::new(), |n| format!(
             " Every scenario flown with {n} drones."
         )),
-        if a.controllers.is_empty() {
-            String::new()
-        } else {
-            format!(" --controllers {}", a.controllers.join(","))
-        },
-        a.seeds
-            .iter()
-            .map(|s| format!(" --seeds {s}"))
-            .collect::<String>(),
-        if scen.is_empty() {
-            String::new()
-        } else {
-            format!(" --scenarios {}", scen.join(","))
-        },
-        a.suite
-            .as_ref()
-            .map_or(String::new(), |d| format!(" --suite {}", d.display())),
-        a.episodes,
-        a.seed,
-        a.agents.map_or(String::new(), |n| format!(" --agents {n}")),
+        command_line(a),
     );
     report::write_atomic(&a.out.join("report.md"), md.as_bytes())?;
     report::write_atomic(
@@ -285,9 +264,86 @@ pub fn run(a: &ReportArgs) -> anyhow::Result<PathBuf> {
     Ok(a.out.join("report.md"))
 }
 
+/// The `trainer report` command line that writes the same report (without `--out`):
+/// every option that shapes it, the title only when it is not the default, quoted for a
+/// POSIX shell.
+fn command_line(a: &ReportArgs) -> String {
+    let mut c = String::from("trainer report");
+    if !a.controllers.is_empty() {
+        let _ = write!(c, " --controllers {}", a.controllers.join(","));
+    }
+    for s in &a.seeds {
+        let _ = write!(c, " --seeds {s}");
+    }
+    if !a.scenarios.is_empty() {
+        let scen: Vec<String> = a
+            .scenarios
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect();
+        let _ = write!(c, " --scenarios {}", scen.join(","));
+    }
+    if let Some(d) = &a.suite {
+        let _ = write!(c, " --suite {}", d.display());
+    }
+    let _ = write!(c, " --episodes {} --seed {}", a.episodes, a.seed);
+    if let Some(n) = a.agents {
+        let _ = write!(c, " --agents {n}");
+    }
+    if a.title != DEFAULT_TITLE {
+        let _ = write!(c, " --title '{}'", a.title.replace('\'', r"'\''"));
+    }
+    c
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        report: ReportArgs,
+    }
+
+    fn parsed(args: &[&str]) -> ReportArgs {
+        use clap::Parser as _;
+        Cli::parse_from(std::iter::once("report").chain(args.iter().copied())).report
+    }
+
+    #[test]
+    fn the_printed_command_has_every_option_given_and_a_title_quoted_for_the_shell() {
+        let a = parsed(&[
+            "--seeds",
+            "r=policies/x",
+            "--controllers",
+            "vasarhelyi,policy:p",
+            "--scenarios",
+            "a.toml,b.toml",
+            "--episodes",
+            "7",
+            "--seed",
+            "3",
+            "--agents",
+            "9",
+            "--out",
+            "o",
+            "--title",
+            "It's one table",
+        ]);
+        assert_eq!(
+            command_line(&a),
+            "trainer report --controllers vasarhelyi,policy:p --seeds r=policies/x \
+             --scenarios a.toml,b.toml --episodes 7 --seed 3 --agents 9 \
+             --title 'It'\\''s one table'"
+        );
+        // The default title is left out, as are options not given.
+        let a = parsed(&["--suite", "configs/suites/ood", "--out", "o"]);
+        assert_eq!(
+            command_line(&a),
+            "trainer report --suite configs/suites/ood --episodes 100 --seed 1592649633"
+        );
+    }
 
     #[test]
     fn row_formats_every_metric() {
