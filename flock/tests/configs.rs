@@ -33,6 +33,10 @@ fn every_config_file_loads() {
         "expected airframes and scenarios, found {files:?}"
     );
     let mut scenarios = 0;
+    // The corridor-true family's guard, detour and shield, which its scenarios and the
+    // suite's cases must all carry.
+    let ct5 = configs_dir().join("scenarios/corridor-true-5.toml");
+    let ct5 = Scenario::load(&ct5).unwrap_or_else(|e| panic!("{}: {e}", ct5.display()));
     for f in &files {
         let kind = f
             .parent()
@@ -52,8 +56,7 @@ fn every_config_file_loads() {
                 );
                 if s.config.name.starts_with("corridor-true-") {
                     // One guard, detour and shield for the corridor-true family.
-                    let t = configs_dir().join("scenarios/corridor-true-5.toml");
-                    let t = Scenario::load(&t).unwrap_or_else(|e| panic!("{}: {e}", t.display()));
+                    let t = &ct5;
                     assert_eq!(s.config.shield, t.config.shield, "{}", f.display());
                     assert_eq!(
                         s.config.corridor.guard_margin_m,
@@ -114,8 +117,7 @@ fn every_config_file_loads() {
                 // Every case has corridor-true's guard, detour and shield, so its cells
                 // compare with the corridor-true ones like for like (the blocks are
                 // written out in each file: one `base` per file).
-                let t = configs_dir().join("scenarios/corridor-true-5.toml");
-                let t = Scenario::load(&t).unwrap_or_else(|e| panic!("{}: {e}", t.display()));
+                let t = &ct5;
                 let guard = |c: &flock::scenario::ScenarioConfig| {
                     (
                         c.corridor.guard_margin_m,
