@@ -5,7 +5,6 @@
 //! sequence of worlds.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -401,10 +400,15 @@ pub(crate) fn open_csv(
             );
         }
     }
-    let mut csv =
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    writeln!(csv, "{}", rows.join("\n"))?;
-    Ok(csv)
+    // The kept rows replace the file atomically (a kill here loses no row), and the
+    // run appends to it.
+    let mut text = rows.join("\n");
+    text.push('\n');
+    policy::checkpoint::write_atomic(path, text.as_bytes())?;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .with_context(|| format!("opening {} to append", path.display()))
 }
 
 /// The training progress bar, at `at` of `steps` agent steps.

@@ -7,7 +7,9 @@
 //!
 //! Writes into `--out DIR`:
 //! - `policy.json` + `policy.safetensors`: the latest checkpoint (what
-//!   `trainer eval --controller policy:DIR` flies), every update; a copy every
+//!   `trainer eval --controller policy:DIR` flies), every `--save-every` updates
+//!   (default: every update for MAPPO, every [`MADDPG_SAVE_EVERY`] for MADDPG, whose
+//!   replay buffer is ≈ 130 MB) and after the last; a copy every
 //!   [`SNAPSHOT_EVERY`] updates in `checkpoints/`;
 //! - `train_state.json` + `train_state.safetensors`: what `--resume` needs besides
 //!   the checkpoint (Adam moments and step count, value normaliser, counters, the
@@ -76,6 +78,15 @@ use ppo::Hyper;
 
 /// A copy of the checkpoint is kept every this many updates.
 pub const SNAPSHOT_EVERY: u64 = 25;
+/// MADDPG's default `--save-every`: writing its replay buffer (≈ 130 MB) after every
+/// update cost ≈ 15 % of a corridor-route run's wall time.
+pub const MADDPG_SAVE_EVERY: u64 = 10;
+
+/// Whether update `updates` writes the resumable state: every `every` updates, and
+/// after the `last` one of the run.
+pub(crate) fn save_due(updates: u64, every: u64, last: bool) -> bool {
+    last || updates % every.max(1) == 0
+}
 /// Root seed of the final evaluation (its episode seeds are `episode_seed(EVAL_SEED, k)`,
 /// disjoint from the training streams, which derive from (seed, TRAIN_STREAM, k)).
 pub const EVAL_SEED: u64 = 1_000_003;
@@ -196,6 +207,13 @@ pub struct TrainArgs {
     /// recipe's first updates against its shipped `metrics.csv`).
     #[arg(long)]
     pub stop_after_updates: Option<u64>,
+    /// Write the resumable state (checkpoint, train state and MADDPG's replay buffer)
+    /// every N updates and after the last one (default 1 for MAPPO, 10 for MADDPG).
+    /// `metrics.csv` still gets every update; `--resume` continues from the last
+    /// state written and drops the later rows, so a run killed between two writes
+    /// redoes at most N − 1 updates, bit for bit as before.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub save_every: Option<u64>,
     /// Distributed rollouts (MAPPO only): serve each update's episodes to `trainer
     /// worker` processes (see `train::dist`), waiting for this many before the first
     /// update (up to `--worker-timeout-s`); bit for bit the same training as in one
@@ -453,7 +471,10 @@ fn run_mappo(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ck.meta.updates = st.updates;
         // The weights changed: an evaluation a resumed checkpoint carried is stale.
         ck.meta.eval = None;
-        save_all(&a.out, &mut ck, &opt, &mut st)?;
+        let last = st.env_steps >= a.steps || a.stop_after_updates.is_some_and(|n| st.updates >= n);
+        if save_due(st.updates, a.save_every.unwrap_or(1), last) {
+            save_all(&a.out, &mut ck, &opt, &mut st)?;
+        }
         common::snapshot_and_plot(&a.out, &mut ck, st.updates, &st.curve, "MAPPO")?;
         bar.set_position(st.env_steps.min(a.steps));
         bar.set_message(format!(

@@ -35,6 +35,7 @@ pub(crate) fn args(out: &Path, steps: u64) -> TrainArgs {
         hidden: Some(32),
         eval_episodes: 0,
         stop_after_updates: None,
+        save_every: None,
         workers: None,
         chunk_episodes: 1,
         listen: "tcp/127.0.0.1:7460".into(),
@@ -248,4 +249,12 @@ fn stop_after_updates_gives_the_first_updates_of_the_full_run() {
     assert_eq!(rb, ra[..2].to_vec());
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn save_due_every_n_updates_and_after_the_last() {
+    let due: Vec<u64> = (1..=7).filter(|&u| save_due(u, 3, u == 7)).collect();
+    assert_eq!(due, vec![3, 6, 7]);
+    let every: Vec<u64> = (1..=4).filter(|&u| save_due(u, 1, false)).collect();
+    assert_eq!(every, vec![1, 2, 3, 4]);
 }

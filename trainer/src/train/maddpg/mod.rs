@@ -37,9 +37,11 @@
 //! `eval.json`, `checkpoints/`), plus `train_state.json` + `.safetensors` (critic,
 //! both targets, both Adams) and `replay.bin` (the replay buffer; ≈ 0.66 kB per
 //! transition with the obstacles scenarios' 80-long observation, so ≈ 130 MB at
-//! the default 200 000). Everything is written every update, the state JSON last,
+//! the default 200 000). Everything is written every `--save-every` updates
+//! (default [`super::MADDPG_SAVE_EVERY`]) and after the last, the state JSON last,
 //! so a resumed run continues exactly as the uninterrupted run would have
-//! (bit-identical weights), like MAPPO's.
+//! (bit-identical weights), like MAPPO's; `metrics.csv` gets every update, and a
+//! resume drops its rows past the state it continues from.
 //!
 //! # metrics.csv
 //! Its own header that starts with MAPPO's first 14 columns (`update` ..
@@ -570,7 +572,10 @@ pub fn run(a: &TrainArgs) -> anyhow::Result<TrainOutcome> {
         ck.meta.updates = st.updates;
         // The weights changed: an evaluation a resumed checkpoint carried is stale.
         ck.meta.eval = None;
-        save_all(&a.out, &mut ck, &l, &replay, &mut st)?;
+        let every = a.save_every.unwrap_or(super::MADDPG_SAVE_EVERY);
+        if super::save_due(st.updates, every, st.env_steps >= a.steps) {
+            save_all(&a.out, &mut ck, &l, &replay, &mut st)?;
+        }
         common::snapshot_and_plot(&a.out, &mut ck, st.updates, &st.curve, "MADDPG")?;
         bar.set_position(st.env_steps.min(a.steps));
         bar.set_message(format!(

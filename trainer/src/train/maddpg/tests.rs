@@ -366,3 +366,60 @@ fn resume_after_n_updates_equals_an_uninterrupted_run() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+#[test]
+fn a_run_killed_between_two_saves_resumes_from_the_last_one_bit_for_bit() {
+    // A run killed after update 3 with its state written at update 2 (metrics.csv
+    // rows 1..=3). Made here by a 2-update run (--save-every 3: written only as the
+    // last update) and the uninterrupted run's row 3 appended; the resume (again
+    // --save-every 3: update 3 not written, 4 as the last) must drop that row, redo
+    // update 3 and end where the uninterrupted run (saving every update) ends.
+    let (a, b) = (tmp("killed-a"), tmp("killed-b"));
+    let steps = 3600 * 4;
+    let with = |out: &Path, steps: u64, every: u64| {
+        let mut x = args(out, steps);
+        x.noise_std = Some("0.2..0.2".into());
+        x.save_every = Some(every);
+        x
+    };
+    crate::train::run(&with(&a, steps, 1)).expect("uninterrupted");
+    crate::train::run(&with(&b, 3600 * 2, 3)).expect("first half");
+    let csv_a = std::fs::read_to_string(a.join("metrics.csv")).expect("a");
+    let row3 = csv_a.lines().nth(3).expect("row 3").to_string();
+    assert!(row3.starts_with("3,"), "{row3}");
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(b.join("metrics.csv"))
+        .expect("append");
+    writeln!(f, "{row3}").expect("row 3");
+    drop(f);
+    let st: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(b.join("train_state.json")).expect("state"))
+            .expect("json");
+    assert_eq!(st["updates"], 2);
+    let mut more = with(&b, steps, 3);
+    more.resume = true;
+    crate::train::run(&more).expect("resumed");
+    for f in [
+        "policy.safetensors",
+        "train_state.safetensors",
+        "replay.bin",
+    ] {
+        let fa = std::fs::read(a.join(f)).expect("a");
+        let fb = std::fs::read(b.join(f)).expect("b");
+        assert!(fa == fb, "{f} differs after resume");
+    }
+    let csv_b = std::fs::read_to_string(b.join("metrics.csv")).expect("b");
+    let key = |t: &str| -> Vec<String> {
+        t.lines()
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                format!("{} {} {} {} {}", f[0], f[1], f[3], f[4], f[15])
+            })
+            .collect()
+    };
+    assert_eq!(csv_a.lines().count(), 5);
+    assert_eq!(key(&csv_a), key(&csv_b), "metrics.csv rows after resume");
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
