@@ -62,8 +62,10 @@ pub struct Metadata {
     pub env_steps: u64,
     /// PPO updates done.
     pub updates: u64,
-    /// `git rev-parse HEAD` of the training build's tree when the run started, if
-    /// available (`-dirty` appended when tracked files had uncommitted changes).
+    /// The commit the trainer binary that started the run was built from
+    /// (`git rev-parse HEAD` at build time, `-dirty` appended when tracked files
+    /// differed from it), if it was built in a git checkout. Checkpoints written
+    /// before 2026-12-24 recorded the checkout's HEAD when the run started instead.
     pub git_commit: Option<String>,
     /// The same at each `--resume`, as `update N: COMMIT` (N: the update it continued
     /// from); absent for a run never resumed.

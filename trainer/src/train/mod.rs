@@ -285,19 +285,12 @@ pub fn parse_range(s: &str) -> anyhow::Result<[usize; 2]> {
     Ok([a, b])
 }
 
-/// `git rev-parse HEAD`, with `-dirty` when tracked files have uncommitted changes;
-/// None outside a git checkout.
+/// The commit this trainer binary was built from (`build.rs`: `git rev-parse HEAD` of
+/// the workspace, `-dirty` when tracked files differed from it); None when it was
+/// built outside a git checkout.
 fn git_commit() -> Option<String> {
-    let git = |args: &[&str]| {
-        let out = std::process::Command::new("git").args(args).output().ok()?;
-        out.status
-            .success()
-            .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
-    };
-    let head = git(&["rev-parse", "HEAD"])?;
-    let dirty =
-        git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
-    Some(if dirty { format!("{head}-dirty") } else { head })
+    let c = env!("STARLING_BUILD_COMMIT");
+    (c != "unknown").then(|| c.to_string())
 }
 
 const CSV_HEADER: &str = "update,env_steps,wall_s,episodes,mean_return,success_rate,collision_rate,deconfliction_rate,r_goal,r_collision,r_separation,r_cohesion,r_alignment,r_corridor,policy_loss,value_loss,entropy,approx_kl,clip_frac,grad_norm,action_std,samples,env_s,infer_s,update_s,agent_steps_per_s,hit_obstacle,hit_drone,hit_ground,hit_ceiling,timeout";

@@ -258,3 +258,28 @@ fn save_due_every_n_updates_and_after_the_last() {
     let every: Vec<u64> = (1..=4).filter(|&u| save_due(u, 1, false)).collect();
     assert_eq!(every, vec![1, 2, 3, 4]);
 }
+
+#[test]
+fn checkpoints_record_the_commit_the_trainer_was_built_from() {
+    // The test binary is built from this checkout, so the commit build.rs recorded is
+    // its HEAD now (the `-dirty` mark depends on edits since the build, so it is not
+    // compared).
+    let head = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    let recorded = git_commit();
+    assert_eq!(
+        recorded.as_deref().map(|c| c.trim_end_matches("-dirty")),
+        head.as_deref()
+    );
+    if let Some(c) = recorded {
+        assert!(
+            c.len() == 40 || (c.len() == 46 && c.ends_with("-dirty")),
+            "{c}"
+        );
+    }
+}
