@@ -11,6 +11,10 @@
 //! | R_ali | −max(0, (1 − cos∠(v, v̄)) − ε_ali) / 2, v̄ = mean observed neighbour velocity (0 without neighbours or when either speed < 0.1 m/s) |
 //! | r_cor | −min(m, max(0, \|d_lat\| − half-width) / half-width + max(0, \|d_ver\| − half-height) / half-height), m = `corridor_cap` (1 by default; 0 when the corridor is off) |
 //!
+//! Training adds to r_c what the model cannot see: −k·‖v_asked − v_flown‖ / v_max each
+//! tick the safety filter changes a drone's setpoint (k = `shield_intervention_penalty`,
+//! 0 by default; [`intervention_penalty`]).
+//!
 //! [`RewardTerms`] holds each term already multiplied by its weights, so the terms
 //! add up to `total` and can be logged separately.
 
@@ -103,6 +107,22 @@ pub struct RewardInputs<'a> {
     pub dt_s: f64,
     /// v_max (m/s).
     pub v_max_m_s: f64,
+}
+
+/// What the safety filter's change of one drone's setpoint at one tick costs in
+/// training, weighted as r_c: −w_c·k·‖asked − flown‖ / v_max, k =
+/// `shield_intervention_penalty` (0 when k is 0 or either velocity is not finite).
+pub fn intervention_penalty(
+    cfg: &RewardConfig,
+    asked: &Vector3<f64>,
+    flown: &Vector3<f64>,
+    v_max_m_s: f64,
+) -> f64 {
+    let d = (asked - flown).norm();
+    if cfg.shield_intervention_penalty == 0.0 || !d.is_finite() || v_max_m_s <= 0.0 {
+        return 0.0;
+    }
+    -cfg.w_collision * cfg.shield_intervention_penalty * d / v_max_m_s
 }
 
 /// Computes the weighted reward terms.
@@ -207,6 +227,7 @@ mod tests {
             overspeed_penalty: 0.0,
             obstacle_approach_penalty: 0.0,
             corridor_cap: 1.0,
+            shield_intervention_penalty: 0.0,
         }
     }
     fn cor() -> CorridorConfig {
@@ -400,5 +421,21 @@ mod tests {
             ..cor()
         };
         assert_eq!(compute(&cfg(), &off, &x).corridor, 0.0);
+    }
+
+    #[test]
+    fn intervention_penalty_is_the_weighted_change_over_v_max() {
+        let mut c = cfg();
+        let (asked, flown) = (Vector3::new(3.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0));
+        assert_eq!(intervention_penalty(&c, &asked, &flown, 4.0), 0.0);
+        c.shield_intervention_penalty = 2.0;
+        c.w_collision = 0.5;
+        // −0.5 · 2 · ‖(2, 0, 0)‖ / 4 = −0.5; a change of (0, 3, 4) (norm 5): −1.25.
+        assert!((intervention_penalty(&c, &asked, &flown, 4.0) + 0.5).abs() < 1e-12);
+        let f2 = Vector3::new(3.0, -3.0, -4.0);
+        assert!((intervention_penalty(&c, &asked, &f2, 4.0) + 1.25).abs() < 1e-12);
+        assert_eq!(intervention_penalty(&c, &asked, &asked, 4.0), 0.0);
+        let nan = Vector3::new(f64::NAN, 0.0, 0.0);
+        assert_eq!(intervention_penalty(&c, &nan, &flown, 4.0), 0.0);
     }
 }

@@ -340,6 +340,14 @@ pub struct RewardConfig {
     /// pricing both.
     #[serde(default = "default_corridor_cap")]
     pub corridor_cap: f64,
+    /// Training only: each tick the safety filter (corridor guard, shield, detour)
+    /// changes a drone's setpoint costs it k·‖v_asked − v_flown‖ / v_max inside r_c
+    /// (see [`crate::reward::intervention_penalty`]), so a policy learns to ask for
+    /// what the filter lets through instead of leaning on it. 0 (the default) = none.
+    /// The model's own reward ([`crate::env::Env::rewards`]) never includes it: the
+    /// filter acts outside the model.
+    #[serde(default)]
+    pub shield_intervention_penalty: f64,
 }
 
 fn no_progress_cap() -> f64 {
@@ -845,6 +853,10 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
         (
             "reward.obstacle_approach_penalty",
             r.obstacle_approach_penalty,
+        ),
+        (
+            "reward.shield_intervention_penalty",
+            r.shield_intervention_penalty,
         ),
     ] {
         ck.range(k, v, 0.0, 1e4)?;

@@ -130,14 +130,33 @@ impl PyEnv {
     /// drone that did not fly in it).
     fn rewards<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         let r: Vec<f64> = self
-            .swarm
-            .env
-            .rewards()
+            .before
             .iter()
-            .zip(&self.before)
-            .map(|(t, s)| if *s == Status::Flying { t.total } else { 0.0 })
+            .enumerate()
+            .map(|(i, s)| {
+                if *s == Status::Flying {
+                    self.swarm.reward(i)
+                } else {
+                    0.0
+                }
+            })
             .collect();
         r.into_pyarray(py)
+    }
+
+    /// The velocity setpoints (ENU, m/s; agents × 3) the model flew at the last
+    /// step: the actions after the scenario's safety filter (the same as the actions
+    /// when the scenario has none).
+    fn flown_setpoints<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let v: Vec<f64> = self
+            .swarm
+            .flown()
+            .iter()
+            .flat_map(|a| [a.velocity_enu.x, a.velocity_enu.y, a.velocity_enu.z])
+            .collect();
+        Array2::from_shape_vec((self.swarm.agents(), 3), v)
+            .expect("n × 3 values")
+            .into_pyarray(py)
     }
 
     /// Each drone's weighted reward terms of the last tick (agents × 7, in the order
@@ -145,9 +164,9 @@ impl PyEnv {
     fn reward_terms<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         let n = self.swarm.agents();
         let mut v = Vec::with_capacity(n * 7);
-        for (t, s) in self.swarm.env.rewards().iter().zip(&self.before) {
+        for (i, s) in self.before.iter().enumerate() {
             if *s == Status::Flying {
-                v.extend_from_slice(&t.as_array());
+                v.extend_from_slice(&self.swarm.reward_terms(i));
             } else {
                 v.extend_from_slice(&[0.0; 7]);
             }
@@ -364,8 +383,9 @@ impl PyBaseline {
     }
 
     /// The baseline's actions for every drone of `env` now, in `env`'s action frame
-    /// (agents × 3, float64). In the "enu" frame they are exactly what `trainer eval`
-    /// flies.
+    /// (agents × 3, float64): its own setpoints, before the scenario's safety filter,
+    /// which `env.step` applies to every action. Stepped in the "enu" frame, the env
+    /// then flies exactly what `trainer eval` flies.
     fn act<'py>(&self, py: Python<'py>, env: &PyEnv) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let sw = &env.swarm;
         let key = (sw.root_seed, sw.episode);
@@ -374,7 +394,9 @@ impl PyBaseline {
             .as_ref()
             .is_none_or(|s| s.key != key || sw.env.tick() == 0);
         if fresh {
-            let controller = controllers::by_name(&self.name, &sw.scenario).map_err(value_error)?;
+            // Unfiltered: the env passes every action through the scenario's filter.
+            let controller =
+                controllers::unfiltered_by_name(&self.name, &sw.scenario).map_err(value_error)?;
             *guard = Some(BaselineState {
                 key,
                 controller,
@@ -511,7 +533,7 @@ impl VecCore {
                                 continue;
                             }
                             flown += 1;
-                            rew[i] = slot.swarm.env.rewards()[i].total;
+                            rew[i] = slot.swarm.reward(i);
                             if *st != Status::Flying {
                                 term[i] = true;
                             } else if done {

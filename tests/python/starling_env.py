@@ -136,6 +136,51 @@ def episodes_equal_trainer_eval():
                 assert got == want, f"{name} episode {k} drone {r['agent']}: {got} vs {want}"
 
 
+@check
+def every_action_passes_the_scenarios_safety_filter():
+    # open-5's corridor (half-width 8 m) with the corridor guard turned on stops a drone
+    # asked to fly at v_max (3 m/s) into its left wall (+y) 1 m inside it; without the
+    # guard it flies out. The filter acts on every action, not only the baselines'.
+    def push(ticks=250, **kw):
+        env = starling.parallel_env("open-5", seed=5, action_frame="enu", **kw)
+        env.reset()
+        y_max, cut, rewards, prices = -1e9, 0, [], []
+        w_c, k = 1.0, kw.get("reward", {}).get("shield_intervention_penalty", 0.0)
+        for _ in range(ticks):
+            flying = list(env.agents)
+            if not flying:
+                break
+            _, rew, _, _, infos = env.step({a: np.array([0.0, 3.0, 0.0]) for a in flying})
+            flown = env.native.flown_setpoints()
+            for a in flying:
+                i = int(a.split("_")[1])
+                change = np.linalg.norm(flown[i] - np.array([0.0, 3.0, 0.0]))
+                cut += change > 1e-9
+                prices.append((rew[a], infos[a]["reward_terms"], -w_c * k * change / 3.0))
+            y_max = max(y_max, float(env.native.positions()[:, 1].max()))
+            rewards.append(sum(rew.values()))
+        return y_max, cut, rewards, env.native.positions(), prices
+
+    y_free, cut_free, r_free, pos_free, _ = push()
+    assert y_free > 8.0 and cut_free == 0, (y_free, cut_free)
+    guard = {"corridor": {"guard_margin_m": 1.0}}
+    y_g, cut_g, r_g, pos_g, _ = push(**guard)
+    assert y_g < 7.3 and cut_g > 0, (y_g, cut_g)
+    # reward.shield_intervention_penalty prices each cut in r_c and the reward, and
+    # changes nothing the drones do.
+    y_p, cut_p, r_p, pos_p, prices = push(**guard, reward={"shield_intervention_penalty": 1.0})
+    assert np.array_equal(pos_p, pos_g) and cut_p == cut_g
+    assert sum(r_p) < sum(r_g) - 1.0, (sum(r_p), sum(r_g))
+    names = starling.reward_names()
+    n = 0
+    for (rew, terms, price), base in zip(prices, [t for t in push(**guard)[4]]):
+        assert abs(rew - (base[0] + price)) < 1e-9, (rew, base[0], price)
+        t = dict(zip(names, terms))
+        assert abs(t["collision"] - (dict(zip(names, base[1]))["collision"] + price)) < 1e-9
+        n += price < 0
+    assert n > 0
+
+
 def goal_cruise(env, obs):
     """A policy from observations alone: 0.6 × the goal direction (heading frame)."""
     return {a: 0.6 * obs[a][-4:-1] for a in env.agents}

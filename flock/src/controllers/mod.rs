@@ -149,14 +149,23 @@ pub struct UnknownController(pub String);
 /// Builds a rule-based controller by name for a scenario (behind the scenario's
 /// [`SafetyFilter`]: its corridor guard and obstacle shield, when it has them).
 pub fn by_name(name: &str, scenario: &Scenario) -> Result<Box<dyn Controller>, UnknownController> {
+    Ok(Guarded::wrap(unfiltered_by_name(name, scenario)?, scenario))
+}
+
+/// The rule-based controller [`by_name`] builds, without the scenario's
+/// [`SafetyFilter`] (for an environment that filters every action itself, as the
+/// Python one does).
+pub fn unfiltered_by_name(
+    name: &str,
+    scenario: &Scenario,
+) -> Result<Box<dyn Controller>, UnknownController> {
     let m = Mission::of(scenario);
-    let c: Box<dyn Controller> = match name {
+    Ok(match name {
         "reynolds" => Box::new(Reynolds::new(m)),
         "olfati-saber" => Box::new(OlfatiSaber::new(m)),
         "vasarhelyi" => Box::new(Vasarhelyi::new(m)),
         other => return Err(UnknownController(other.to_string())),
-    };
-    Ok(Guarded::wrap(c, scenario))
+    })
 }
 
 /// Clips the norm of `v` to `max`.

@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context};
 use flock::controllers::Action;
-use flock::env::Env;
+use flock::env::{Env, Status};
 use flock::metrics::Summary;
 use flock::obs::ObsLayout;
 use flock::rng::{derive_seed, episode_seed, Rng};
@@ -201,10 +201,13 @@ pub(crate) struct Held {
     /// The scenario's safety filter (corridor guard, shield) and the filtered
     /// setpoints flown each tick (the held ones pass through it every tick, as in
     /// `PolicyController`).
+    /// Also the price of each drone's intervention this tick
+    /// (`reward.shield_intervention_penalty`, 0 by default).
     safety: Option<(
         flock::controllers::SafetyFilter,
         Vec<Action>,
         Vec<flock::controllers::ShieldMemory>,
+        Vec<f64>,
     )>,
 }
 
@@ -219,7 +222,7 @@ impl Held {
             terms: vec![[0.0; 7]; n],
             steps: 0,
             safety: flock::controllers::SafetyFilter::of(scenario)
-                .map(|g| (g, vec![Action::default(); n], Vec::new())),
+                .map(|g| (g, vec![Action::default(); n], Vec::new(), vec![0.0; n])),
         }
     }
 
@@ -243,17 +246,38 @@ impl Held {
             self.steps += self.env.flying() as u64;
             match &mut self.safety {
                 None => self.env.step(&self.actions),
-                Some((g, flown, memory)) => {
+                Some((g, flown, memory, price)) => {
                     flown.copy_from_slice(&self.actions);
                     g.apply_all(self.env.observations(), memory, flown);
+                    // The filter's intervention, priced before the step (the drones
+                    // flying now are those it acted on).
+                    let sc = self.env.scenario();
+                    let (cfg, v_max) = (&sc.config.reward, sc.config.v_max_m_s);
+                    for (i, p) in price.iter_mut().enumerate() {
+                        *p = if self.env.status()[i] == Status::Flying {
+                            flock::reward::intervention_penalty(
+                                cfg,
+                                &self.actions[i].velocity_enu,
+                                &flown[i].velocity_enu,
+                                v_max,
+                            )
+                        } else {
+                            0.0
+                        };
+                    }
                     self.env.step(flown);
                 }
             }
+            let price = self.safety.as_ref().map(|s| &s.3);
             for (i, r) in self.env.rewards().iter().enumerate() {
-                self.acc[i] += r.total;
+                let p = price.map_or(0.0, |p| p[i]);
+                self.acc[i] += r.total + p;
                 for (t, v) in self.terms[i].iter_mut().zip(r.as_array()) {
                     *t += v;
                 }
+                // Inside r_c, and so in the total.
+                self.terms[i][1] += p;
+                self.terms[i][6] += p;
             }
         }
     }

@@ -283,3 +283,41 @@ fn checkpoints_record_the_commit_the_trainer_was_built_from() {
         );
     }
 }
+
+#[test]
+fn the_filters_intervention_is_priced_in_r_c_without_changing_the_flight() {
+    // corridor-true-5 (guard, shield, detour), every drone asked to fly at v_max
+    // towards the corridor's left wall for 200 ticks: the guard cuts those setpoints.
+    // The price changes the rewards, linearly in k, and nothing the drones do.
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/corridor-true-5.toml");
+    let fly = |k: f64| {
+        let mut s = flock::scenario::Scenario::load(&path).expect("corridor-true-5");
+        s.config.reward.shield_intervention_penalty = k;
+        let v_max = s.config.v_max_m_s;
+        let s = std::sync::Arc::new(s);
+        let mut h = common::Held::new(&s, 11);
+        for _ in 0..200 {
+            for i in 0..h.env.states().len() {
+                let yaw = h.env.observations()[i].yaw_rad;
+                // Heading frame: the world's +y direction.
+                let (sy, cy) = yaw.sin_cos();
+                h.decide(i, &[sy as f32, cy as f32, 0.0], v_max, 0.0);
+            }
+            h.step(1);
+        }
+        let pos: Vec<_> = h.env.states().iter().map(|s| s.position_enu).collect();
+        let r: f64 = h.terms.iter().map(|t| t[6]).sum();
+        let rc: f64 = h.terms.iter().map(|t| t[1]).sum();
+        (pos, r, rc)
+    };
+    let (p0, r0, c0) = fly(0.0);
+    let (p1, r1, c1) = fly(1.0);
+    let (p2, r2, c2) = fly(2.0);
+    assert_eq!(p0, p1);
+    assert_eq!(p0, p2);
+    let d = r1 - r0;
+    assert!(d < -1.0, "the guard should have cut the setpoints: {d}");
+    assert!((r2 - r0 - 2.0 * d).abs() < 1e-6 * d.abs(), "{r0} {r1} {r2}");
+    assert!((c1 - c0 - d).abs() < 1e-9 * d.abs() && (c2 - c0 - 2.0 * d).abs() < 1e-6 * d.abs());
+}
