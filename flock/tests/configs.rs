@@ -130,6 +130,52 @@ fn every_config_file_loads() {
                 assert!(s.config.shield.is_some(), "{}: no shield", f.display());
                 scenarios += 1;
             }
+            "corridor-own" => {
+                // Stage 2 of the corridor-own recipe: the corridor-route recipe's files
+                // (corridor-true-N and the three bent files) with only the price of the
+                // safety filter's interventions set.
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+                let b = if stem.starts_with("bent-") {
+                    configs_dir().join(format!("training/corridor-bent/{stem}.toml"))
+                } else {
+                    configs_dir().join(format!("scenarios/{stem}.toml"))
+                };
+                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                assert!(
+                    s.config.reward.shield_intervention_penalty > 0.0,
+                    "{}",
+                    f.display()
+                );
+                let mut c = s.config.clone();
+                c.reward.shield_intervention_penalty = b.config.reward.shield_intervention_penalty;
+                assert_eq!(c, b.config, "{} changes more than the price", f.display());
+                scenarios += 1;
+            }
+            "no-shield" => {
+                // corridor-true-N with the shield, the corner detour (and so the drift
+                // estimate) taken off and nothing else changed: the corridor guard stays.
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+                let b = configs_dir().join(format!("scenarios/{stem}.toml"));
+                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                assert_eq!(
+                    s.config.name,
+                    format!("{stem}-no-shield"),
+                    "{}",
+                    f.display()
+                );
+                assert!(s.config.shield.is_none(), "{}", f.display());
+                assert_eq!(s.config.corridor.detour_speed_m_s, None, "{}", f.display());
+                assert!(b.config.shield.is_some() && b.config.corridor.guard_margin_m.is_some());
+                let mut c = s.config.clone();
+                c.name = b.config.name.clone();
+                c.description = b.config.description.clone();
+                c.shield = b.config.shield.clone();
+                c.corridor.detour_speed_m_s = b.config.corridor.detour_speed_m_s;
+                assert_eq!(c, b.config, "{} changes more than the shield", f.display());
+                scenarios += 1;
+            }
             "ood-envelope" => {
                 // The out-of-distribution cases on the wider envelope: each the file of the
                 // same name in configs/suites/ood/ with only the airframe changed, to

@@ -201,14 +201,18 @@ pub(crate) struct Held {
     /// The scenario's safety filter (corridor guard, shield) and the filtered
     /// setpoints flown each tick (the held ones pass through it every tick, as in
     /// `PolicyController`).
-    /// Also the price of each drone's intervention this tick
+    safety: Option<Safety>,
+}
+
+/// A [`Held`] environment's safety filter and its state.
+struct Safety {
+    filter: flock::controllers::SafetyFilter,
+    /// The setpoints flown this tick.
+    flown: Vec<Action>,
+    memory: Vec<flock::controllers::ShieldMemory>,
+    /// The price of each drone's intervention this tick
     /// (`reward.shield_intervention_penalty`, 0 by default).
-    safety: Option<(
-        flock::controllers::SafetyFilter,
-        Vec<Action>,
-        Vec<flock::controllers::ShieldMemory>,
-        Vec<f64>,
-    )>,
+    price: Vec<f64>,
 }
 
 impl Held {
@@ -221,8 +225,12 @@ impl Held {
             acc: vec![0.0; n],
             terms: vec![[0.0; 7]; n],
             steps: 0,
-            safety: flock::controllers::SafetyFilter::of(scenario)
-                .map(|g| (g, vec![Action::default(); n], Vec::new(), vec![0.0; n])),
+            safety: flock::controllers::SafetyFilter::of(scenario).map(|filter| Safety {
+                filter,
+                flown: vec![Action::default(); n],
+                memory: Vec::new(),
+                price: vec![0.0; n],
+            }),
         }
     }
 
@@ -246,9 +254,14 @@ impl Held {
             self.steps += self.env.flying() as u64;
             match &mut self.safety {
                 None => self.env.step(&self.actions),
-                Some((g, flown, memory, price)) => {
+                Some(Safety {
+                    filter,
+                    flown,
+                    memory,
+                    price,
+                }) => {
                     flown.copy_from_slice(&self.actions);
-                    g.apply_all(self.env.observations(), memory, flown);
+                    filter.apply_all(self.env.observations(), memory, flown);
                     // The filter's intervention, priced before the step (the drones
                     // flying now are those it acted on).
                     let sc = self.env.scenario();
@@ -268,7 +281,7 @@ impl Held {
                     self.env.step(flown);
                 }
             }
-            let price = self.safety.as_ref().map(|s| &s.3);
+            let price = self.safety.as_ref().map(|s| &s.price);
             for (i, r) in self.env.rewards().iter().enumerate() {
                 let p = price.map_or(0.0, |p| p[i]);
                 self.acc[i] += r.total + p;
