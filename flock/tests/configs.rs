@@ -153,11 +153,16 @@ fn every_config_file_loads() {
                 scenarios += 1;
             }
             "no-shield" => {
-                // corridor-true-N with the shield, the corner detour (and so the drift
-                // estimate) taken off and nothing else changed: the corridor guard stays.
+                // corridor-true-N and the bent training files with the shield, the corner
+                // detour (and so the drift estimate) taken off and nothing else changed:
+                // the corridor guard stays.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
-                let b = configs_dir().join(format!("scenarios/{stem}.toml"));
+                let b = if stem.starts_with("bent-") {
+                    configs_dir().join(format!("training/corridor-bent/{stem}.toml"))
+                } else {
+                    configs_dir().join(format!("scenarios/{stem}.toml"))
+                };
                 let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
                 assert_eq!(
                     s.config.name,
