@@ -151,10 +151,34 @@ pub fn parse_metadata(json_path: &Path, text: &[u8]) -> Result<Metadata> {
 
 /// Reads `path`, checking that it has `bytes` bytes and FNV-1a 64 checksum `fnv`
 /// (a truncated, torn or corrupt file is an error naming it).
+///
+/// When `path` is missing or disagrees and its staging file ([`pending_path`]) agrees,
+/// the staging file's bytes are returned: a writer that stages a file, writes the
+/// metadata naming it, then renames the staging file over `path`, leaves a readable
+/// set wherever it is killed.
 pub fn read_checked(path: &Path, bytes: u64, fnv: &str) -> Result<Vec<u8>> {
-    let data = std::fs::read(path).map_err(io(path))?;
-    check_bytes(path, &data, bytes, fnv)?;
-    Ok(data)
+    let main = std::fs::read(path)
+        .map_err(io(path))
+        .and_then(|d| check_bytes(path, &d, bytes, fnv).map(|()| d));
+    match main {
+        Ok(d) => Ok(d),
+        Err(e) => {
+            let p = pending_path(path);
+            match std::fs::read(&p) {
+                Ok(d) if check_bytes(&p, &d, bytes, fnv).is_ok() => Ok(d),
+                _ => Err(e),
+            }
+        }
+    }
+}
+
+/// The staging file of `path`: `<path>.pending`. A new version of a file that
+/// metadata elsewhere names by size and checksum is written there first, the metadata
+/// next, and the staging file is then renamed over `path` (see [`read_checked`]).
+pub fn pending_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".pending");
+    PathBuf::from(s)
 }
 
 /// The check of [`read_checked`] on bytes already read.

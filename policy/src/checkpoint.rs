@@ -3,9 +3,12 @@
 //! The format, [`Metadata`] and the checked reads live in `policy_infer::checkpoint`
 //! (re-exported here) so that inference needs no candle; this module adds the
 //! training side: [`Checkpoint`] (the whole actor-critic as candle tensors) and its
-//! atomic save. Both files are written atomically (temp file, then rename), weights
-//! first: a reader sees the old pair or the new pair, and a crash between the two
-//! renames leaves a pair whose checksum disagrees (detected on load).
+//! atomic save. Every file is written atomically (temp file, fsync, rename), and the
+//! pair is too: the new weights are staged (`policy.safetensors.pending`), the JSON
+//! naming them by size and checksum is renamed in, then the staging file is renamed
+//! over the weights. A reader that finds the weights disagreeing with the JSON takes
+//! the staging file ([`read_checked`]), so a writer killed anywhere leaves the old
+//! pair or the new one, never an unreadable one.
 //!
 //! The safetensors file holds every network parameter (names from
 //! [`crate::net::NetConfig::shapes`]) plus `obs_norm.mean` and `obs_norm.var` (F64).
@@ -18,8 +21,8 @@ use flock::obs::ObsLayout;
 use flock::scenario::Scenario;
 use policy_infer::checkpoint::io;
 pub use policy_infer::checkpoint::{
-    check_obs_len, fnv64, layout_of, metadata_path, read_checked, read_metadata, read_weights,
-    tensor_err, ActorCheckpoint, Metadata, FORMAT, FORMAT_VERSION,
+    check_obs_len, fnv64, layout_of, metadata_path, pending_path, read_checked, read_metadata,
+    read_weights, tensor_err, ActorCheckpoint, Metadata, FORMAT, FORMAT_VERSION,
 };
 use policy_infer::CheckpointError;
 
@@ -51,6 +54,28 @@ pub fn tensors_to_bytes(tensors: &BTreeMap<String, Tensor>) -> Result<Vec<u8>> {
         .map_err(|e| PolicyError::Candle(candle_core::Error::Msg(format!("safetensors: {e}"))))
 }
 
+/// Stages `bytes` as the next version of `path`: writes [`pending_path`] atomically.
+/// [`commit_pending`] renames it over `path` once the metadata naming it is written.
+pub fn stage_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(&pending_path(path), bytes)
+}
+
+/// Renames `path`'s staging file over it (nothing to do without one).
+pub fn commit_pending(path: &Path) -> Result<()> {
+    match std::fs::rename(pending_path(path), path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(io(path)(e).into()),
+    }
+}
+
+/// Stages named tensors for `path` ([`stage_atomic`]); returns (bytes, checksum).
+pub fn stage_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(u64, String)> {
+    let bytes = tensors_to_bytes(tensors)?;
+    stage_atomic(path, &bytes)?;
+    Ok((bytes.len() as u64, fnv64(&bytes)))
+}
+
 /// Writes named tensors atomically; returns (bytes, checksum).
 pub fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(u64, String)> {
     let bytes = tensors_to_bytes(tensors)?;
@@ -72,9 +97,19 @@ pub fn read_tensors(path: &Path, bytes: u64, fnv: &str) -> Result<HashMap<String
 }
 
 impl Checkpoint {
-    /// Writes `json_path` and its weights file (`json_path` with `.safetensors`)
-    /// atomically, weights first; fills in the weights fields of the metadata.
+    /// Writes `json_path` and its weights file (`json_path` with `.safetensors`) as
+    /// one atomic pair (see the module docs): [`Checkpoint::stage`], then
+    /// [`Checkpoint::write_json`], then [`commit_pending`] of the weights.
     pub fn save(&mut self, json_path: &Path) -> Result<()> {
+        self.stage(json_path)?;
+        self.write_json(json_path)?;
+        commit_pending(&json_path.with_extension("safetensors"))
+    }
+
+    /// Stages the weights of `json_path` (`json_path` with `.safetensors`, see
+    /// [`stage_atomic`]) and fills in the weights fields of the metadata. Nothing
+    /// changes for readers until [`Checkpoint::write_json`].
+    pub fn stage(&mut self, json_path: &Path) -> Result<()> {
         let weights = json_path.with_extension("safetensors");
         let mut t = self.net.tensors()?;
         let d = self.obs_norm.dim();
@@ -86,7 +121,7 @@ impl Checkpoint {
             "obs_norm.var".into(),
             Tensor::from_slice(&self.obs_norm.var, d, &Device::Cpu)?,
         );
-        let (bytes, sum) = write_tensors(&weights, &t)?;
+        let (bytes, sum) = stage_tensors(&weights, &t)?;
         self.meta.format = FORMAT.into();
         self.meta.format_version = FORMAT_VERSION;
         self.meta.obs_norm_count = self.obs_norm.count;
@@ -96,6 +131,11 @@ impl Checkpoint {
             .unwrap_or_default();
         self.meta.weights_bytes = bytes;
         self.meta.weights_fnv64 = sum;
+        Ok(())
+    }
+
+    /// Writes the metadata to `json_path` atomically (after [`Checkpoint::stage`]).
+    pub fn write_json(&self, json_path: &Path) -> Result<()> {
         let json =
             serde_json::to_vec_pretty(&self.meta).map_err(|e| CheckpointError::Metadata {
                 path: json_path.to_path_buf(),
@@ -108,10 +148,13 @@ impl Checkpoint {
     /// checking format, layout version, weights size, checksum and every shape.
     pub fn load(path: &Path) -> Result<Self> {
         let (json_path, meta) = read_metadata(path)?;
-        let weights = json_path
-            .parent()
-            .unwrap_or(Path::new("."))
-            .join(&meta.weights_file);
+        Self::from_meta(json_path.parent().unwrap_or(Path::new(".")), meta)
+    }
+
+    /// The checkpoint `meta` describes, its weights file in `dir` (metadata kept
+    /// elsewhere, e.g. in a train state), checking the weights as [`Checkpoint::load`] does.
+    pub fn from_meta(dir: &Path, meta: Metadata) -> Result<Self> {
+        let weights = dir.join(&meta.weights_file);
         let tensors = read_tensors(&weights, meta.weights_bytes, &meta.weights_fnv64)?;
         let net = ActorCritic::from_tensors(meta.net, &tensors)
             .map_err(|(n, m)| tensor_err(&weights, &n, m))?;
@@ -233,6 +276,41 @@ mod tests {
 
     fn scenario() -> Scenario {
         Scenario::load(Path::new("../configs/scenarios/open-5.toml")).expect("open-5")
+    }
+
+    #[test]
+    fn a_save_killed_anywhere_leaves_a_loadable_pair() {
+        let s = scenario();
+        let dir = std::env::temp_dir().join(format!("ck-staged-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let json = dir.join("policy.json");
+        let mut old = checkpoint(&s);
+        old.meta.updates = 1;
+        old.save(&json).expect("save");
+        let mut new = checkpoint(&s);
+        new.obs_norm.mean[0] += 1.0;
+        new.meta.updates = 2;
+        // Killed after staging the weights: the old pair.
+        new.stage(&json).expect("stage");
+        assert_eq!(Checkpoint::load(&dir).expect("old pair").meta.updates, 1);
+        // Killed after the JSON, before the rename: the new JSON with the staged weights.
+        new.write_json(&json).expect("json");
+        let back = Checkpoint::load(&dir).expect("new pair, staged weights");
+        assert_eq!(back.meta.updates, 2);
+        assert_eq!(back.meta.weights_fnv64, new.meta.weights_fnv64);
+        assert!(pending_path(&dir.join("policy.safetensors")).exists());
+        commit_pending(&dir.join("policy.safetensors")).expect("commit");
+        assert!(!pending_path(&dir.join("policy.safetensors")).exists());
+        assert_eq!(Checkpoint::load(&dir).expect("new pair").meta.updates, 2);
+        // A torn weights file with no staging file is still an error naming it.
+        let w = dir.join("policy.safetensors");
+        let mut data = std::fs::read(&w).expect("read");
+        data[100] ^= 1;
+        std::fs::write(&w, &data).expect("write");
+        let e = Checkpoint::load(&dir).expect_err("torn").to_string();
+        assert!(e.contains("policy.safetensors"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     fn checkpoint(s: &Scenario) -> Checkpoint {

@@ -413,6 +413,55 @@ pub(crate) fn metadata(
     }
 }
 
+/// The checkpoint a resumed run continues from: the one its train state recorded
+/// (`embedded`, written with it, so the two always match), its weights beside
+/// `policy_json`; for a train state without one (written before 2026-12-24),
+/// `policy_json`, which must be at the state's update.
+pub(crate) fn resumed_checkpoint(
+    policy_json: &Path,
+    state_json: &Path,
+    embedded: Option<Metadata>,
+    updates: u64,
+) -> anyhow::Result<Checkpoint> {
+    let ck = match embedded {
+        Some(meta) => Checkpoint::from_meta(policy_json.parent().unwrap_or(Path::new(".")), meta)
+            .with_context(|| {
+            format!(
+                "--resume: loading the checkpoint {} records",
+                state_json.display()
+            )
+        })?,
+        None => Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?,
+    };
+    if ck.meta.updates != updates {
+        bail!(
+            "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",
+            policy_json.display(),
+            ck.meta.updates,
+            state_json.display(),
+            updates
+        );
+    }
+    Ok(ck)
+}
+
+/// After the train state's JSON (the commit point of a save): writes `policy_json`
+/// for `ck` (staged before), then renames the staged weights and `staged` files over
+/// their names. A kill before this leaves the set readable through the staging files
+/// ([`checkpoint::read_checked`]).
+pub(crate) fn commit_set(
+    ck: &Checkpoint,
+    policy_json: &Path,
+    staged: &[std::path::PathBuf],
+) -> anyhow::Result<()> {
+    ck.write_json(policy_json)?;
+    checkpoint::commit_pending(&policy_json.with_extension("safetensors"))?;
+    for p in staged {
+        checkpoint::commit_pending(p)?;
+    }
+    Ok(())
+}
+
 /// Creates metrics.csv with `header`, keeping (on `resume`) the rows of updates
 /// up to `updates` already in it.
 pub(crate) fn open_csv(

@@ -17,6 +17,15 @@
 //! - `metrics.csv` (one row per update), `training.png` (return, success and
 //!   collision rate vs agent steps), and `eval.json` (a final evaluation).
 //!
+//! The resumable state is written as one atomic set: the new weights, optimiser
+//! state (and MADDPG's replay buffer) are staged as `<file>.pending`, then
+//! `train_state.json` (which records each file's size and checksum and the
+//! checkpoint's metadata) is renamed in, then `policy.json`, then the staging files
+//! are renamed over their names. Readers take a staging file where the named file
+//! disagrees with its record ([`policy::checkpoint::read_checked`]), so a run killed
+//! at any point resumes from the last or the new state, and `policy:DIR` always
+//! loads a matching pair.
+//!
 //! # Determinism and `--resume`
 //! Everything random derives from `--seed`: the initial weights, per update u the
 //! minibatch shuffle (seeded from (seed, u)), and per training episode k its world,
@@ -263,6 +272,11 @@ struct TrainState {
     curve: Vec<[f64; 4]>,
     state_bytes: u64,
     state_fnv64: String,
+    /// The checkpoint's metadata at this update (its weights file beside it), so a
+    /// resume takes the checkpoint written with this state even when `policy.json`
+    /// was not rewritten yet (absent in train states from before 2026-12-24).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    checkpoint: Option<policy::checkpoint::Metadata>,
 }
 
 /// Parses `MIN..MAX`.
@@ -673,6 +687,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Adam)> {
         curve: Vec::new(),
         state_bytes: 0,
         state_fnv64: String::new(),
+        checkpoint: None,
     };
     Ok((st, ck, opt))
 }
@@ -695,20 +710,12 @@ fn resume(
     }
     let mut st: TrainState = serde_json::from_slice(&text)
         .with_context(|| format!("--resume: {} is not a train state", state_json.display()))?;
-    let mut ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
+    let mut ck =
+        common::resumed_checkpoint(policy_json, state_json, st.checkpoint.take(), st.updates)?;
     if let Some(v) = a.obs_layout.filter(|v| *v != ck.meta.obs_layout_version) {
         bail!(
             "--obs-layout {v}: --resume keeps the run's observation layout, version {}",
             ck.meta.obs_layout_version
-        );
-    }
-    if ck.meta.updates != st.updates {
-        bail!(
-            "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",
-            policy_json.display(),
-            ck.meta.updates,
-            state_json.display(),
-            st.updates
         );
     }
     let tensors: HashMap<String, Tensor> = checkpoint::read_tensors(
@@ -728,8 +735,10 @@ fn resume(
     Ok((st, ck, opt))
 }
 
-/// Writes the train state's tensors, the checkpoint, then the train state's JSON
-/// (the last rename marks a consistent set).
+/// Writes the resumable state as one atomic set: stages the train state's tensors and
+/// the checkpoint's weights, writes the train state's JSON (naming both: the commit
+/// point), then `policy.json`, then renames the staged files in
+/// ([`common::commit_set`]).
 fn save_all(
     dir: &Path,
     ck: &mut Checkpoint,
@@ -737,13 +746,19 @@ fn save_all(
     st: &mut TrainState,
 ) -> anyhow::Result<()> {
     let state_json = dir.join("train_state.json");
+    let policy_json = dir.join("policy.json");
     let t: BTreeMap<String, Tensor> = opt.state_tensors();
-    let (bytes, sum) = checkpoint::write_tensors(&state_json.with_extension("safetensors"), &t)?;
+    let (bytes, sum) = checkpoint::stage_tensors(&state_json.with_extension("safetensors"), &t)?;
     st.state_bytes = bytes;
     st.state_fnv64 = sum;
-    ck.save(&dir.join("policy.json"))?;
+    ck.stage(&policy_json)?;
+    st.checkpoint = Some(ck.meta.clone());
     checkpoint::write_atomic(&state_json, &serde_json::to_vec_pretty(st)?)?;
-    Ok(())
+    common::commit_set(
+        ck,
+        &policy_json,
+        &[state_json.with_extension("safetensors")],
+    )
 }
 
 #[cfg(test)]

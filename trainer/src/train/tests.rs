@@ -321,3 +321,57 @@ fn the_filters_intervention_is_priced_in_r_c_without_changing_the_flight() {
     assert!((r2 - r0 - 2.0 * d).abs() < 1e-6 * d.abs(), "{r0} {r1} {r2}");
     assert!((c1 - c0 - d).abs() < 1e-9 * d.abs() && (c2 - c0 - 2.0 * d).abs() < 1e-6 * d.abs());
 }
+
+#[test]
+fn a_save_killed_after_the_train_state_resumes_and_leaves_a_readable_policy() {
+    // The files a save of update 3 leaves when killed after the train state's JSON (the
+    // commit point) and before policy.json and the renames: train_state.json of update
+    // 3, policy.json and both .safetensors of update 2, update 3's weights and
+    // optimiser state in the .pending staging files. Made from runs stopped at updates
+    // 2 and 3. A user's `policy:DIR` reads the update-2 pair; --resume continues from
+    // update 3 and ends as the uninterrupted run does.
+    let (a, b2, b3) = (tmp("killed-a"), tmp("killed-b2"), tmp("killed-b3"));
+    let steps = 3600 * 4;
+    run(&args(&a, steps)).expect("uninterrupted");
+    let stop = |out: &Path, n: u64| {
+        let mut x = args(out, steps);
+        x.stop_after_updates = Some(n);
+        x
+    };
+    run(&stop(&b2, 2)).expect("to update 2");
+    run(&stop(&b3, 3)).expect("to update 3");
+    let copy = |from: &Path, name: &str, to: &str| {
+        std::fs::copy(from.join(name), b3.join(to)).expect(name);
+    };
+    copy(&b3, "policy.safetensors", "policy.safetensors.pending");
+    copy(
+        &b3,
+        "train_state.safetensors",
+        "train_state.safetensors.pending",
+    );
+    for f in [
+        "policy.json",
+        "policy.safetensors",
+        "train_state.safetensors",
+    ] {
+        copy(&b2, f, f);
+    }
+    let user = Checkpoint::load(&b3).expect("the update-2 pair loads");
+    assert_eq!(user.meta.updates, 2);
+    let mut more = args(&b3, steps);
+    more.resume = true;
+    run(&more).expect("resumed from update 3");
+    for f in ["policy.safetensors", "train_state.safetensors"] {
+        let fa = std::fs::read(a.join(f)).expect("a");
+        let fb = std::fs::read(b3.join(f)).expect("b");
+        assert!(fa == fb, "{f} differs after the resume");
+        assert!(
+            !checkpoint::pending_path(&b3.join(f)).exists(),
+            "{f}: staging file left"
+        );
+    }
+    assert_eq!(Checkpoint::load(&b3).expect("final").meta.updates, 4);
+    for d in [a, b2, b3] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

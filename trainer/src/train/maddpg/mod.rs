@@ -179,6 +179,10 @@ struct TrainState {
     state_fnv64: String,
     replay_bytes: u64,
     replay_fnv64: String,
+    /// The checkpoint's metadata at this update (as MAPPO's train state; absent in
+    /// train states from before 2026-12-24).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    checkpoint: Option<policy::checkpoint::Metadata>,
 }
 
 const CSV_HEADER: &str = "update,env_steps,wall_s,episodes,mean_return,success_rate,collision_rate,deconfliction_rate,r_goal,r_collision,r_separation,r_cohesion,r_alignment,r_corridor,actor_loss,critic_loss,mean_q,actor_grad_norm,critic_grad_norm,noise_std,grad_steps,buffer,samples,env_s,infer_s,update_s,agent_steps_per_s,hit_obstacle,hit_drone,hit_ground,hit_ceiling,timeout";
@@ -316,6 +320,7 @@ fn fresh(a: &TrainArgs) -> anyhow::Result<(TrainState, Checkpoint, Learner, Repl
         state_fnv64: String::new(),
         replay_bytes: 0,
         replay_fnv64: String::new(),
+        checkpoint: None,
     };
     Ok((st, ck, learner, replay))
 }
@@ -366,20 +371,12 @@ fn resume(
             state_json.display()
         )
     })?;
-    let mut ck = Checkpoint::load(policy_json).context("--resume: loading the checkpoint")?;
+    let mut ck =
+        common::resumed_checkpoint(policy_json, state_json, st.checkpoint.take(), st.updates)?;
     if let Some(v) = a.obs_layout.filter(|v| *v != ck.meta.obs_layout_version) {
         bail!(
             "--obs-layout {v}: --resume keeps the run's observation layout, version {}",
             ck.meta.obs_layout_version
-        );
-    }
-    if ck.meta.updates != st.updates {
-        bail!(
-            "--resume: {} is at update {} but {} at update {}: a write was interrupted; restore a matching pair",
-            policy_json.display(),
-            ck.meta.updates,
-            state_json.display(),
-            st.updates
         );
     }
     let t = checkpoint::read_tensors(
@@ -417,8 +414,10 @@ fn resume(
     Ok((st, ck, learner, replay))
 }
 
-/// Writes the replay buffer, the train state's tensors, the checkpoint, then the
-/// train state's JSON (the last rename marks a consistent set).
+/// Writes the resumable state as one atomic set, as MAPPO's: stages the replay
+/// buffer, the train state's tensors and the checkpoint's weights, writes the train
+/// state's JSON (the commit point), then `policy.json`, then renames the staged
+/// files in.
 fn save_all(
     dir: &Path,
     ck: &mut Checkpoint,
@@ -440,14 +439,23 @@ fn save_all(
     for (k, v) in l.critic_opt.state_tensors() {
         t.insert(format!("critic_opt.{k}"), v);
     }
-    let (bytes, sum) = checkpoint::write_tensors(&state_json.with_extension("safetensors"), &t)?;
+    let (bytes, sum) = checkpoint::stage_tensors(&state_json.with_extension("safetensors"), &t)?;
     st.state_bytes = bytes;
     st.state_fnv64 = sum;
     st.actor_adam_steps = l.actor_opt.steps;
     st.critic_adam_steps = l.critic_opt.steps;
-    ck.save(&dir.join("policy.json"))?;
+    let policy_json = dir.join("policy.json");
+    ck.stage(&policy_json)?;
+    st.checkpoint = Some(ck.meta.clone());
     checkpoint::write_atomic(&state_json, &serde_json::to_vec_pretty(st)?)?;
-    Ok(())
+    common::commit_set(
+        ck,
+        &policy_json,
+        &[
+            dir.join("replay.bin"),
+            state_json.with_extension("safetensors"),
+        ],
+    )
 }
 
 /// Runs `trainer train --algo maddpg`.

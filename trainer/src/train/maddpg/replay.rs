@@ -22,7 +22,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 use flock::rng::Rng;
-use policy::checkpoint::{fnv64, write_atomic};
+use policy::checkpoint::fnv64;
 
 use super::critic::ACT;
 
@@ -128,7 +128,8 @@ impl Replay {
         out
     }
 
-    /// Writes the buffer atomically; returns (bytes, checksum).
+    /// Stages the buffer for `path` (`policy::checkpoint::stage_atomic`: the train
+    /// state's save renames it in); returns (bytes, checksum).
     pub fn save(&self, path: &Path) -> anyhow::Result<(u64, String)> {
         let d = self.obs_dim;
         let mut b: Vec<u8> =
@@ -150,22 +151,17 @@ impl Replay {
             b.extend(s.done.iter().map(|d| u8::from(*d)));
             f32s(&mut b, &s.next_obs);
         }
-        write_atomic(path, &b)?;
+        policy::checkpoint::stage_atomic(path, &b)?;
         Ok((b.len() as u64, fnv64(&b)))
     }
 
     /// Reads a buffer written by [`Replay::save`], checking size, checksum and
     /// structure.
     pub fn load(path: &Path, bytes: u64, fnv: &str) -> anyhow::Result<Self> {
-        let data = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        if data.len() as u64 != bytes || fnv64(&data) != fnv {
-            bail!(
-                "{}: {} bytes, checksum {}; the train state says {bytes} bytes, {fnv}: torn or corrupt write",
-                path.display(),
-                data.len(),
-                fnv64(&data)
-            );
-        }
+        // The size and checksum the train state recorded; the staging file when a
+        // save was killed before renaming it in.
+        let data = policy::checkpoint::read_checked(path, bytes, fnv)
+            .with_context(|| format!("{}: torn or corrupt write", path.display()))?;
         let bad = || anyhow::anyhow!("{}: not a replay buffer (truncated)", path.display());
         let mut at = 0usize;
         let mut take = |n: usize| -> anyhow::Result<&[u8]> {
@@ -286,6 +282,11 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("dir");
         let p = dir.join("replay.bin");
         let (bytes, sum) = r.save(&p).expect("save");
+        // Staged: read through the staging file until it is renamed in.
+        assert!(!p.exists());
+        let back = Replay::load(&p, bytes, &sum).expect("load staged");
+        assert_eq!(back, r);
+        policy::checkpoint::commit_pending(&p).expect("commit");
         let back = Replay::load(&p, bytes, &sum).expect("load");
         assert_eq!(back, r);
         let mut data = std::fs::read(&p).expect("read");
