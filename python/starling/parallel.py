@@ -29,7 +29,10 @@ class StarlingParallelEnv(ParallelEnv):
       drone's heading frame (forward, left, up), each component clipped to [-1, 1];
       ``"enu"``: a world ENU velocity in m/s (the model clips its norm to v_max).
       Non-finite actions hover the drone. Actions of agents that are no longer in
-      ``agents`` are ignored.
+      ``agents`` are ignored. Where the scenario has a corridor guard or a shield
+      (the corridor-true files, the suite), every action passes through them before
+      the model flies it, as in ``trainer eval`` and Starling's training;
+      ``self.native.flown_setpoints()`` gives what was flown.
     - Reward: the sum of the weighted terms (goal, collision, separation, cohesion,
       alignment, corridor). Every agent's infos, at reset and at every step, have the
       same numeric keys (what TorchRL's ``PettingZooWrapper`` needs):
