@@ -346,7 +346,7 @@ pub struct RewardConfig {
     /// what the filter lets through instead of leaning on it. 0 (the default) = none.
     /// The model's own reward ([`crate::env::Env::rewards`]) never includes it: the
     /// filter acts outside the model.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub shield_intervention_penalty: f64,
 }
 
