@@ -25,6 +25,17 @@ fn toml_files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
+/// The corridor-route recipe's file a variant named `stem` is made from: a bent
+/// training file or a corridor-true scenario.
+fn corridor_route_file(stem: &str) -> Scenario {
+    let b = if stem.starts_with("bent-") {
+        configs_dir().join(format!("training/corridor-bent/{stem}.toml"))
+    } else {
+        configs_dir().join(format!("scenarios/{stem}.toml"))
+    };
+    Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()))
+}
+
 #[test]
 fn every_config_file_loads() {
     let files = toml_files(&configs_dir());
@@ -136,12 +147,7 @@ fn every_config_file_loads() {
                 // safety filter's interventions set.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
-                let b = if stem.starts_with("bent-") {
-                    configs_dir().join(format!("training/corridor-bent/{stem}.toml"))
-                } else {
-                    configs_dir().join(format!("scenarios/{stem}.toml"))
-                };
-                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                let b = corridor_route_file(stem);
                 assert!(
                     s.config.reward.shield_intervention_penalty > 0.0,
                     "{}",
@@ -158,12 +164,7 @@ fn every_config_file_loads() {
                 // the corridor guard stays.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
-                let b = if stem.starts_with("bent-") {
-                    configs_dir().join(format!("training/corridor-bent/{stem}.toml"))
-                } else {
-                    configs_dir().join(format!("scenarios/{stem}.toml"))
-                };
-                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                let b = corridor_route_file(stem);
                 assert_eq!(
                     s.config.name,
                     format!("{stem}-no-shield"),

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use flock::controllers::{Action, SafetyFilter, ShieldMemory};
+use flock::controllers::{Action, FilterState};
 use flock::env::{Env, Status};
 use flock::error::ConfigError;
 use flock::obs::{heading_to_world, ObsLayout};
@@ -208,15 +208,11 @@ pub struct Swarm {
     /// The episode.
     pub env: Env,
     actions: Vec<Action>,
-    /// The scenario's safety filter (corridor guard, shield, detour), which every
-    /// action passes through before the model flies it, as in `trainer eval` and
-    /// Starling's training; its per-drone memory; the setpoints flown at the last
-    /// step; and the price of each drone's intervention there
-    /// (`reward.shield_intervention_penalty`, in its reward and r_c).
-    safety: Option<SafetyFilter>,
-    memory: Vec<ShieldMemory>,
-    flown: Vec<Action>,
-    price: Vec<f64>,
+    /// The scenario's safety filter (corridor guard, shield, detour) and its state,
+    /// which every action passes through before the model flies it, as in `trainer
+    /// eval` and Starling's training (the intervention's price goes into the reward
+    /// and r_c).
+    safety: Option<FilterState>,
 }
 
 impl Swarm {
@@ -225,7 +221,7 @@ impl Swarm {
         let layout = ObsLayout::of(&scenario);
         let env = Env::with_shared(scenario.clone(), episode_seed(root_seed, episode));
         let n = scenario.config.agents;
-        let safety = SafetyFilter::of(&scenario);
+        let safety = FilterState::of(&scenario);
         Self {
             scenario,
             layout,
@@ -235,9 +231,6 @@ impl Swarm {
             env,
             actions: vec![Action::default(); n],
             safety,
-            memory: Vec::new(),
-            flown: vec![Action::default(); n],
-            price: vec![0.0; n],
         }
     }
 
@@ -246,29 +239,36 @@ impl Swarm {
         self.root_seed = root_seed;
         self.episode = episode;
         self.env = Env::with_shared(self.scenario.clone(), episode_seed(root_seed, episode));
-        self.memory.clear();
-        self.price.fill(0.0);
+        if let Some(f) = &mut self.safety {
+            f.reset();
+        }
+    }
+
+    /// Drone `i`'s intervention price at the last step.
+    fn price(&self, i: usize) -> f64 {
+        self.safety.as_ref().map_or(0.0, |f| f.price()[i])
     }
 
     /// Drone `i`'s reward of the last step: the model's, plus the price of the safety
     /// filter's intervention (0 unless `reward.shield_intervention_penalty` is set).
     pub fn reward(&self, i: usize) -> f64 {
-        self.env.rewards()[i].total + self.price[i]
+        self.env.rewards()[i].total + self.price(i)
     }
 
     /// Drone `i`'s weighted reward terms of the last step (the intervention's price
     /// inside r_c and the total, as [`Swarm::reward`]).
     pub fn reward_terms(&self, i: usize) -> [f64; 7] {
         let mut t = self.env.rewards()[i].as_array();
-        t[1] += self.price[i];
-        t[6] += self.price[i];
+        let p = self.price(i);
+        t[1] += p;
+        t[6] += p;
         t
     }
 
     /// The velocity setpoints the model flew at the last step (after the filter).
     pub fn flown(&self) -> &[Action] {
-        match self.safety {
-            Some(_) => &self.flown,
+        match &self.safety {
+            Some(f) => f.flown(),
             None => &self.actions,
         }
     }
@@ -321,25 +321,11 @@ impl Swarm {
             };
             self.actions[i] = Action { velocity_enu: v };
         }
-        match &self.safety {
+        match &mut self.safety {
             None => self.env.step(&self.actions),
             Some(f) => {
-                self.flown.copy_from_slice(&self.actions);
-                f.apply_all(self.env.observations(), &mut self.memory, &mut self.flown);
-                let (cfg, v_max) = (&self.scenario.config.reward, self.scenario.config.v_max_m_s);
-                for (i, p) in self.price.iter_mut().enumerate() {
-                    *p = if self.env.status()[i] == Status::Flying {
-                        flock::reward::intervention_penalty(
-                            cfg,
-                            &self.actions[i].velocity_enu,
-                            &self.flown[i].velocity_enu,
-                            v_max,
-                        )
-                    } else {
-                        0.0
-                    };
-                }
-                self.env.step(&self.flown);
+                let flown = f.apply(&self.env, &self.actions);
+                self.env.step(flown);
             }
         }
     }

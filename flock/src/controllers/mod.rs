@@ -40,7 +40,7 @@ mod vasarhelyi;
 pub use guard::CorridorGuard;
 pub use olfati_saber::OlfatiSaber;
 pub use reynolds::Reynolds;
-pub use shield::{Guarded, SafetyFilter, Shield, ShieldMemory, MEMORY_POINTS};
+pub use shield::{FilterState, Guarded, SafetyFilter, Shield, ShieldMemory, MEMORY_POINTS};
 pub use vasarhelyi::Vasarhelyi;
 
 /// One drone's decision: a velocity setpoint (ENU, m/s); the environment clips its

@@ -116,7 +116,9 @@
 use nalgebra::Vector3;
 
 use super::{Action, Controller, CorridorGuard};
+use crate::env::{Env, Status};
 use crate::obs::{ray_angle, Observation};
+use crate::reward::intervention_penalty;
 use crate::scenario::Scenario;
 
 /// Projection passes over the bounds (see the module docs).
@@ -602,6 +604,70 @@ impl Controller for Guarded {
     fn act(&mut self, obs: &[Observation], actions: &mut [Action]) {
         self.inner.act(obs, actions);
         self.filter.apply_all(obs, &mut self.memory, actions);
+    }
+}
+
+/// A scenario's safety filter with its state through an episode, for a loop that
+/// filters every action before the model flies it (training rollouts, the Python
+/// environment): the drones' memory, the setpoints flown at the last tick, and what
+/// each drone's intervention costs in training ([`crate::reward::intervention_penalty`]).
+#[derive(Debug, Clone)]
+pub struct FilterState {
+    filter: SafetyFilter,
+    memory: Vec<ShieldMemory>,
+    flown: Vec<Action>,
+    price: Vec<f64>,
+}
+
+impl FilterState {
+    /// The scenario's filter, fresh; None when it has none.
+    pub fn of(scenario: &Scenario) -> Option<Self> {
+        let n = scenario.config.agents;
+        SafetyFilter::of(scenario).map(|filter| Self {
+            filter,
+            memory: Vec::new(),
+            flown: vec![Action::default(); n],
+            price: vec![0.0; n],
+        })
+    }
+
+    /// Forgets the episode (a new one starts).
+    pub fn reset(&mut self) {
+        self.memory.clear();
+        self.price.fill(0.0);
+    }
+
+    /// Filters `asked` (one setpoint per drone) for `env`'s current tick and prices
+    /// each flying drone's change; returns the setpoints to fly.
+    pub fn apply(&mut self, env: &Env, asked: &[Action]) -> &[Action] {
+        self.flown.copy_from_slice(asked);
+        self.filter
+            .apply_all(env.observations(), &mut self.memory, &mut self.flown);
+        let c = &env.scenario().config;
+        for (i, p) in self.price.iter_mut().enumerate() {
+            *p = if env.status()[i] == Status::Flying {
+                intervention_penalty(
+                    &c.reward,
+                    &asked[i].velocity_enu,
+                    &self.flown[i].velocity_enu,
+                    c.v_max_m_s,
+                )
+            } else {
+                0.0
+            };
+        }
+        &self.flown
+    }
+
+    /// The setpoints flown at the last [`FilterState::apply`].
+    pub fn flown(&self) -> &[Action] {
+        &self.flown
+    }
+
+    /// Each drone's intervention price at the last [`FilterState::apply`] (0 unless
+    /// `reward.shield_intervention_penalty` is set).
+    pub fn price(&self) -> &[f64] {
+        &self.price
     }
 }
 

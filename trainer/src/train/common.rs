@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context};
 use flock::controllers::Action;
-use flock::env::{Env, Status};
+use flock::env::Env;
 use flock::metrics::Summary;
 use flock::obs::ObsLayout;
 use flock::rng::{derive_seed, episode_seed, Rng};
@@ -201,18 +201,7 @@ pub(crate) struct Held {
     /// The scenario's safety filter (corridor guard, shield) and the filtered
     /// setpoints flown each tick (the held ones pass through it every tick, as in
     /// `PolicyController`).
-    safety: Option<Safety>,
-}
-
-/// A [`Held`] environment's safety filter and its state.
-struct Safety {
-    filter: flock::controllers::SafetyFilter,
-    /// The setpoints flown this tick.
-    flown: Vec<Action>,
-    memory: Vec<flock::controllers::ShieldMemory>,
-    /// The price of each drone's intervention this tick
-    /// (`reward.shield_intervention_penalty`, 0 by default).
-    price: Vec<f64>,
+    safety: Option<flock::controllers::FilterState>,
 }
 
 impl Held {
@@ -225,12 +214,7 @@ impl Held {
             acc: vec![0.0; n],
             terms: vec![[0.0; 7]; n],
             steps: 0,
-            safety: flock::controllers::SafetyFilter::of(scenario).map(|filter| Safety {
-                filter,
-                flown: vec![Action::default(); n],
-                memory: Vec::new(),
-                price: vec![0.0; n],
-            }),
+            safety: flock::controllers::FilterState::of(scenario),
         }
     }
 
@@ -254,34 +238,12 @@ impl Held {
             self.steps += self.env.flying() as u64;
             match &mut self.safety {
                 None => self.env.step(&self.actions),
-                Some(Safety {
-                    filter,
-                    flown,
-                    memory,
-                    price,
-                }) => {
-                    flown.copy_from_slice(&self.actions);
-                    filter.apply_all(self.env.observations(), memory, flown);
-                    // The filter's intervention, priced before the step (the drones
-                    // flying now are those it acted on).
-                    let sc = self.env.scenario();
-                    let (cfg, v_max) = (&sc.config.reward, sc.config.v_max_m_s);
-                    for (i, p) in price.iter_mut().enumerate() {
-                        *p = if self.env.status()[i] == Status::Flying {
-                            flock::reward::intervention_penalty(
-                                cfg,
-                                &self.actions[i].velocity_enu,
-                                &flown[i].velocity_enu,
-                                v_max,
-                            )
-                        } else {
-                            0.0
-                        };
-                    }
+                Some(f) => {
+                    let flown = f.apply(&self.env, &self.actions);
                     self.env.step(flown);
                 }
             }
-            let price = self.safety.as_ref().map(|s| &s.price);
+            let price = self.safety.as_ref().map(|s| s.price());
             for (i, r) in self.env.rewards().iter().enumerate() {
                 let p = price.map_or(0.0, |p| p[i]);
                 self.acc[i] += r.total + p;

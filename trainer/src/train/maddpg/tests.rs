@@ -25,6 +25,19 @@ fn tmp(tag: &str) -> PathBuf {
     crate::train::tests::tmp(&format!("maddpg-{tag}"))
 }
 
+/// The weights, train state and replay buffer of runs `a` and `b` are the same bytes.
+fn assert_same_state(a: &Path, b: &Path) {
+    for f in [
+        "policy.safetensors",
+        "train_state.safetensors",
+        "replay.bin",
+    ] {
+        let fa = std::fs::read(a.join(f)).expect("a");
+        let fb = std::fs::read(b.join(f)).expect("b");
+        assert!(fa == fb, "{f} differs after resume");
+    }
+}
+
 fn vec1(t: &Tensor) -> Vec<f32> {
     t.to_vec1().expect("vec1")
 }
@@ -333,15 +346,7 @@ fn resume_after_n_updates_equals_an_uninterrupted_run() {
     let mut more = with(&b, steps);
     more.resume = true;
     crate::train::run(&more).expect("resumed");
-    for f in [
-        "policy.safetensors",
-        "train_state.safetensors",
-        "replay.bin",
-    ] {
-        let fa = std::fs::read(a.join(f)).expect("a");
-        let fb = std::fs::read(b.join(f)).expect("b");
-        assert!(fa == fb, "{f} differs after resume");
-    }
+    assert_same_state(&a, &b);
     let csv_a = std::fs::read_to_string(a.join("metrics.csv")).expect("a");
     let csv_b = std::fs::read_to_string(b.join("metrics.csv")).expect("b");
     let key = |t: &str| -> Vec<String> {
@@ -400,15 +405,7 @@ fn a_run_killed_between_two_saves_resumes_from_the_last_one_bit_for_bit() {
     let mut more = with(&b, steps, 3);
     more.resume = true;
     crate::train::run(&more).expect("resumed");
-    for f in [
-        "policy.safetensors",
-        "train_state.safetensors",
-        "replay.bin",
-    ] {
-        let fa = std::fs::read(a.join(f)).expect("a");
-        let fb = std::fs::read(b.join(f)).expect("b");
-        assert!(fa == fb, "{f} differs after resume");
-    }
+    assert_same_state(&a, &b);
     let csv_b = std::fs::read_to_string(b.join("metrics.csv")).expect("b");
     let key = |t: &str| -> Vec<String> {
         t.lines()
