@@ -44,7 +44,12 @@
 # counters and RNG streams carry on, and the learning-rate decay follows the new
 # `--steps`.
 #
-#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor | corridor-bent | corridor-route]
+# Recipe `corridor-own`: `corridor-route`, then a stage of 200 M steps on the same six
+# files without the shield (configs/training/corridor-own/: the corridor guard only, its
+# interventions priced, closing on obstacles priced): a policy that avoids obstacles and
+# its neighbours itself, for flying where no shield is (README, "Without the shield").
+#
+#   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor | corridor-bent | corridor-route | corridor-own]
 #
 # OUT_DIR defaults to out/train-mappo, SEED to 0, the recipe to full. A step whose step
 # count the run has already reached is skipped, so an interrupted run is continued by
@@ -60,7 +65,8 @@ case "$recipe" in
   corridor) plan=(c1:120000000 c2:180000000) ;;
   corridor-bent) plan=(cb1:120000000) ;;
   corridor-route) plan=(cr1:120000000) ;;
-  *) echo "the recipe must be 'full', 'fast', 'corridor', 'corridor-bent' or 'corridor-route', got '$recipe'" >&2; exit 2 ;;
+  corridor-own) plan=(cr1:120000000 co2:320000000) ;;
+  *) echo "the recipe must be 'full', 'fast', 'corridor', 'corridor-bent', 'corridor-route' or 'corridor-own', got '$recipe'" >&2; exit 2 ;;
 esac
 # STARLING_TRAINER=PATH uses an already built trainer binary instead of building one.
 if [[ -n "${STARLING_TRAINER:-}" ]]; then
@@ -78,8 +84,20 @@ at_steps() { # agent steps the run in $out has reached (0 if none)
     echo 0
   fi
 }
-scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `corridor`, cb1, cr1)
+scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `corridor`, cb1, cr1, co2)
   local dir file=obstacles
+  if [[ "$1" == co2 ]]; then
+    local i=0
+    for n in 5 20 50; do
+      printf -- '--scenario\n%s\n--agents-range\n%s\n' "configs/training/corridor-own/corridor-true-$n.toml" "${ranges[$i]}"
+      i=$((i + 1))
+    done
+    printf -- '--scenario\n%s\n--agents-range\n%s\n' \
+      configs/training/corridor-own/bent-a-20.toml 10..30 \
+      configs/training/corridor-own/bent-b-5.toml 3..8 \
+      configs/training/corridor-own/bent-c-5.toml 3..8
+    return
+  fi
   if [[ "$1" == cb1 || "$1" == cr1 ]]; then
     scenario_args c1
     printf -- '--scenario\n%s\n--agents-range\n%s\n' \
@@ -118,6 +136,7 @@ for step in "${plan[@]}"; do
     # A stage already under way (its files recorded in the train state) resumes as is.
     marker=mappo-stage$stage/
     [[ "$stage" == c2 ]] && marker=corridor-stage2/
+    [[ "$stage" == co2 ]] && marker=corridor-own/
     if grep -q "$marker" "$out/train_state.json"; then extra=(--resume); else extra=(--resume --new-stage); fi
   fi
   echo "stage $stage: to $to agent steps"

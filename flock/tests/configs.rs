@@ -141,10 +141,10 @@ fn every_config_file_loads() {
                 assert!(s.config.shield.is_some(), "{}: no shield", f.display());
                 scenarios += 1;
             }
-            "corridor-own" => {
-                // Stage 2 of the corridor-own recipe: the corridor-route recipe's files
-                // (corridor-true-N and the three bent files) with only the price of the
-                // safety filter's interventions set.
+            "corridor-priced" => {
+                // The intervention-price probe (README, "Without the shield"): the
+                // corridor-route recipe's files (corridor-true-N and the three bent files)
+                // with only the price of the safety filter's interventions set.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
                 let b = corridor_route_file(stem);
@@ -156,6 +156,32 @@ fn every_config_file_loads() {
                 let mut c = s.config.clone();
                 c.reward.shield_intervention_penalty = b.config.reward.shield_intervention_penalty;
                 assert_eq!(c, b.config, "{} changes more than the price", f.display());
+                scenarios += 1;
+            }
+            "corridor-own" => {
+                // Stage 2 of the corridor-own recipe: the no-shield file of the same name
+                // (the corridor guard only) with two prices in r_c set, the guard's
+                // interventions and closing on obstacles, and nothing else changed.
+                let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+                let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+                let b = configs_dir().join(format!("suites/no-shield/{stem}.toml"));
+                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                let r = &s.config.reward;
+                assert!(
+                    r.shield_intervention_penalty > 0.0 && r.obstacle_approach_penalty > 0.0,
+                    "{}",
+                    f.display()
+                );
+                assert!(s.config.shield.is_none() && s.config.corridor.guard_margin_m.is_some());
+                let mut c = s.config.clone();
+                c.reward.shield_intervention_penalty = b.config.reward.shield_intervention_penalty;
+                c.reward.obstacle_approach_penalty = b.config.reward.obstacle_approach_penalty;
+                assert_eq!(
+                    c,
+                    b.config,
+                    "{} changes more than the two prices",
+                    f.display()
+                );
                 scenarios += 1;
             }
             "no-shield" => {
