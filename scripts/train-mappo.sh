@@ -47,7 +47,7 @@
 # Recipe `corridor-own`: `corridor-route`, then a stage of 200 M steps on the same six
 # files without the shield (configs/training/corridor-own/: the corridor guard only, its
 # interventions priced, closing on obstacles priced): a policy that avoids obstacles and
-# its neighbours itself, for flying where no shield is (README, "Without the shield").
+# its neighbours itself, for flying where no shield is (README, "The corridor-own recipe").
 #
 #   scripts/train-mappo.sh [OUT_DIR] [SEED] [full | fast | corridor | corridor-bent | corridor-route | corridor-own]
 #
@@ -85,31 +85,13 @@ at_steps() { # agent steps the run in $out has reached (0 if none)
   fi
 }
 scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `corridor`, cb1, cr1, co2)
-  local dir file=obstacles
-  if [[ "$1" == co2 ]]; then
-    local i=0
-    for n in 5 20 50; do
-      printf -- '--scenario\n%s\n--agents-range\n%s\n' "configs/training/corridor-own/corridor-true-$n.toml" "${ranges[$i]}"
-      i=$((i + 1))
-    done
-    printf -- '--scenario\n%s\n--agents-range\n%s\n' \
-      configs/training/corridor-own/bent-a-20.toml 10..30 \
-      configs/training/corridor-own/bent-b-5.toml 3..8 \
-      configs/training/corridor-own/bent-c-5.toml 3..8
-    return
-  fi
-  if [[ "$1" == cb1 || "$1" == cr1 ]]; then
-    scenario_args c1
-    printf -- '--scenario\n%s\n--agents-range\n%s\n' \
-      configs/training/corridor-bent/bent-a-20.toml 10..30 \
-      configs/training/corridor-bent/bent-b-5.toml 3..8 \
-      configs/training/corridor-bent/bent-c-5.toml 3..8
-    return
-  fi
+  local dir file=obstacles bent=
   case "$1" in
     1) dir=configs/scenarios ;;
     c1) dir=configs/scenarios file=corridor-true ;;
     c2) dir=configs/training/corridor-stage2 file=corridor-true ;;
+    cb1 | cr1) dir=configs/scenarios file=corridor-true bent=configs/training/corridor-bent ;;
+    co2) dir=configs/training/corridor-own file=corridor-true bent=configs/training/corridor-own ;;
     *) dir=configs/training/mappo-stage$1 ;;
   esac
   local i=0
@@ -117,6 +99,12 @@ scenario_args() { # --scenario/--agents-range pairs of stage $1 (1-7, c1/c2 of `
     printf -- '--scenario\n%s/%s-%s.toml\n--agents-range\n%s\n' "$dir" "$file" "$n" "${ranges[$i]}"
     i=$((i + 1))
   done
+  if [[ -n "$bent" ]]; then
+    printf -- '--scenario\n%s\n--agents-range\n%s\n' \
+      "$bent/bent-a-20.toml" 10..30 \
+      "$bent/bent-b-5.toml" 3..8 \
+      "$bent/bent-c-5.toml" 3..8
+  fi
 }
 
 for step in "${plan[@]}"; do

@@ -36,6 +36,13 @@ fn corridor_route_file(stem: &str) -> Scenario {
     Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()))
 }
 
+/// The file of the same stem as `f` in `configs/<dir>/`: the file a variant is made from.
+fn suite_file(dir: &str, f: &Path) -> Scenario {
+    let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
+    let b = configs_dir().join(dir).join(format!("{stem}.toml"));
+    Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()))
+}
+
 #[test]
 fn every_config_file_loads() {
     let files = toml_files(&configs_dir());
@@ -163,9 +170,7 @@ fn every_config_file_loads() {
                 // (the corridor guard only) with two prices in r_c set, the guard's
                 // interventions and closing on obstacles, and nothing else changed.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
-                let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
-                let b = configs_dir().join(format!("suites/no-shield/{stem}.toml"));
-                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                let b = suite_file("suites/no-shield", f);
                 let r = &s.config.reward;
                 assert!(
                     r.shield_intervention_penalty > 0.0 && r.obstacle_approach_penalty > 0.0,
@@ -214,8 +219,7 @@ fn every_config_file_loads() {
                 // sih-quadx-45, which differs from sih-quadx only in its envelope.
                 let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
                 let stem = f.file_stem().and_then(|x| x.to_str()).unwrap_or("");
-                let b = configs_dir().join(format!("suites/ood/{stem}.toml"));
-                let b = Scenario::load(&b).unwrap_or_else(|e| panic!("{}: {e}", b.display()));
+                let b = suite_file("suites/ood", f);
                 assert_eq!(s.config.name, format!("ood-{stem}-45"), "{}", f.display());
                 let mut c = s.config.clone();
                 c.name = b.config.name.clone();
