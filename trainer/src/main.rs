@@ -1,4 +1,4 @@
-//! `trainer`: Starling's evaluation, benchmark and (later) training binary.
+//! `trainer`: Starling's evaluation, report, benchmark and training binary.
 //!
 //! ```text
 //! trainer eval  --scenario FILE --controller NAME [--episodes N] [--seed S] [--agents N] [--json] [--out DIR] [--record FILE.mcap]
@@ -8,6 +8,7 @@
 //! trainer train ... --workers N [--listen ENDPOINT] [--run NAME]   (distributed rollouts)
 //! trainer worker --connect ENDPOINT [--run NAME] [--id NAME] [--threads N]
 //! trainer curves --run DIR [--run DIR ...] --out FILE.png
+//! trainer report --controllers A,B [--seeds LABEL=DIR ...] (--scenarios F,G | --suite DIR) --out DIR [--episodes N] [--seed S]
 //! ```
 
 mod bench;
