@@ -284,8 +284,26 @@ impl Shield {
         }
     }
 
-    /// Updates `mem` for a drone that observes `o` this tick (once per tick).
-    fn remember(&self, o: &Observation, mem: &mut ShieldMemory) {
+    /// The scan's hits of a drone that observes `o`: each ray that hits within d_scan
+    /// (not a NaN from a broken sensor), in ray order, as its distance and its
+    /// horizontal unit direction (ENU). Computed once per tick; the memory, the obstacle
+    /// bounds and the corner detour all read it.
+    fn hits(&self, o: &Observation) -> Vec<(f64, Vector3<f64>)> {
+        let rays = o.rays_m.len();
+        o.rays_m
+            .iter()
+            .enumerate()
+            .filter(|(_, &d)| d < self.d_scan_m)
+            .map(|(k, &d)| {
+                let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
+                (d, Vector3::new(c, s, 0.0))
+            })
+            .collect()
+    }
+
+    /// Updates `mem` for a drone that observes `o` this tick, with its `hits` (once per
+    /// tick).
+    fn remember(&self, o: &Observation, hits: &[(f64, Vector3<f64>)], mem: &mut ShieldMemory) {
         self.estimate_drift(o, mem);
         if self.memory_ticks == 0 || self.obstacle_margin_m.is_none() {
             return;
@@ -322,13 +340,8 @@ impl Shield {
             kept.truncate(MEMORY_POINTS);
         }
         mem.points = kept;
-        let rays = o.rays_m.len();
-        for (k, &d) in o.rays_m.iter().enumerate() {
-            if d.is_finite() && d < self.d_scan_m {
-                let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
-                mem.last.push([d * c, d * s]);
-            }
-        }
+        let finite = hits.iter().filter(|(d, _)| d.is_finite());
+        mem.last.extend(finite.map(|(d, u)| [d * u.x, d * u.y]));
     }
 
     /// The distance still covered at approach speed `a` while the velocity follows.
@@ -352,28 +365,24 @@ impl Shield {
     /// observes `o` and remembers `mem`, updated for this tick. They do not depend on
     /// the setpoint, so they are computed once per tick and every projection pass
     /// reuses them (a ray's direction is a `sin_cos`, a remembered point's a `hypot`).
-    fn obstacle_bounds(&self, o: &Observation, mem: &ShieldMemory) -> Vec<ObstacleBound> {
+    fn obstacle_bounds(
+        &self,
+        o: &Observation,
+        hits: &[(f64, Vector3<f64>)],
+        mem: &ShieldMemory,
+    ) -> Vec<ObstacleBound> {
         let Some(m) = self.obstacle_margin_m else {
             return Vec::new();
         };
         let g = self.gain_per_s;
-        let rays = o.rays_m.len();
-        let hits = o
-            .rays_m
-            .iter()
-            .enumerate()
-            // Nothing within range (or a NaN from a broken sensor): no bound.
-            .filter(|(_, &d)| d < self.d_scan_m)
-            .map(|(k, &d)| {
-                let (s, c) = ray_angle(o.yaw_rad, self.fov_rad, rays, k).sin_cos();
-                (d, Vector3::new(c, s, 0.0))
-            });
         let remembered = mem.points.iter().filter_map(|(p, _)| {
             let d = p[0].hypot(p[1]);
             (d > 1e-6).then(|| (d, Vector3::new(p[0] / d, p[1] / d, 0.0)))
         });
         let drift = mem.drift();
-        hits.chain(remembered)
+        hits.iter()
+            .copied()
+            .chain(remembered)
             .map(|(d, u)| {
                 let room = d - self.radius_m - m - self.lead(o.velocity_enu.dot(&u));
                 // Commanded away by as much as the drone drifts towards the hit.
@@ -461,14 +470,15 @@ impl SafetyFilter {
                 _ => v,
             };
         };
-        shield.remember(o, mem);
+        let hits = shield.hits(o);
+        shield.remember(o, &hits, mem);
         let mut v = v;
         if finite {
-            let bounds = shield.obstacle_bounds(o, mem);
+            let bounds = shield.obstacle_bounds(o, &hits, mem);
             self.project(shield, o, &bounds, &mut v);
             if let Some(g) = &self.corridor {
                 if let Some(speed) = g.detour_speed_m_s {
-                    if let Some(d) = self.detour(shield, g, o, mem, &v) {
+                    if let Some(d) = self.detour(g, o, &hits, mem, &v) {
                         v = d * speed;
                         self.project(shield, o, &bounds, &mut v);
                     }
@@ -507,29 +517,27 @@ impl SafetyFilter {
     }
 
     /// The corner detour (see the module docs): updates `mem`'s detour state for a drone
-    /// that observes `o` and would fly `v` (filtered), and gives the unit direction to
-    /// fly instead while a detour is under way.
+    /// that observes `o`, with the scan's `hits` ([`Shield::hits`]), and would fly `v`
+    /// (filtered), and gives the unit direction to fly instead while a detour is under
+    /// way.
     fn detour(
         &self,
-        shield: &Shield,
         g: &CorridorGuard,
         o: &Observation,
+        hits: &[(f64, Vector3<f64>)],
         mem: &mut ShieldMemory,
         v: &Vector3<f64>,
     ) -> Option<Vector3<f64>> {
         let l = super::guard::lateral_gradient(o)?;
-        let a = Vector3::new(l.y, -l.x, 0.0); // along the corridor: l is its left
-        let rays = o.rays_m.len();
+        // Along the corridor (l is its left).
+        let a = Vector3::new(l.y, -l.x, 0.0);
         // The nearest hit ahead: its offset from the drone.
         let mut nearest: Option<(f64, Vector3<f64>)> = None;
-        for (k, &d) in o.rays_m.iter().enumerate() {
-            // Nothing within range (or a NaN): no hit.
-            let in_range = d < shield.d_scan_m.min(DETOUR_AHEAD_M);
-            if !in_range || nearest.is_some_and(|(n, _)| n <= d) {
+        for &(d, u) in hits {
+            if d >= DETOUR_AHEAD_M || nearest.is_some_and(|(n, _)| n <= d) {
                 continue;
             }
-            let (s, c) = ray_angle(o.yaw_rad, shield.fov_rad, rays, k).sin_cos();
-            let h = Vector3::new(c, s, 0.0) * d;
+            let h = u * d;
             if h.dot(&a) > 0.0 {
                 nearest = Some((d, h));
             }
