@@ -361,10 +361,11 @@ impl Shield {
         self.project_neighbours(o, v);
     }
 
-    /// The obstacle bounds (the scan's hits, then the remembered points) of a drone that
-    /// observes `o` and remembers `mem`, updated for this tick. They do not depend on
+    /// The obstacle bounds (the scan's `hits`, then the remembered points) of a drone
+    /// that observes `o` and remembers `mem`, updated for this tick. They do not depend on
     /// the setpoint, so they are computed once per tick and every projection pass
-    /// reuses them (a ray's direction is a `sin_cos`, a remembered point's a `hypot`).
+    /// reuses them (the hits' directions come from [`Shield::hits`], a remembered
+    /// point's is a `hypot`).
     fn obstacle_bounds(
         &self,
         o: &Observation,
