@@ -8,7 +8,7 @@
 //! trainer train ... --workers N [--listen ENDPOINT] [--run NAME]   (distributed rollouts)
 //! trainer worker --connect ENDPOINT [--run NAME] [--id NAME] [--threads N]
 //! trainer curves --run DIR [--run DIR ...] --out FILE.png
-//! trainer report --controllers A,B [--seeds LABEL=DIR ...] (--scenarios F,G | --suite DIR) --out DIR [--episodes N] [--seed S]
+//! trainer report --controllers A,B [--seeds LABEL=DIR,...] (--scenarios F,G | --suite DIR) --out DIR [--episodes N] [--seed S]
 //! ```
 
 mod bench;

@@ -36,8 +36,9 @@ pub struct ReportArgs {
     #[arg(long, value_delimiter = ',')]
     pub controllers: Vec<String>,
     /// Training seeds of one recipe, `LABEL=DIR`: every subdirectory of DIR with a
-    /// `policy.safetensors` is one seed's policy (repeatable).
-    #[arg(long = "seeds")]
+    /// `policy.safetensors` is one seed's policy (repeatable, or comma-separated like
+    /// the other lists).
+    #[arg(long = "seeds", value_delimiter = ',')]
     pub seeds: Vec<String>,
     /// Scenario TOML files, comma-separated.
     #[arg(long, value_delimiter = ',')]
@@ -337,6 +338,11 @@ mod tests {
              --scenarios a.toml,b.toml --episodes 7 --seed 3 --agents 9 \
              --title 'It'\\''s one table'"
         );
+        // Recipes given comma-separated are the same as the flag repeated.
+        let a = parsed(&["--seeds", "r=x,s=y", "--out", "o"]);
+        let b = parsed(&["--seeds", "r=x", "--seeds", "s=y", "--out", "o"]);
+        assert_eq!(a.seeds, ["r=x", "s=y"]);
+        assert_eq!(command_line(&a), command_line(&b));
         // The default title is left out, as are options not given.
         let a = parsed(&["--suite", "configs/suites/ood", "--out", "o"]);
         assert_eq!(
