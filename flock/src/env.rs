@@ -600,7 +600,7 @@ impl Env {
             let pos = [p.x, p.y, p.z];
             if let Some(k) = kinds[i] {
                 self.status[i] = Status::Crashed(self.tick);
-                self.stats.agents[i].collided = true;
+                self.stats.agents[i].collision = Some(k);
                 self.stats.collision_events += 1;
                 self.events.push(Event {
                     tick: self.tick,

@@ -106,8 +106,9 @@ pub struct Event {
 pub struct AgentRecord {
     /// Tick of arrival.
     pub arrived_tick: Option<u64>,
-    /// Had at least one collision.
-    pub collided: bool,
+    /// Its collision, if it had one (it stops flying at the first): one of the four
+    /// `Collision*` kinds.
+    pub collision: Option<EventKind>,
     /// Had at least one loss of separation.
     pub lost_separation: bool,
     /// Currently in loss of separation (for onset detection).
@@ -192,6 +193,9 @@ impl EpisodeStats {
             .iter()
             .filter(|a| a.arrived_tick.is_some())
             .collect();
+        let share = |hit: fn(Option<EventKind>) -> bool| {
+            self.agents.iter().filter(|a| hit(a.collision)).count() as f64 / n
+        };
         let ratio = |num: u64, den: u64| {
             if den == 0 {
                 0.0
@@ -216,7 +220,9 @@ impl EpisodeStats {
             .collect();
         EpisodeMetrics {
             success_rate: arrived.len() as f64 / n,
-            collision_rate: self.agents.iter().filter(|a| a.collided).count() as f64 / n,
+            collision_rate: share(|c| c.is_some()),
+            collision_obstacle_rate: share(|c| c == Some(EventKind::CollisionObstacle)),
+            collision_drone_rate: share(|c| matches!(c, Some(EventKind::CollisionDrone(_)))),
             deconfliction_rate: self.agents.iter().filter(|a| a.lost_separation).count() as f64 / n,
             collision_step_rate: ratio(self.collision_events, self.agent_steps),
             deconfliction_step_rate: ratio(self.los_agent_steps, self.agent_steps),
@@ -255,6 +261,11 @@ pub struct EpisodeMetrics {
     pub success_rate: f64,
     /// Share of agents with ≥ 1 collision.
     pub collision_rate: f64,
+    /// Share of agents whose collision was with an obstacle (part of `collision_rate`).
+    pub collision_obstacle_rate: f64,
+    /// Share of agents whose collision was with another drone (part of
+    /// `collision_rate`; both drones of a pair count).
+    pub collision_drone_rate: f64,
     /// Share of agents with ≥ 1 loss of separation.
     pub deconfliction_rate: f64,
     /// Collisions per flying agent-step.
@@ -403,6 +414,10 @@ pub struct Summary {
     pub success: RateCi,
     /// Agents with ≥ 1 collision / agents.
     pub collision: RateCi,
+    /// Agents whose collision was with an obstacle / agents.
+    pub collision_obstacle: RateCi,
+    /// Agents whose collision was with another drone / agents.
+    pub collision_drone: RateCi,
     /// Agents with ≥ 1 loss of separation / agents.
     pub deconfliction: RateCi,
     /// Agent-steps inside the corridor / agent-steps.
@@ -462,6 +477,8 @@ impl Summary {
         };
         let success = per_agent(|e| e.success_rate);
         let collision = per_agent(|e| e.collision_rate);
+        let collision_obstacle = per_agent(|e| e.collision_obstacle_rate);
+        let collision_drone = per_agent(|e| e.collision_drone_rate);
         let deconfliction = per_agent(|e| e.deconfliction_rate);
         let corridor = RateCi::clustered(
             &eps.iter()
@@ -478,6 +495,8 @@ impl Summary {
             corridor_conformance: corridor.rate,
             success,
             collision,
+            collision_obstacle,
+            collision_drone,
             deconfliction,
             corridor,
             collision_step_rate: m(|e| e.collision_step_rate),
@@ -520,7 +539,7 @@ mod tests {
         s.agents[1].arrived_tick = Some(200);
         s.agents[1].path_length_m = 10.0;
         s.agents[1].arrival_enu = [10.0, 2.0, 5.0];
-        s.agents[2].collided = true;
+        s.agents[2].collision = Some(EventKind::CollisionObstacle);
         s.collision_events = 1;
         s.agents[3].lost_separation = true;
         s.agents[1].corridor_exits = 2;
@@ -536,6 +555,8 @@ mod tests {
         let m = s.finish(0.02, 300);
         assert_eq!(m.success_rate, 0.5);
         assert_eq!(m.collision_rate, 0.25);
+        assert_eq!(m.collision_obstacle_rate, 0.25);
+        assert_eq!(m.collision_drone_rate, 0.0);
         assert_eq!(m.deconfliction_rate, 0.25);
         assert_eq!(m.collision_step_rate, 0.001);
         assert_eq!(m.deconfliction_step_rate, 0.005);
@@ -589,6 +610,8 @@ mod tests {
         EpisodeMetrics {
             success_rate: success,
             collision_rate: 0.0,
+            collision_obstacle_rate: 0.0,
+            collision_drone_rate: 0.0,
             deconfliction_rate: 0.0,
             collision_step_rate: 0.0,
             deconfliction_step_rate: 0.0,

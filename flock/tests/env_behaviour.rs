@@ -322,6 +322,11 @@ fn two_drones_flying_head_on_collide_with_each_other_after_losing_separation() {
     );
     let m = env.metrics();
     assert_eq!((m.collision_rate, m.deconfliction_rate), (1.0, 1.0));
+    // Both collided with each other, neither with an obstacle.
+    assert_eq!(
+        (m.collision_drone_rate, m.collision_obstacle_rate),
+        (1.0, 0.0)
+    );
     assert!(m.min_separation_m.expect("had a neighbour") < 2.0 * s.airframe.collision_radius_m());
 }
 
@@ -450,6 +455,14 @@ fn observed_states_detect_a_virtual_obstacle_hit() {
         .events()
         .iter()
         .any(|e| e.agent == 0 && e.kind == EventKind::CollisionObstacle));
+    // One drone of the scenario's five hit an obstacle, none another drone.
+    let m = env.metrics();
+    let n = s.config.agents as f64;
+    assert_eq!(
+        (m.collision_obstacle_rate, m.collision_drone_rate),
+        (1.0 / n, 0.0)
+    );
+    assert_eq!(m.collision_rate, 1.0 / n);
     assert_eq!(env.states()[1], before);
     assert_eq!(env.status()[1], Status::Flying);
 }

@@ -29,6 +29,8 @@ pub fn summary_json(s: &Summary, scenario: &Scenario, a: &RunInfo) -> serde_json
     serde_json::json!({
         "success_rate": s.success_rate,
         "collision_rate": s.collision_rate,
+        "collision_obstacle_rate": s.collision_obstacle.rate,
+        "collision_drone_rate": s.collision_drone.rate,
         "deconfliction_rate": s.deconfliction_rate,
         "min_separation_m": s.min_separation_m,
         "min_obstacle_clearance_m": s.min_obstacle_clearance_m,
@@ -45,6 +47,8 @@ pub fn summary_json(s: &Summary, scenario: &Scenario, a: &RunInfo) -> serde_json
         "scenario": scenario.config.name,
         "success_rate_ci95": [s.success.lo, s.success.hi],
         "collision_rate_ci95": [s.collision.lo, s.collision.hi],
+        "collision_obstacle_rate_ci95": [s.collision_obstacle.lo, s.collision_obstacle.hi],
+        "collision_drone_rate_ci95": [s.collision_drone.lo, s.collision_drone.hi],
         "deconfliction_rate_ci95": [s.deconfliction.lo, s.deconfliction.hi],
         "corridor_conformance_ci95": [s.corridor.lo, s.corridor.hi],
         "interval": "95 % Wilson, episodes as clusters (design effect)",
@@ -72,6 +76,8 @@ pub fn print_table(s: &Summary, scenario: &Scenario, a: &RunInfo) {
             format!("{:.3}", s.corridor_exits_per_agent),
         ),
         ("collision_rate", s.collision.show()),
+        ("collision_obstacle_rate", s.collision_obstacle.show()),
+        ("collision_drone_rate", s.collision_drone.show()),
         ("deconfliction_rate", s.deconfliction.show()),
         (
             "collision_step_rate",
@@ -110,13 +116,13 @@ pub fn write_outputs(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     // Per-episode CSV.
     let mut csv = String::from(
-        "episode,seed,agents,ticks,success_rate,collision_rate,deconfliction_rate,collision_step_rate,deconfliction_step_rate,min_separation_m,mean_separation_m,order_parameter,corridor_conformance,mean_time_to_goal_s,path_efficiency,mean_return,corridor_exits_per_agent,min_obstacle_clearance_m\n",
+        "episode,seed,agents,ticks,success_rate,collision_rate,deconfliction_rate,collision_step_rate,deconfliction_step_rate,min_separation_m,mean_separation_m,order_parameter,corridor_conformance,mean_time_to_goal_s,path_efficiency,mean_return,corridor_exits_per_agent,min_obstacle_clearance_m,collision_obstacle_rate,collision_drone_rate\n",
     );
     let o = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
     for r in results {
         let m = &r.metrics;
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.index,
             r.seed,
             m.agents,
@@ -134,7 +140,9 @@ pub fn write_outputs(
             o(m.path_efficiency),
             m.mean_return,
             m.corridor_exits_per_agent,
-            o(m.min_obstacle_clearance_m)
+            o(m.min_obstacle_clearance_m),
+            m.collision_obstacle_rate,
+            m.collision_drone_rate
         ));
     }
     write_atomic(&dir.join("episodes.csv"), csv.as_bytes())?;

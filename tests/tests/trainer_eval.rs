@@ -50,6 +50,8 @@ fn json_has_every_documented_field_and_is_thread_count_independent() {
     for k in [
         "success_rate",
         "collision_rate",
+        "collision_obstacle_rate",
+        "collision_drone_rate",
         "deconfliction_rate",
         "min_separation_m",
         "mean_separation_m",
@@ -275,6 +277,8 @@ fn report_cells_equal_eval_runs() {
         for k in [
             "success_rate",
             "collision_rate",
+            "collision_obstacle_rate",
+            "collision_drone_rate",
             "deconfliction_rate",
             "min_separation_m",
             "path_efficiency",

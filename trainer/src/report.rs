@@ -76,6 +76,10 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
         s.corridor.show(),
         format!("{:.2}", s.corridor_exits_per_agent),
         s.collision.show(),
+        format!(
+            "{:.3} / {:.3}",
+            s.collision_obstacle.rate, s.collision_drone.rate
+        ),
         s.deconfliction.show(),
         f(s.min_separation_m, 2),
         f(s.mean_separation_m, 2),
@@ -87,7 +91,7 @@ pub fn row(controller: &str, scenario: &str, s: &Summary) -> String {
 }
 
 /// The table header.
-pub const HEADER: &str = "| controller | scenario | success | corridor | exits/agent | collision | deconfliction | min sep (m) | mean sep (m) | order | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|---|";
+pub const HEADER: &str = "| controller | scenario | success | corridor | exits/agent | collision | of which obstacle / drone | deconfliction | min sep (m) | mean sep (m) | order | time to goal (s) | path eff. |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 fn safe_name(s: &str) -> String {
     s.chars()
@@ -356,6 +360,8 @@ mod tests {
         let e = |success: f64| flock::metrics::EpisodeMetrics {
             success_rate: success,
             collision_rate: 0.0,
+            collision_obstacle_rate: 0.0,
+            collision_drone_rate: 0.0,
             deconfliction_rate: 0.0,
             collision_step_rate: 0.0,
             deconfliction_step_rate: 0.0,
@@ -377,11 +383,23 @@ mod tests {
         // upper bound 0.161; 1750 of 2000 steps inside: Wilson [0.860, 0.889].
         assert_eq!(
             row("vasarhelyi", "obstacles-5", &s),
-            "| vasarhelyi | obstacles-5 | 1.000 [0.839, 1.000] | 0.875 [0.860, 0.889] | 1.25 | 0.000 [0.000, 0.161] | 0.000 [0.000, 0.161] | 1.23 | n/a | 0.900 | 31.2 | 0.950 |"
+            "| vasarhelyi | obstacles-5 | 1.000 [0.839, 1.000] | 0.875 [0.860, 0.889] | 1.25 | 0.000 [0.000, 0.161] | 0.000 / 0.000 | 0.000 [0.000, 0.161] | 1.23 | n/a | 0.900 | 31.2 | 0.950 |"
         );
         assert_eq!(
             HEADER.lines().next().map(|l| l.matches('|').count()),
-            Some(13)
+            Some(14)
+        );
+        // 3 of 10 collided, 2 with obstacles and 1 with a drone, in each episode: the
+        // split is the pooled share of agents, 4/20 and 2/20.
+        let mut hit = e(0.7);
+        hit.collision_rate = 0.3;
+        hit.collision_obstacle_rate = 0.2;
+        hit.collision_drone_rate = 0.1;
+        let s = Summary::of(&[hit, hit]);
+        assert!(
+            row("x", "y", &s).contains(" | 0.200 / 0.100 | "),
+            "{}",
+            row("x", "y", &s)
         );
     }
 
@@ -421,6 +439,8 @@ mod tests {
         let e = |success: f64, collision: f64| flock::metrics::EpisodeMetrics {
             success_rate: success,
             collision_rate: collision,
+            collision_obstacle_rate: collision,
+            collision_drone_rate: 0.0,
             deconfliction_rate: 0.0,
             collision_step_rate: 0.0,
             deconfliction_step_rate: 0.0,

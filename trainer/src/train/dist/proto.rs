@@ -296,6 +296,14 @@ pub struct TrajHeader {
     pub infer_s: f64,
 }
 
+/// `k / n` from a share summed as `1/n` k times (the rollout's collision shares).
+fn share_of_agents(summed: f64, n: usize) -> f64 {
+    if n == 0 {
+        return 0.0;
+    }
+    (summed * n as f64).round() / n as f64
+}
+
 /// Encodes a chunk's experiences.
 pub fn encode_trajectories(h: &TrajHeader, exps: &[Experience]) -> Vec<u8> {
     let d = h.obs_dim as usize;
@@ -454,9 +462,22 @@ pub fn decode_trajectories(bytes: &[u8]) -> Result<(TrajHeader, Vec<Experience>)
         let m_agents = r.u64(&what("metrics agents"))? as usize;
         let m_steps = r.u64(&what("metrics agent steps"))?;
         let ticks = r.u64(&what("ticks"))?;
+        let mut terms = [0.0; 7];
+        for v in &mut terms {
+            *v = r.f64(&what("reward terms"))?;
+        }
+        let mut collisions = [0.0; 4];
+        for v in &mut collisions {
+            *v = r.f64(&what("collision shares"))?;
+        }
+        let timeouts = r.f64(&what("timeout share"))?;
         let metrics = EpisodeMetrics {
             success_rate: f[0],
             collision_rate: f[1],
+            // The split is not on the wire: the collision shares are the same counts
+            // (one collision per drone, 1/n each), so k/n comes back exactly.
+            collision_obstacle_rate: share_of_agents(collisions[0], m_agents),
+            collision_drone_rate: share_of_agents(collisions[1], m_agents),
             deconfliction_rate: f[2],
             collision_step_rate: f[3],
             deconfliction_step_rate: f[4],
@@ -473,15 +494,6 @@ pub fn decode_trajectories(bytes: &[u8]) -> Result<(TrajHeader, Vec<Experience>)
             agent_steps: m_steps,
             ticks,
         };
-        let mut terms = [0.0; 7];
-        for v in &mut terms {
-            *v = r.f64(&what("reward terms"))?;
-        }
-        let mut collisions = [0.0; 4];
-        for v in &mut collisions {
-            *v = r.f64(&what("collision shares"))?;
-        }
-        let timeouts = r.f64(&what("timeout share"))?;
         let n = agents as usize;
         let mut end = Vec::with_capacity(n.min(bytes.len()));
         let mut bootstrap = Vec::with_capacity(n.min(bytes.len()));
