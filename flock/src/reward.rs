@@ -9,7 +9,7 @@
 //! | R_sep | −Σ over observed neighbours closer than d_shape^sep of (1 − d / d_shape^sep), minus `loss_of_separation_penalty` for each closer than d_min^sep (a loss of separation) |
 //! | R_coh | −min(1, max(0, ‖c‖ − d_max^coh) / d_max^coh), c = centroid of observed neighbours relative to the drone |
 //! | R_ali | −max(0, (1 − cos∠(v, v̄)) − ε_ali) / 2, v̄ = mean observed neighbour velocity (0 without neighbours or when either speed < 0.1 m/s) |
-//! | r_cor | −min(m, max(0, \|d_lat\| − half-width) / half-width + max(0, \|d_ver\| − half-height) / half-height) − k·clamp((\|d_lat\| − (half-width − b)) / b, 0, 1), m = `corridor_cap` (1 by default), b = `wall_margin_m` and k = `wall_penalty` (the wall band; none by default); 0 when the corridor is off |
+//! | r_cor | −min(m, max(0, \|d_lat\| − half-width) / half-width + max(0, \|d_ver\| − half-height) / half-height), m = `corridor_cap` (1 by default; 0 when the corridor is off) |
 //!
 //! Training adds to r_c what the model cannot see: −k·‖v_asked − v_flown‖ / v_max each
 //! tick the safety filter changes a drone's setpoint (k = `shield_intervention_penalty`,
@@ -184,14 +184,7 @@ pub fn compute(cfg: &RewardConfig, corridor: &CorridorConfig, x: &RewardInputs<'
             (x.corridor_lateral_m.abs() - corridor.half_width_m).max(0.0) / corridor.half_width_m;
         let ver = (x.corridor_vertical_m.abs() - corridor.half_height_m).max(0.0)
             / corridor.half_height_m;
-        let wall = if cfg.wall_margin_m > 0.0 {
-            let inner = corridor.half_width_m - cfg.wall_margin_m;
-            cfg.wall_penalty
-                * ((x.corridor_lateral_m.abs() - inner) / cfg.wall_margin_m).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        -(lat + ver).min(cfg.corridor_cap) - wall
+        -(lat + ver).min(cfg.corridor_cap)
     } else {
         0.0
     };
@@ -235,8 +228,6 @@ mod tests {
             obstacle_approach_penalty: 0.0,
             corridor_cap: 1.0,
             shield_intervention_penalty: 0.0,
-            wall_margin_m: 0.0,
-            wall_penalty: 0.0,
         }
     }
     fn cor() -> CorridorConfig {
@@ -430,33 +421,6 @@ mod tests {
             ..cor()
         };
         assert_eq!(compute(&cfg(), &off, &x).corridor, 0.0);
-    }
-
-    #[test]
-    fn the_wall_band_costs_in_proportion_to_the_depth_into_it() {
-        // Half-width 10, band 2 m, k = 1.5, w_cr = 0.3: nothing at 7.9 m or on the axis,
-        // half the price 1 m into the band (|d_lat| = 9, either side), all of it at the
-        // wall, and outside the wall the full band price plus the usual (12 − 10)/10.
-        let mut c = cfg();
-        c.wall_margin_m = 2.0;
-        c.wall_penalty = 1.5;
-        let n: [NeighbourObs; 0] = [];
-        let mut x = base(&n);
-        for (lat, want) in [
-            (0.0, 0.0),
-            (7.9, 0.0),
-            (9.0, -0.3 * 0.75),
-            (-9.0, -0.3 * 0.75),
-            (10.0, -0.3 * 1.5),
-            (-12.0, -0.3 * (1.5 + 0.2)),
-        ] {
-            x.corridor_lateral_m = lat;
-            let got = compute(&c, &cor(), &x).corridor;
-            assert!((got - want).abs() < 1e-12, "at {lat} m: {got}, want {want}");
-        }
-        // Off by default.
-        x.corridor_lateral_m = 9.9;
-        assert_eq!(compute(&cfg(), &cor(), &x).corridor, 0.0);
     }
 
     #[test]

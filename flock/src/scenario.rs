@@ -340,16 +340,6 @@ pub struct RewardConfig {
     /// pricing both.
     #[serde(default = "default_corridor_cap")]
     pub corridor_cap: f64,
-    /// Width (m) of a band inside each side wall where r_cor already costs: a drone
-    /// `wall_margin_m` or less from a wall pays `wall_penalty` × its depth into the band
-    /// / `wall_margin_m` (0 at the band's inner edge, `wall_penalty` at the wall), so a
-    /// policy keeps off the wall before the corridor guard has to hold it there. 0 (the
-    /// default) = none; at most the half-width.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub wall_margin_m: f64,
-    /// See `wall_margin_m` (0 by default).
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub wall_penalty: f64,
     /// Training only: each tick the safety filter (corridor guard, shield, detour)
     /// changes a drone's setpoint costs it k·‖v_asked − v_flown‖ / v_max inside r_c
     /// (see [`crate::reward::intervention_penalty`]), so a policy learns to ask for
@@ -868,16 +858,9 @@ fn validate(c: &ScenarioConfig, file: &Path) -> Result<(), ConfigError> {
             "reward.shield_intervention_penalty",
             r.shield_intervention_penalty,
         ),
-        ("reward.wall_penalty", r.wall_penalty),
     ] {
         ck.range(k, v, 0.0, 1e4)?;
     }
-    ck.range(
-        "reward.wall_margin_m",
-        r.wall_margin_m,
-        0.0,
-        c.corridor.half_width_m,
-    )?;
     ck.positive("reward.d_min_obstacle_m", r.d_min_obstacle_m)?;
     ck.positive("reward.corridor_cap", r.corridor_cap)?;
     ck.positive("reward.d_min_separation_m", r.d_min_separation_m)?;

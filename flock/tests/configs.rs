@@ -443,25 +443,6 @@ fn out_of_range_value_names_key_and_range() {
         err.to_string().contains("reward.progress_cap") && err.to_string().contains("(0, 1]"),
         "{err}"
     );
-    // The wall band fits inside the corridor (demo: half-width 8 m).
-    let text = demo_text().replace(
-        "[reward]",
-        "[reward]\nwall_margin_m = 8.5\nwall_penalty = 1.0",
-    );
-    let err = Scenario::parse(&text, Path::new("bad.toml")).expect_err("must fail");
-    assert!(
-        err.to_string().contains("reward.wall_margin_m") && err.to_string().contains("[0, 8]"),
-        "{err}"
-    );
-    let text = demo_text().replace(
-        "[reward]",
-        "[reward]\nwall_margin_m = 2.0\nwall_penalty = 1.0",
-    );
-    let s = Scenario::parse(&text, Path::new("ok.toml")).expect("a 2 m band in an 8 m half-width");
-    assert_eq!(
-        (s.config.reward.wall_margin_m, s.config.reward.wall_penalty),
-        (2.0, 1.0)
-    );
 }
 
 #[test]
