@@ -245,3 +245,22 @@ fn parameters_round_trip_into_the_same_frozen_policy() {
     let e = frozen_from_message(&msg, other, OBS_LAYOUT_VERSION).expect_err("other sizes");
     assert!(format!("{e:#}").contains("shape"), "{e:#}");
 }
+
+/// The collision split is rebuilt from the shares the rollout sums (1/n once per
+/// collided drone): k/n comes back bit for bit, as `EpisodeStats::finish` computes it,
+/// for every k of every swarm up to 600 drones (training draws at most 100).
+#[test]
+fn collision_shares_give_back_the_exact_share_of_drones() {
+    for n in 1..=600usize {
+        let mut summed = 0.0f64;
+        for k in 0..=n {
+            assert_eq!(
+                share_of_agents(summed, n).to_bits(),
+                (k as f64 / n as f64).to_bits(),
+                "{k} of {n}"
+            );
+            summed += 1.0 / n as f64;
+        }
+    }
+    assert_eq!(share_of_agents(0.0, 0), 0.0);
+}
