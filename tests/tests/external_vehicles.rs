@@ -24,11 +24,15 @@ use starling_tests::{bin, csv_rows as csv, fresh_dir, Proc};
 const N: usize = 5;
 /// The rule-based flights' scenario.
 const OBSTACLES_5: &str = "configs/scenarios/obstacles-5.toml";
-/// The learned policy's: obstacles-5 with the shield on, as it flies on real autopilots
-/// (`scripts/px4-sitl-swarm.sh`). Without it the policy's closest passes, 0.38 m of
-/// clearance in the model, shrink to 0.11 m through bridges and PX4-style vehicles
-/// (`min_obstacle_clearance_m`, seed 6): a hit or not is then a matter of scheduling.
-const OBSTACLES_5_SHIELD: &str = "configs/scenarios/obstacles-5-shield.toml";
+/// The shipped policy's: the corridor-true task, as the README's main job flies it
+/// (obstacles outside the corridor too, and the same filter as every controller: the
+/// corridor guard, the shield, the corner detour, the drift estimate). The shield is
+/// what makes a hit or not more than a matter of scheduling: without it the old
+/// obstacles-5 policy's closest passes, 0.38 m of clearance in the model, shrank to 0.11 m
+/// through bridges and PX4-style vehicles (`min_obstacle_clearance_m`, seed 6).
+const CORRIDOR_TRUE_5: &str = "configs/scenarios/corridor-true-5.toml";
+/// The shipped policy (seed 0 of `policies/flock-mappo-corridor-route/seeds/`).
+const SHIPPED: &str = "policy:policies/flock-mappo-corridor-route";
 
 /// One flight at a time: each is 12 real-time processes, and two at once on a 2-core
 /// machine measure the machine's load, not the flight stack.
@@ -331,14 +335,7 @@ fn a_rule_based_swarm_flies_sitl_vehicles_from_scattered_spawns() {
 
 #[test]
 fn the_shipped_policy_flies_sitl_vehicles_from_scattered_spawns() {
-    let f = fly(
-        "policy",
-        OBSTACLES_5_SHIELD,
-        "policy:policies/flock-mappo",
-        FULL_EPISODES,
-        6,
-        None,
-    );
+    let f = fly("policy", CORRIDOR_TRUE_5, SHIPPED, FULL_EPISODES, 6, None);
     check_full_flight(&f, FULL_EPISODES);
 }
 
