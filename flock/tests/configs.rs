@@ -73,9 +73,38 @@ fn every_config_file_loads() {
                     "name matches file"
                 );
                 if s.config.name.starts_with("corridor-true-") {
-                    // One guard, detour and shield for the corridor-true family.
+                    // One guard, detour and shield for the corridor-true family; the
+                    // `-px4` files take obstacles-5-shield's margin, lag and memory (the
+                    // shield for real autopilots) and nothing else.
                     let t = &ct5;
-                    assert_eq!(s.config.shield, t.config.shield, "{}", f.display());
+                    let mut want = t.config.shield.clone();
+                    if s.config.name.ends_with("-px4") {
+                        let o = configs_dir().join("scenarios/obstacles-5-shield.toml");
+                        let o =
+                            Scenario::load(&o).unwrap_or_else(|e| panic!("{}: {e}", o.display()));
+                        let (w, o) = (
+                            want.as_mut().expect("corridor-true-5's shield"),
+                            o.config
+                                .shield
+                                .as_ref()
+                                .expect("obstacles-5-shield's shield"),
+                        );
+                        w.obstacle_margin_m = o.obstacle_margin_m;
+                        w.response_time_s = o.response_time_s;
+                        w.memory_s = o.memory_s;
+                        assert_ne!(want, t.config.shield, "{}", f.display());
+                        let mut rest = s.config.clone();
+                        rest.name = t.config.name.clone();
+                        rest.description = t.config.description.clone();
+                        rest.shield = t.config.shield.clone();
+                        assert_eq!(
+                            rest,
+                            t.config,
+                            "{} differs from corridor-true-5 outside [shield]",
+                            f.display()
+                        );
+                    }
+                    assert_eq!(s.config.shield, want, "{}", f.display());
                     assert_eq!(
                         s.config.corridor.guard_margin_m,
                         t.config.corridor.guard_margin_m,

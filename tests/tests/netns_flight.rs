@@ -9,12 +9,27 @@
 
 use std::path::Path;
 use std::process::Command;
+use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::{Duration, Instant};
 
 use starling_tests::netns::{Link, Net};
 use starling_tests::{bin, fresh_dir, root, run_bounded, Proc};
 
 const LIMIT: Duration = Duration::from_secs(300);
+
+/// The real-time run flies alone: beside the other two tests' swarms (two more
+/// sim-servers, twelve more debug agents and their relays on two cores) an agent was
+/// starved past the 3 s timeout (CI saw one failsafe, every drone arriving), which says
+/// nothing about the links. The lockstep runs wait for every setpoint, so they share.
+static MACHINE: RwLock<()> = RwLock::new(());
+
+fn share_machine() -> RwLockReadGuard<'static, ()> {
+    MACHINE.read().unwrap_or_else(|e| e.into_inner())
+}
+
+fn machine_alone() -> RwLockWriteGuard<'static, ()> {
+    MACHINE.write().unwrap_or_else(|e| e.into_inner())
+}
 
 /// Machines 1 and 2 with a delayed relay each to the sim-server's `port` on machine 0.
 fn relays(net: &mut Net, port: u16) -> [String; 2] {
@@ -95,6 +110,7 @@ fn make_net() -> Option<Net> {
 
 #[test]
 fn lockstep_across_delayed_links_matches_trainer_eval_bit_for_bit() {
+    let _machine = share_machine();
     let Some(mut net) = make_net() else { return };
     let dir = fresh_dir("netns-flight", "parity");
     let (sim_out, eval_out) = (dir.join("sim"), dir.join("eval"));
@@ -166,6 +182,7 @@ fn events(dir: &Path) -> Vec<(u64, u32, String)> {
 
 #[test]
 fn a_machine_cut_off_for_two_seconds_falls_to_failsafe_and_rejoins() {
+    let _machine = share_machine();
     let Some(mut net) = make_net() else { return };
     let dir = fresh_dir("netns-flight", "cut");
     let out = dir.join("sim");
@@ -239,6 +256,7 @@ fn a_machine_cut_off_for_two_seconds_falls_to_failsafe_and_rejoins() {
 
 #[test]
 fn real_time_across_delayed_links_reaches_trainer_eval_s_success() {
+    let _machine = machine_alone();
     let Some(mut net) = make_net() else { return };
     let dir = fresh_dir("netns-flight", "realtime");
     let (sim_out, eval_out) = (dir.join("sim"), dir.join("eval"));
